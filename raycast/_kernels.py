@@ -256,14 +256,15 @@ def _phong(cos_a, exponent):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def shade_hits(geom, prim, o, d, face_offset, f_normal, f_p0, f_parts, beam_o, beam_b,
-               waist_m, divergence_rad, offset_m):
+               beam_axes, beam_par, offset_m):
     """Scene hits of receiver rays: exact point, NEE value before visibility, chains.
 
     For every hit ray (``geom >= 0``) the hit is recomputed in float64 on the
     face plane; the normal faces the ray. The next-event value is
-    f_r(w_beam, w_sensor) F cos(theta_i) for the Gaussian-beam fluence F
-    (``raycast.beam``) and the BRDF of ``raycast.brdf`` (per-face parts
-    diffuse, specular, gloss exponent, retro in ``f_parts``).
+    f_r(w_beam, w_sensor) F cos(theta_i) for the beam fluence F
+    (``raycast.beam``: Gaussian spot or line, packed by ``kernel_params`` as
+    ``beam_o, beam_b, beam_axes, beam_par``) and the BRDF of ``raycast.brdf``
+    (per-face parts diffuse, specular, gloss exponent, retro in ``f_parts``).
 
     Returns (hit ray positions, segment length, point, normal, value, shadow
     origin, direction to the pupil, distance to it, diffuse reflectance,
@@ -328,7 +329,7 @@ def shade_hits(geom, prim, o, d, face_offset, f_normal, f_p0, f_parts, beam_o, b
             cos_s -= (2.0 * cos_i * nrm[h, k] - w_in[h, k]) * d[j, k]
             cos_r -= w_in[h, k] * d[j, k]
         brdf = rd / math.pi + rs * _phong(cos_s, gl) + rr * _phong(cos_r, gl)
-        # Gaussian-beam fluence at x (raycast.beam.GaussianBeam.fluence)
+        # axial distance of x from the emitter, then the fluence of the beam kind
         z = -(to0 * beam_b[0] + to1 * beam_b[1] + to2 * beam_b[2])
         if z <= 0.0:
             value[h] = 0.0
@@ -336,6 +337,18 @@ def shade_hits(geom, prim, o, d, face_offset, f_normal, f_p0, f_parts, beam_o, b
         # perpendicular distance from the axis, without the cancellation of r^2 - z^2
         r2 = ((-to0 - z * beam_b[0]) ** 2 + (-to1 - z * beam_b[1]) ** 2 +
               (-to2 - z * beam_b[2]) ** 2)
+        waist_m, divergence_rad = beam_par[1], beam_par[2]
         w2 = waist_m * waist_m + (divergence_rad * z) ** 2
-        value[h] = brdf * 2.0 / (math.pi * w2) * math.exp(-2.0 * r2 / w2) * cos_i
+        if beam_par[0] == 0.0:  # Gaussian spot (raycast.beam.GaussianBeam.fluence)
+            value[h] = brdf * 2.0 / (math.pi * w2) * math.exp(-2.0 * r2 / w2) * cos_i
+            continue
+        # line laser (raycast.beam.LineBeam.fluence): Gaussian across, top-hat along
+        u = -(to0 * beam_axes[0, 0] + to1 * beam_axes[0, 1] + to2 * beam_axes[0, 2])
+        v = -(to0 * beam_axes[1, 0] + to1 * beam_axes[1, 1] + to2 * beam_axes[1, 2])
+        fan_tan = beam_par[3]
+        if abs(v) > z * fan_tan:
+            value[h] = 0.0
+            continue
+        f_z = math.sqrt(2.0 / (math.pi * w2)) * math.exp(-2.0 * u * u / w2) / (2.0 * z * fan_tan)
+        value[h] = brdf * f_z * (r / z) * cos_i
     return pos, seg, x, nrm, value, sh_o, w_in, dist, diffuse, mirror, new_d

@@ -1,4 +1,4 @@
-r"""The outgoing laser beam as a Gaussian ray bundle.
+r"""The outgoing laser beam: a Gaussian spot (``GaussianBeam``) or a line (``LineBeam``).
 
 Position and angle are independent Gaussians at the exit pupil: 1/e^2 radius
 :math:`w_0` and 1/e^2 half-angle :math:`\theta`. Their variances add along the
@@ -12,6 +12,23 @@ beam, per unit transmitted energy) is
 
 the far-field form of a Gaussian beam of divergence :math:`\theta`
 (A. E. Siegman, *Lasers*, 1986, ch. 17, with :math:`\theta = M^2 \lambda / \pi w_0`).
+
+A **line laser** (the automotive system's vertical line, Table I) is Gaussian
+across the line and uniform along it, in tangent space, over a full fan angle
+:math:`2\phi`: with :math:`u, v, z` the coordinates across the line, along it
+and along the axis, the energy per unit area on the plane :math:`z` = const is
+
+.. math::
+
+    F_z = \sqrt{\frac{2}{\pi}} \frac{1}{w(z)} e^{-2u^2 / w(z)^2}
+          \cdot \frac{\mathbb 1[|v| \le z \tan\phi]}{2 z \tan\phi} ,
+
+and across the ray through the point, at distance :math:`r` from the emitter,
+:math:`F = F_z\, r / z` (the bundle meets the plane obliquely by
+:math:`\cos\alpha = z / r`). The top-hat edge is an idealisation of a
+diffractive or Powell-lens line generator, whose measured profiles are flat
+to a few per cent with edges a few tenths of a degree wide. ``kernel_params``
+packs either beam for :func:`raycast._kernels.shade_hits`.
 """
 
 from __future__ import annotations
@@ -20,9 +37,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from raycast.geometry import orthonormal_basis
+from raycast.geometry import Pose, orthonormal_basis, unit
 
-__all__ = ["GaussianBeam"]
+__all__ = ["GaussianBeam", "LineBeam", "BEAM_GAUSSIAN", "BEAM_LINE"]
+
+BEAM_GAUSSIAN, BEAM_LINE = 0, 1  # beam kinds of kernel_params
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,3 +86,98 @@ class GaussianBeam:
         o = self.origin + pos[:, :1] * e1 + pos[:, 1:] * e2
         d = self.direction + np.tan(ang[:, :1]) * e1 + np.tan(ang[:, 1:]) * e2
         return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def posed(self, pose: Pose) -> GaussianBeam:
+        """The same beam with the instrument placed by ``pose``."""
+        return GaussianBeam(pose.points(self.origin), pose.directions(self.direction),
+                            self.waist_m, self.divergence_rad)
+
+    def kernel_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(origin, direction, axes (2, 3), [kind, waist, divergence, tan phi])``."""
+        axes = np.array(self.transverse_axes())
+        par = np.array([BEAM_GAUSSIAN, self.waist_m, self.divergence_rad, 0.0])
+        return self.origin, self.direction, axes, par
+
+
+@dataclass(frozen=True, eq=False)
+class LineBeam:
+    r"""A line laser leaving the exit pupil (module docstring: :math:`F_z`).
+
+    Attributes
+    ----------
+    origin : (3,) float
+        Centre of the emitter's exit pupil [m].
+    direction : (3,) float
+        Unit propagation direction (centre of the line).
+    fan_axis : (3,) float
+        Unit direction along the line, perpendicular to ``direction``.
+    waist_m : float
+        1/e^2 half-width across the line at the exit pupil [m].
+    divergence_rad : float
+        1/e^2 half-angle across the line [rad].
+    fan_angle_rad : float
+        Full fan angle along the line, :math:`2\phi` [rad].
+    """
+
+    origin: np.ndarray
+    direction: np.ndarray
+    fan_axis: np.ndarray
+    waist_m: float
+    divergence_rad: float
+    fan_angle_rad: float
+
+    def __post_init__(self) -> None:
+        d = unit(np.asarray(self.direction, dtype=np.float64))
+        a = np.asarray(self.fan_axis, dtype=np.float64)
+        a = unit(a - (a @ d) * d)
+        object.__setattr__(self, "origin", np.asarray(self.origin, dtype=np.float64))
+        object.__setattr__(self, "direction", d)
+        object.__setattr__(self, "fan_axis", a)
+        if not 0.0 < self.fan_angle_rad < np.pi:
+            raise ValueError(f"fan_angle_rad = {self.fan_angle_rad!r} must lie in (0, pi)")
+
+    @property
+    def cross_axis(self) -> np.ndarray:
+        """Unit direction across the line, ``fan_axis x direction``."""
+        return np.cross(self.fan_axis, self.direction)
+
+    @property
+    def fan_tan(self) -> float:
+        r""":math:`\tan\phi`, half the fan in tangent space [-]."""
+        return float(np.tan(0.5 * self.fan_angle_rad))
+
+    def fluence(self, points: np.ndarray) -> np.ndarray:
+        """(n,) float: F across the ray at ``points`` (n, 3), per unit energy [1/m^2]."""
+        rel = points - self.origin
+        z = rel @ self.direction
+        u = rel @ self.cross_axis
+        v = rel @ self.fan_axis
+        r = np.linalg.norm(rel, axis=1)
+        w2 = self.waist_m**2 + (self.divergence_rad * z) ** 2
+        zs = np.where(z > 0, z, 1.0)
+        inside = (z > 0) & (np.abs(v) <= zs * self.fan_tan)
+        f_z = (np.sqrt(2.0 / np.pi / w2) * np.exp(-2.0 * u * u / w2)
+               / (2.0 * zs * self.fan_tan))
+        return np.where(inside, f_z * r / zs, 0.0)
+
+    def sample(self, n: int, *, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` rays of equal energy 1/n: Gaussian across the line, uniform in tangent along it."""
+        pos = rng.normal(scale=0.5 * self.waist_m, size=(n, 1))
+        ang = rng.normal(scale=0.5 * self.divergence_rad, size=(n, 1))
+        tv = rng.uniform(-self.fan_tan, self.fan_tan, size=(n, 1))
+        o = self.origin + pos * self.cross_axis
+        d = self.direction + np.tan(ang) * self.cross_axis + tv * self.fan_axis
+        return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def posed(self, pose: Pose) -> LineBeam:
+        """The same line with the instrument placed by ``pose``."""
+        return LineBeam(pose.points(self.origin), pose.directions(self.direction),
+                        pose.directions(self.fan_axis), self.waist_m, self.divergence_rad,
+                        self.fan_angle_rad)
+
+    def kernel_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(origin, direction, axes (2, 3) = (across, along), [kind, waist, divergence,
+        tan phi])``."""
+        axes = np.array([self.cross_axis, self.fan_axis])
+        par = np.array([BEAM_LINE, self.waist_m, self.divergence_rad, self.fan_tan])
+        return self.origin, self.direction, axes, par

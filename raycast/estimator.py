@@ -57,13 +57,17 @@ import scipy.constants as const
 
 from raycast import _kernels
 from raycast._embree import executor, serial_queries
+from raycast.beam import GaussianBeam, LineBeam
 from raycast.brdf import reflect
+from raycast.geometry import Pose
 from raycast.instrument import Instrument
 from raycast.response import OpticalResponse, Truth
 from raycast.scene import Scene
 from raycast.sensor import SensorLayout
 
-__all__ = ["trace_position", "Tally"]
+__all__ = ["trace_position", "centre_rays", "Tally"]
+
+Beam = GaussianBeam | LineBeam
 
 # Shadow and continuation rays start this far off the surface [m].
 _SURFACE_OFFSET_M = 1e-6
@@ -129,32 +133,35 @@ def _sample_pupil_rays(instrument: Instrument, n: int, rng: np.random.Generator
 
 
 def _backward(scene: Scene, instrument: Instrument, n: int, max_bounces: int,
-              rng: np.random.Generator, tally: Tally
+              rng: np.random.Generator, tally: Tally, beam: Beam, pose: Pose | None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Receiver paths with next-event estimation.
 
+    ``beam`` is the illumination in the scene frame; ``pose`` places the
+    instrument (whose frame the pupil rays are sampled in) in the scene.
     Returns the SPAD each ray lands on (-1 if none) and its signal and
     background-coupling contributions (already divided by ``n``).
     """
     q, start, d, measure = _sample_pupil_rays(instrument, n, rng)
     spad, res = instrument.land(start, -d)
-    beam = instrument.beam
     weight = np.where(spad >= 0, measure * res.throughput * instrument.filter_transmission / n,
                       0.0)
     per_ray_signal = np.zeros(n)
     per_ray_bg = np.zeros(n)
     idx = np.flatnonzero(weight > 0)
     o, d = q[idx], d[idx]
+    if pose is not None:
+        o, d = pose.points(o), pose.directions(d)
     path = np.zeros(idx.size)  # from the pupil plane, where q lies
     faces = scene.packed_faces
     embree = scene.embree
+    beam_args = beam.kernel_params()
     for _ in range(max_bounces):
         if idx.size == 0:
             break
         geom, prim, _t = embree.intersect(o, d)
         pos, seg, x, normal, value, shadow_o, w_in, dist, diffuse, mirror, mirrored = \
-            _kernels.shade_hits(geom, prim, o, d, *faces, beam.origin, beam.direction,
-                                beam.waist_m, beam.divergence_rad, _SURFACE_OFFSET_M)
+            _kernels.shade_hits(geom, prim, o, d, *faces, *beam_args, _SURFACE_OFFSET_M)
         idx, path = idx[pos], path[pos] + seg
         w = weight[idx]
         per_ray_bg[idx] += w * diffuse / np.pi
@@ -175,12 +182,12 @@ def _backward(scene: Scene, instrument: Instrument, n: int, max_bounces: int,
 
 
 def _forward(scene: Scene, instrument: Instrument, n_rays: int, max_bounces: int,
-             rng: np.random.Generator, tally: Tally) -> tuple[np.ndarray, np.ndarray]:
-    """Forward beam rays along pure specular chains onto the sensor.
+             rng: np.random.Generator, tally: Tally, beam: Beam, pose: Pose | None
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Forward beam rays (``beam`` in the scene frame) along pure specular chains onto the sensor.
 
     Returns the SPAD hit by each ray (-1 if none) and its energy fraction.
     """
-    beam = instrument.beam
     o, d = beam.sample(n_rays, rng=rng)
     idx = np.arange(n_rays)
     weight = np.full(n_rays, 1.0 / n_rays)
@@ -193,14 +200,16 @@ def _forward(scene: Scene, instrument: Instrument, n_rays: int, max_bounces: int
         hits = scene.intersect(o, d)
         if bounce > 0:
             # back at the instrument before the next scene surface?
-            geom, _p, t_inst = instrument.embree.intersect(o, d)
+            oi, di = (o, d) if pose is None else (pose.inverse_points(o),
+                                                  pose.inverse_directions(d))
+            geom, _p, t_inst = instrument.embree.intersect(oi, di)
             home = (geom >= 0) & (t_inst < hits.t)
             if home.any():
-                spad, res = instrument.land(o[home], d[home])
+                spad, res = instrument.land(oi[home], di[home])
                 got = spad >= 0
                 j = idx[home][got]
                 e = (weight[j] * res.throughput[got] * instrument.filter_transmission)
-                back = path[j] - _pupil_start(o[home][got], d[home][got], instrument)
+                back = path[j] - _pupil_start(oi[home][got], di[home][got], instrument)
                 spad_hit[j], energy[j] = spad[got], e
                 tally.add(spad[got], back / const.c, e)
             keep = ~home & hits.hit
@@ -237,8 +246,9 @@ def _macro_variance(layout: SensorLayout, spad: np.ndarray, contribution: np.nda
     return np.maximum(s2 - s1 * s1 / n, 0.0) * n / max(n - 1, 1)
 
 
-def _truth(scene: Scene, instrument: Instrument) -> Truth:
-    """What each macro-pixel's centre ray hits.
+def centre_rays(instrument: Instrument, pose: Pose | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Origins and unit directions (n_macro, 3) of the macro-pixels' centre rays (scene frame).
 
     The centre ray leaves the pupil centre in the direction imaged on the
     macro-pixel centre (inverse of :attr:`Instrument.image_jacobian`).
@@ -248,6 +258,14 @@ def _truth(scene: Scene, instrument: Instrument) -> Truth:
     t = (layout.macro_centres_m - uv0) @ np.linalg.inv(jac).T
     d = instrument.direction_of(t)
     o = np.broadcast_to(instrument.pupil[0], d.shape)
+    if pose is not None:
+        o, d = pose.points(o), pose.directions(d)
+    return np.ascontiguousarray(o), d
+
+
+def _truth(scene: Scene, instrument: Instrument, pose: Pose | None) -> Truth:
+    """What each macro-pixel's centre ray (:func:`centre_rays`) hits."""
+    o, d = centre_rays(instrument, pose)
     hits = scene.intersect(o, d)
     reflectivity = sum(scene.face_property(k, hits.face) for k in ("diffuse", "specular", "retro"))
     cos = np.abs(np.einsum("ij,ij->i", hits.normal, d))
@@ -261,7 +279,7 @@ def _truth(scene: Scene, instrument: Instrument) -> Truth:
 
 
 def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces: int,
-                      rng: np.random.Generator, tally: Tally
+                      rng: np.random.Generator, tally: Tally, beam: Beam, pose: Pose | None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_backward` over fixed-size chunks, one chunk per worker thread at a time.
 
@@ -277,7 +295,7 @@ def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces:
     def one(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         with serial_queries():
             spad, sig, bg = _backward(scene, instrument, sizes[k], max_bounces,
-                                      np.random.default_rng(seeds[k]), tallies[k])
+                                      np.random.default_rng(seeds[k]), tallies[k], beam, pose)
         # each chunk estimated the total with its own n: reweight to the whole
         scale = sizes[k] / n
         for arr in tallies[k].energy:
@@ -304,6 +322,8 @@ def trace_position(
     rng: np.random.Generator,
     max_bounces: int = 4,
     forward_rays: int | None = None,
+    illumination: Beam | None = None,
+    pose: Pose | None = None,
 ) -> OpticalResponse:
     """Optical response of one scan position (the galvos as set in ``instrument``).
 
@@ -319,6 +339,13 @@ def trace_position(
     forward_rays : int, optional
         Beam rays for pure specular paths; default ``rays`` when the scene has
         a perfect mirror, else 0.
+    illumination : GaussianBeam or LineBeam, optional
+        The outgoing light in the instrument frame [default: ``instrument.beam``,
+        the laser's Gaussian beam]. A ``LineBeam`` models a line laser.
+    pose : Pose, optional
+        Placement of the instrument in the scene (a scanning head turned
+        towards its column) [default: the identity]. Delays do not change:
+        the pose is rigid.
 
     Returns
     -------
@@ -328,17 +355,23 @@ def trace_position(
     tally = Tally.empty(layout.n_spad)
     counters = (scene.embree, instrument.embree)
     rays_before = sum(c.rays_traced for c in counters)
+    if pose is not None and pose.is_identity:
+        pose = None
+    beam = instrument.beam if illumination is None else illumination
+    if pose is not None:
+        beam = beam.posed(pose)
     spad_b, signal_b, background_b = _backward_chunked(scene, instrument, rays, max_bounces, rng,
-                                                       tally)
+                                                       tally, beam, pose)
     var_macro = _macro_variance(layout, spad_b, signal_b)
     bg_coupling = np.bincount(np.maximum(spad_b, 0), weights=np.where(spad_b >= 0,
                               background_b, 0.0), minlength=layout.n_spad)
     if forward_rays is None:
         forward_rays = rays if scene.has_mirror else 0
     if forward_rays > 0:
-        spad_f, energy_f = _forward(scene, instrument, forward_rays, max_bounces, rng, tally)
+        spad_f, energy_f = _forward(scene, instrument, forward_rays, max_bounces, rng, tally,
+                                    beam, pose)
         var_macro += _macro_variance(layout, spad_f, energy_f)
-    truth = _truth(scene, instrument)
+    truth = _truth(scene, instrument, pose)
     spad_s, delay_s, energy_s = tally.arrays()
     return OpticalResponse(
         layout=layout,

@@ -31,12 +31,17 @@ def test_kernel_matches_numpy_reference(galvo_instrument, which) -> None:
     assert len(set(status.tolist())) > 1  # the sample exercises more than one outcome
 
 
-def test_shade_hits_matches_numpy_brdf_and_beam(bare_instrument) -> None:
+@pytest.mark.parametrize("kind", ["gaussian", "line"])
+def test_shade_hits_matches_numpy_brdf_and_beam(bare_instrument, kind: str) -> None:
+    from raycast.beam import LineBeam
     from raycast.brdf import Brdf, evaluate_brdf
     from raycast.scene import Scene
     from raycast.targets import plane_target
 
     beam = bare_instrument.beam
+    if kind == "line":  # a narrow fan, so that hits fall both inside and outside it
+        beam = LineBeam(beam.origin, beam.direction, np.array([0.0, 1.0, 0.0]), beam.waist_m,
+                        beam.divergence_rad, fan_angle_rad=0.004)
     brdf = Brdf(diffuse=0.3, specular=0.2, gloss_exponent=50.0, retro=0.1)
     scene = Scene((plane_target(3.0, brdf, origin=beam.origin, direction=beam.direction,
                                 tilt_rad=0.3),))
@@ -47,8 +52,7 @@ def test_shade_hits_matches_numpy_brdf_and_beam(bare_instrument) -> None:
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     geom, prim, _t = scene.embree.intersect(o, d)
     pos, seg, x, normal, value, _so, w_in, dist, diffuse, mirror, _nd = _kernels.shade_hits(
-        geom, prim, o, d, *scene.packed_faces, beam.origin, beam.direction, beam.waist_m,
-        beam.divergence_rad, 1e-6)
+        geom, prim, o, d, *scene.packed_faces, *beam.kernel_params(), 1e-6)
     hits = scene.intersect(o, d)
     assert np.array_equal(pos, np.flatnonzero(hits.hit))
     np.testing.assert_allclose(x, hits.point[pos], rtol=0, atol=1e-12)
@@ -60,3 +64,5 @@ def test_shade_hits_matches_numpy_brdf_and_beam(bare_instrument) -> None:
     assert np.all(diffuse == 0.3) and np.all(mirror == 0.0)  # glossy is not a delta mirror
     np.testing.assert_allclose(dist, np.linalg.norm(beam.origin - x, axis=1), rtol=1e-14)
     assert value.max() > 0
+    if kind == "line":
+        assert 0 < np.count_nonzero(value == 0) < k  # the fan's edge cuts the sample

@@ -1,0 +1,122 @@
+"""The line laser and the instrument pose: energy, the far-field law per macro-pixel, rigidity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from raycast.beam import LineBeam
+from raycast.brdf import lambertian
+from raycast.estimator import centre_rays, trace_position
+from raycast.geometry import Pose
+from raycast.scene import Scene
+from raycast.targets import plane_target
+from spadscan.config import load_config, resolve_config
+from spadscan.power_ratio import instrument_from_config
+
+FAN_RAD = 0.2618  # the automotive preset's 15 deg line
+
+
+@pytest.fixture(scope="module")
+def automotive():
+    config = resolve_config(load_config("automotive", None, ["numerics.threads=1"]))
+    return config, instrument_from_config(config)
+
+
+def _line(instrument, fan_rad: float = FAN_RAD) -> LineBeam:
+    b = instrument.beam
+    return LineBeam(b.origin, b.direction, np.array([0.0, 1.0, 0.0]), b.waist_m,
+                    b.divergence_rad, fan_rad)
+
+
+def test_line_fluence_integrates_to_the_pulse_energy() -> None:
+    """Energy through the plane z = const is 1: int F (z / r) dA (module docstring of beam)."""
+    beam = LineBeam(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0]),
+                    waist_m=1e-3, divergence_rad=2e-3, fan_angle_rad=FAN_RAD)
+    z = 20.0
+    w = np.hypot(1e-3, 2e-3 * z)
+    u = np.linspace(-4 * w, 4 * w, 801)
+    v = np.linspace(-1.02 * z * beam.fan_tan, 1.02 * z * beam.fan_tan, 4001)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    pts = np.stack([uu, vv, np.full_like(uu, z)], axis=-1).reshape(-1, 3)
+    r = np.linalg.norm(pts, axis=1)
+    f = beam.fluence(pts) * z / r
+    total = np.trapezoid(np.trapezoid(f.reshape(uu.shape), v, axis=1), u)
+    # the top-hat edge falls between grid nodes: quadrature error ~ one cell of 2 z tan(phi)
+    assert total == pytest.approx(1.0, abs=2 * (v[1] - v[0]) / (2 * z * beam.fan_tan))
+
+
+def test_line_samples_follow_the_fluence() -> None:
+    """Sampled rays: uniform in tangent along the line, Gaussian sigma = theta / 2 across."""
+    beam = LineBeam(np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0]),
+                    waist_m=0.0, divergence_rad=2e-3, fan_angle_rad=FAN_RAD)
+    n = 200_000
+    _o, d = beam.sample(n, rng=np.random.default_rng(1))
+    tv, tu = d[:, 1] / d[:, 2], d[:, 0] / d[:, 2]
+    assert np.all(np.abs(tv) <= beam.fan_tan)
+    # uniform on [-T, T]: variance T^2 / 3, standard error of a variance ~ sqrt(4/5 / n) T^2 / 3
+    t2 = beam.fan_tan**2
+    assert np.var(tv) == pytest.approx(t2 / 3, abs=4 * np.sqrt(0.8 / n) * t2 / 3)
+    assert np.std(tu) == pytest.approx(1e-3, rel=4 / np.sqrt(2 * n))
+
+
+def test_line_on_a_far_plane_gives_each_row_its_share(automotive) -> None:
+    r"""Lambertian plane at R, normal incidence: macro-pixel row k receives
+
+    .. math:: p_k = \frac{\rho T A}{\pi R^2} \frac{1}{2 \tan\phi}
+              \int_{t_k}^{t_{k+1}} \frac{dt}{(1 + t^2)^2}
+
+    The line is uniform in the tangent t along it and the row's 0.5 deg field
+    holds the whole Gaussian across it; the radiance of the plane reaches the
+    pupil with cos^4 of the off-axis angle (distance^2, foreshortening of the
+    patch and of the aperture), :math:`\cos^4 = (1 + t^2)^{-2}`, whose
+    integral is :math:`t / (2 (1 + t^2)) + \arctan(t) / 2`. The rows' edges are
+    their sensor edges over the (ideal, f tan) lens's focal length.
+    """
+    config, instrument = automotive
+    distance, rho = 100.0, 0.5
+    beam = _line(instrument)
+    scene = Scene((plane_target(distance, lambertian(rho), origin=beam.origin,
+                                direction=beam.direction, size_m=60.0),), threads=1)
+    resp = trace_position(scene, instrument, rays=120_000, rng=np.random.default_rng(3),
+                          illumination=beam)
+    layout = instrument.layout
+    ratio = resp.power_ratio_per_macro_pixel()
+    err = resp.signal_std_error
+    f_eff = np.sqrt(abs(np.linalg.det(instrument.image_jacobian[1])))
+    side = layout.macro_size * layout.pitch_m
+    edges = (np.arange(layout.n_macro + 1) - layout.n_macro / 2) * side / f_eff
+
+    def primitive(t: np.ndarray) -> np.ndarray:
+        return t / (2 * (1 + t**2)) + np.arctan(t) / 2
+
+    area = instrument.effective_area_m2()
+    base = rho * instrument.receive_transmission * area / (np.pi * distance**2)
+    expected = base * np.diff(primitive(edges)) / (2 * beam.fan_tan)
+    # 4 sigma per row (30 rows), 3 sigma on their sum (rows are disjoint tallies)
+    assert np.all(np.abs(ratio - expected) <= 4 * err)
+    assert ratio.sum() == pytest.approx(expected.sum(), abs=3 * np.sqrt(np.sum(err**2)))
+    assert err.max() < 0.04 * expected.min()  # resolves a 16 % error per row, 2 % in sum
+
+
+def test_pose_is_a_rigid_motion(automotive) -> None:
+    """Turning the instrument and the scene together changes nothing (same seed)."""
+    _config, instrument = automotive
+    beam = _line(instrument)
+    pose = Pose.azimuth_elevation(np.deg2rad(30.0), np.deg2rad(4.0), np.array([0.5, -1.0, 2.0]))
+    brdf = lambertian(0.3)
+    here = Scene((plane_target(40.0, brdf, origin=beam.origin, direction=beam.direction,
+                               tilt_rad=0.4, size_m=30.0),), threads=1)
+    there = Scene((plane_target(40.0, brdf, origin=pose.points(beam.origin),
+                                direction=pose.directions(beam.direction), tilt_rad=0.4,
+                                size_m=30.0),), threads=1)
+    a = trace_position(here, instrument, rays=8000, rng=np.random.default_rng(5),
+                       illumination=beam)
+    b = trace_position(there, instrument, rays=8000, rng=np.random.default_rng(5),
+                       illumination=beam, pose=pose)
+    np.testing.assert_allclose(b.power_ratio_per_macro_pixel(), a.power_ratio_per_macro_pixel(),
+                               rtol=1e-6)
+    np.testing.assert_allclose(b.truth.range_m, a.truth.range_m, rtol=1e-9)
+    o, d = centre_rays(instrument, pose)
+    np.testing.assert_allclose(d, pose.directions(centre_rays(instrument)[1]), atol=1e-15)
+    assert np.allclose(o, pose.points(instrument.pupil[0]))
