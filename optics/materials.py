@@ -203,6 +203,11 @@ _ROWS = (
         "paper section V.A (white target, 99%); Spectralon SRS-99 class, Labsphere, ~0.99 "
         "from 400 to 1500 nm, Lambertian")),
     _m("black_target", 0.10, source="paper section V.A (black target, 10%), Lambertian"),
+    _m("grey_target", 0.50, source=(
+        "50% grey Lambertian reference for the lab scene: Spectralon SRS-50 class, Labsphere "
+        "diffuse reflectance standards (grey Spectralon doped to a nominal 0.50, nearly flat "
+        "across the visible and NIR; the calibrated value at 840 nm is on each "
+        "target's certificate), Lambertian; not one of the paper's measured targets")),
     # --- nothing -------------------------------------------------------------------
     _m("sky", 0.0, source="no surface: a ray that leaves the scene returns no signal"),
 )

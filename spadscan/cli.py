@@ -23,6 +23,8 @@ COMMANDS: dict[str, str] = {
     "power-ratio": "spadscan.commands.power_ratio",
     "spad": "spadscan.commands.spad",
     "histogram": "spadscan.commands.histogram",
+    "scan": "spadscan.commands.scan",
+    "lab": "spadscan.commands.lab",
 }
 
 

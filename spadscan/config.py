@@ -39,6 +39,7 @@ __all__ = [
     "ScanParams",
     "TargetParams",
     "PRESETS",
+    "SCAN_PATTERNS",
     "SECTIONS",
     "load_config",
     "parse_set",
@@ -47,20 +48,54 @@ __all__ = [
 ]
 
 
+SCAN_PATTERNS: tuple[str, ...] = ("line", "raster")
+
+
 @dataclass(frozen=True, kw_only=True)
 class ScanParams:
-    """The scan pattern of Table I (degrees at the config surface)."""
+    """The scan pattern of Table I (degrees at the config surface).
+
+    pattern : str
+        ``line``: a line laser lights one column of macro-pixels at a time and
+        the head (laser and receiver together) turns from column to column;
+        ``raster``: the galvos point the beam and the receiver at one position
+        at a time (the lab scanner).
+    frame_rate_hz : float
+        Frames per second the scan must sustain; positions x cycles x frame
+        rate may not exceed ``laser.rep_rate_hz``. 0 = no frame-rate budget.
+    """
 
     fov_x_deg: float
     fov_y_deg: float
     res_x_deg: float
     res_y_deg: float
     cycles_per_position: int
+    pattern: str = "line"
+    frame_rate_hz: float = 0.0
 
     def __post_init__(self) -> None:
         for key in ("fov_x_deg", "fov_y_deg", "res_x_deg", "res_y_deg"):
             check_range(f"scan.{key}", getattr(self, key), 0.0, 180.0, low_open=True)
         check_range("scan.cycles_per_position", self.cycles_per_position, 1)
+        if self.pattern not in SCAN_PATTERNS:
+            raise ConfigError(f"scan.pattern = {self.pattern!r} is unknown; valid: "
+                              f"{', '.join(SCAN_PATTERNS)}")
+        check_range("scan.frame_rate_hz", self.frame_rate_hz, 0.0)
+        for fov, res in (("fov_x_deg", "res_x_deg"), ("fov_y_deg", "res_y_deg")):
+            n = getattr(self, fov) / getattr(self, res)
+            if abs(n - round(n)) > 1e-9 * n:
+                raise ConfigError(f"scan.{fov} = {getattr(self, fov):g} is not a whole number of "
+                                  f"scan.{res} = {getattr(self, res):g} steps")
+
+    @property
+    def n_cols(self) -> int:
+        """Columns of the frame, fov_x / res_x [-]."""
+        return round(self.fov_x_deg / self.res_x_deg)
+
+    @property
+    def n_rows(self) -> int:
+        """Rows of the frame, fov_y / res_y [-]."""
+        return round(self.fov_y_deg / self.res_y_deg)
 
     @cached_property
     def fov_x_rad(self) -> float:
@@ -272,6 +307,15 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         """The resolved config as plain data (echoed in every JSON output)."""
         return copy.deepcopy(self.raw)
+
+    def replace(self, section: str, **changes: Any) -> Config:
+        """A copy with keys of one section changed (re-validated by the section's class)."""
+        if section not in self.params:
+            raise ConfigError(f"unknown section [{section}]")
+        new = dataclasses.replace(self.params[section], **changes)
+        raw = copy.deepcopy(self.raw)
+        raw[section] = dataclasses.asdict(new)
+        return Config(raw=raw, params={**self.params, section: new})
 
 
 def resolve_config(raw: Mapping[str, Any]) -> Config:

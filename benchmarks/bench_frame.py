@@ -1,0 +1,107 @@
+"""Wall time and memory of the full automotive frame, split by stage, and how it scales.
+
+Runs each measurement in a fresh interpreter (so ``peak_memory_mb`` is that
+run's own ru_maxrss) and prints one JSON document:
+
+- ``frame``: the default ``spadscan scan`` (automotive preset, ``street``, 192 x
+  30 positions, 100 cycles, 10 klux, all four architectures): ``columns_s`` is
+  the wall time of the simulation of every position (trace, flux, SPAD
+  Monte-Carlo, four TDCs, depth) on all cores, ``outputs_s`` writing EXR, PLY,
+  metrics and the preview, ``setup_s`` loading the scene and building the
+  instrument; ``stage_thread_s`` sums each stage's time over the worker
+  threads; the frame's avalanche count beside it.
+- ``scaling``: ``columns_s`` for several columns x cycles, and the fitted cost
+  per (column x cycle) and per column.
+
+Numba's cache is warmed by a first, small run that is not reported.
+
+    python benchmarks/bench_frame.py [--repeat 3] [--workers N] [--no-scaling]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+
+_CHILD = r"""
+import json, resource, sys, time, tempfile
+t0 = time.perf_counter()
+from spadscan.config import load_config, resolve_config
+from spadscan.pipeline import run_scan
+from spadscan.scenes import load_scene
+sets, workers, preview = json.loads(sys.argv[1])
+config = resolve_config(load_config("automotive", None, sets))
+t1 = time.perf_counter()
+bundle = load_scene("street", threads=1)
+_ = bundle.scene.embree  # build the Embree scene now, not inside the first column
+t2 = time.perf_counter()
+with tempfile.TemporaryDirectory() as out:
+    result = run_scan(config, bundle, out_dir=out, seed=0, workers=workers, progress=False,
+                      preview=preview)
+t3 = time.perf_counter()
+m = result.metrics
+print(json.dumps({
+    "import_s": t1 - t0, "scene_s": t2 - t1, "total_s": t3 - t2,
+    "columns_s": m["columns_elapsed_s"], "outputs_s": (t3 - t2) - m["columns_elapsed_s"],
+    "stage_thread_s": m["stage_thread_s"], "avalanches": m["avalanches"],
+    "rays_traced": m["rays_traced"], "frame_shape": m["frame_shape"],
+    "cycles_per_position": m["cycles_per_position"], "workers": m["workers"],
+    "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    "within_15cm_fraction": {a: v["within_15cm_fraction"]
+                              for a, v in m["architectures"].items()},
+}))
+"""
+
+
+def _run(sets: list[str], workers: int | None, preview: bool = True) -> dict:
+    out = subprocess.run([sys.executable, "-c", _CHILD, json.dumps([sets, workers, preview])],
+                         check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3, help="runs of the full frame [3]")
+    ap.add_argument("--workers", type=int, default=None, help="column threads [one per core]")
+    ap.add_argument("--no-scaling", action="store_true", help="only the full frame")
+    args = ap.parse_args()
+
+    _run(["scan.fov_x_deg=2"], args.workers, preview=False)  # warm numba's cache
+    runs = [_run([], args.workers) for _ in range(max(1, args.repeat))]
+    best = min(runs, key=lambda r: r["columns_s"])
+    doc: dict = {
+        "machine_cores": len(__import__("os").sched_getaffinity(0)),
+        "frame": best,
+        "frame_columns_s_all_runs": [r["columns_s"] for r in runs],
+        "frame_total_s_all_runs": [r["total_s"] for r in runs],
+        "targets": {"frame_s": 3.0, "memory_mb": 2048},
+    }
+    if not args.no_scaling:
+        sizes = [(48, 100), (96, 100), (192, 100), (192, 50), (192, 200)]
+        rows = []
+        for cols, cycles in sizes:
+            # keep within the repetition rate: the budget is a property of the full frame
+            sets = [f"scan.fov_x_deg={cols * 0.5}", f"scan.cycles_per_position={cycles}",
+                    "scan.frame_rate_hz=0"]
+            r = _run(sets, args.workers, preview=False)
+            rows.append({"columns": cols, "cycles": cycles, "columns_s": r["columns_s"],
+                         "avalanches": r["avalanches"],
+                         "stage_thread_s": r["stage_thread_s"]})
+        import numpy as np
+
+        a = np.array([[r["columns"] * r["cycles"], r["columns"]] for r in rows], float)
+        t = np.array([r["columns_s"] for r in rows])
+        (per_col_cycle, per_col), *_ = np.linalg.lstsq(a, t, rcond=None)
+        doc["scaling"] = {"rows": rows, "fit": {
+            "model": "columns_s = a x columns x cycles + b x columns",
+            "a_s_per_column_cycle": per_col_cycle, "b_s_per_column": per_col,
+            "max_relative_residual": float(np.max(np.abs(a @ [per_col_cycle, per_col] - t)
+                                                  / t))}}
+    json.dump(doc, sys.stdout, indent=2)
+    print()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,301 @@
+r"""``preview.png``: the paper's Fig. 8 as one figure (matplotlib, Agg, no display).
+
+One row for the truth and one per architecture. Left, the depth map: the
+estimate where it is valid and within :math:`\pm\tau` of the truth, every
+other pixel drawn at ``max_range_m`` (the paper: "incorrect depth estimates are
+set to 200 m for improved visual contrast"); the truth row shows the truth
+range, sky at ``max_range_m``. All depth maps share one colour map and limits,
+with a colour bar in metres, and keep the true pixel aspect (0.5 x 0.5 deg on
+the automotive frame: a 96 x 15 deg strip; with ``fov_deg`` the axes are in
+degrees). The panel title gives the within-tolerance fraction of
+:func:`spadscan.outputs.metrics.architecture_metrics`.
+
+Right, the point cloud from a virtual "chase" camera above and behind the
+scanner, looking forward and down (a pinhole projection, far points drawn
+first), coloured by intensity scaled per row between its 2nd and 98th
+percentile (the architectures' intensity units differ). Every row uses the
+same view.
+
+The figure is built on a bare :class:`matplotlib.figure.Figure` with the Agg
+canvas, so it neither touches pyplot's global state nor needs a display.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+from spadscan.outputs._atomic import atomic_path
+from spadscan.outputs.metrics import architecture_metrics, shown_range_m, surface_mask
+
+__all__ = ["chase_view", "write_preview"]
+
+Estimate = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""(range_m, valid, intensity), each (rows, cols)."""
+Cloud = tuple[np.ndarray, np.ndarray]
+"""(points_m (n, 3), intensity (n,))."""
+
+DEPTH_CMAP = "turbo"
+INTENSITY_CMAP = "plasma"
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Panel positions in inches: depth strip | bar | gap | cloud | bar, one row each."""
+
+    n_rows: int
+    depth_w_in: float
+    depth_h_in: float
+    row_in: float
+    top_in: float
+    bottom_in: float
+    left_in: float = 0.55
+    bar_w_in: float = 0.12
+    cloud_w_in: float = 3.4
+    cloud_h_in: float = 1.45
+    gap_in: float = 0.55
+    right_in: float = 0.45
+
+    @classmethod
+    def of(cls, n_rows: int, strip_aspect: float, title: bool, labels: bool) -> _Layout:
+        depth_w = 7.0
+        depth_h = min(depth_w / strip_aspect, 4.0)
+        depth_w = depth_h * strip_aspect
+        row = max(depth_h, 1.45) + 0.4
+        return cls(n_rows, depth_w, depth_h, row, 0.45 if title else 0.15,
+                   0.4 if labels else 0.2)
+
+    @property
+    def width_in(self) -> float:
+        return (self.left_in + self.depth_w_in + 0.1 + self.bar_w_in + self.gap_in
+                + self.cloud_w_in + 0.08 + self.bar_w_in + self.right_in)
+
+    @property
+    def height_in(self) -> float:
+        return self.top_in + self.n_rows * self.row_in + self.bottom_in
+
+    def _rect(self, x_in: float, y_in: float, w_in: float, h_in: float) -> list[float]:
+        return [x_in / self.width_in, y_in / self.height_in,
+                w_in / self.width_in, h_in / self.height_in]
+
+    def _row_centre_in(self, k: int) -> float:
+        """Height of row k's centre above the figure's bottom (row 0 at the top)."""
+        return self.bottom_in + (self.n_rows - k - 0.5) * self.row_in - 0.12
+
+    def depth_rect(self, k: int) -> list[float]:
+        y = self._row_centre_in(k) - self.depth_h_in / 2
+        return self._rect(self.left_in, y, self.depth_w_in, self.depth_h_in)
+
+    def cloud_rect(self, k: int) -> list[float]:
+        x = self.left_in + self.depth_w_in + 0.1 + self.bar_w_in + self.gap_in
+        y = self._row_centre_in(k) - self.cloud_h_in / 2
+        return self._rect(x, y, self.cloud_w_in, self.cloud_h_in)
+
+    def _bar_rect(self, x_in: float) -> list[float]:
+        lo = self._row_centre_in(self.n_rows - 1) - self.cloud_h_in / 2
+        hi = self._row_centre_in(0) + self.cloud_h_in / 2
+        return self._rect(x_in, lo, self.bar_w_in, hi - lo)
+
+    def depth_bar_rect(self) -> list[float]:
+        return self._bar_rect(self.left_in + self.depth_w_in + 0.1)
+
+    def cloud_bar_rect(self) -> list[float]:
+        return self._bar_rect(self.width_in - self.right_in - self.bar_w_in)
+
+
+def chase_view(
+    points_m: np.ndarray,
+    *,
+    max_range_m: float,
+    eye_m: tuple[float, float, float] | None = None,
+    target_m: tuple[float, float, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    r"""Pinhole projection of scene points from a camera above and behind the scanner.
+
+    With eye :math:`E`, target :math:`T`, forward :math:`\hat f = (T-E)/|T-E|`,
+    right :math:`\hat r = \hat y \times \hat f / |\cdot|` and down
+    :math:`\hat d = \hat f \times \hat r` (OpenCV axes, +y down), a point
+    :math:`p` maps to :math:`u = \hat r\cdot(p-E) / \hat f\cdot(p-E)`,
+    :math:`v = -\hat d\cdot(p-E) / \hat f\cdot(p-E)` (v up).
+
+    Parameters
+    ----------
+    points_m : (n, 3) array
+        Scene-frame points [m].
+    max_range_m : float
+        Scales the default view: eye at (0, -0.12 R, -0.1 R) (12 % of R above,
+        10 % behind), target at (0, 0, 0.3 R) [m].
+    eye_m, target_m : 3-tuples, optional
+        Override the default camera [m].
+
+    Returns
+    -------
+    u, v : (m,) ndarray
+        Image-plane coordinates (tangent units, u right, v up) of the points in
+        front of the camera, ordered far to near.
+    depth_m : (m,) ndarray
+        Their distance along the view axis [m]; the kept points are those with
+        depth above 1 % of ``max_range_m``.
+    index : (m,) ndarray of int
+        Which input point each output is (``values[index]`` reorders per-point data).
+    """
+    r_max = float(max_range_m)
+    eye = np.array(eye_m if eye_m is not None else (0.0, -0.12 * r_max, -0.1 * r_max))
+    target = np.array(target_m if target_m is not None else (0.0, 0.0, 0.3 * r_max))
+    f = target - eye
+    f /= np.linalg.norm(f)
+    right = np.cross([0.0, 1.0, 0.0], f)
+    right /= np.linalg.norm(right)
+    down = np.cross(f, right)
+    rel = np.asarray(points_m, dtype=np.float64).reshape(-1, 3) - eye
+    depth = rel @ f
+    index = np.flatnonzero(depth > 0.01 * r_max)
+    index = index[np.argsort(-depth[index], kind="stable")]
+    rel, depth = rel[index], depth[index]
+    return (rel @ right) / depth, -(rel @ down) / depth, depth, index
+
+
+def _robust_norm(values: np.ndarray) -> Normalize:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return Normalize(0.0, 1.0)
+    lo, hi = (float(x) for x in np.percentile(finite, [2.0, 98.0]))
+    if hi <= lo:  # constant intensity: the middle of the colour map
+        half = max(abs(lo), 1.0) * 0.5
+        return Normalize(lo - half, lo + half)
+    return Normalize(lo, hi)
+
+
+def _view_limits(views: list[tuple[np.ndarray, np.ndarray]]) -> tuple[tuple, tuple]:
+    """Shared panel limits: the 0.5-99.5 % extent of all projected points, with a margin."""
+    u = np.concatenate([np.asarray(v[0]) for v in views]) if views else np.zeros(0)
+    w = np.concatenate([np.asarray(v[1]) for v in views]) if views else np.zeros(0)
+    if u.size < 2:
+        return (-1.0, 1.0), (-0.5, 0.5)
+    (u0, u1), (w0, w1) = np.percentile(u, [0.5, 99.5]), np.percentile(w, [0.5, 99.5])
+    du, dw = max(u1 - u0, 1e-3) * 0.05, max(w1 - w0, 1e-3) * 0.05
+    return (u0 - du, u1 + du), (w0 - dw, w1 + dw)
+
+
+def write_preview(
+    path: str | os.PathLike[str],
+    truth_range_m: np.ndarray,
+    estimates: Mapping[str, Estimate],
+    points: Mapping[str, Cloud],
+    *,
+    max_range_m: float = 200.0,
+    tolerance_m: float = 0.15,
+    title: str = "",
+    fov_deg: tuple[float, float] | None = None,
+    dpi: float = 100.0,
+) -> None:
+    """Draw the truth and every architecture's depth map and point cloud into one PNG.
+
+    Parameters
+    ----------
+    path : path-like
+        Output PNG; written under a temporary name and renamed when complete.
+    truth_range_m : (rows, cols) array
+        Truth range [m] (NaN = sky); row 0 is the top of the field.
+    estimates : mapping of str to (range_m, valid, intensity)
+        Per architecture, in display order, three (rows, cols) arrays (the
+        intensity image is not drawn: the clouds carry their own).
+    points : mapping of str to (points_m (n, 3), intensity (n,))
+        Point cloud per row name (an architecture, or ``"truth"``); a row
+        without one shows an empty panel.
+    max_range_m : float, default 200
+        Depth colour limit and the value drawn for rejected pixels [m].
+    tolerance_m : float, default 0.15
+        The :math:`\\pm` window around the truth of a shown estimate [m].
+    title : str
+        Figure title.
+    fov_deg : (fov_x, fov_y), optional
+        Field of view [deg]; the depth maps then have axes in degrees
+        (azimuth right, elevation up). Without it, pixels are drawn square.
+    dpi : float, default 100
+        Resolution; the figure is about 12.4 in wide (1240 px at 100 dpi for the
+        automotive strip) and 2 in per row high.
+    """
+    truth = np.asarray(truth_range_m, dtype=np.float64)
+    if truth.ndim != 2:
+        raise ValueError(f"truth_range_m must be (rows, cols), got {truth.shape}")
+    n_rows_px, n_cols_px = truth.shape
+    for name, (r, v, _i) in estimates.items():
+        if np.shape(r) != truth.shape or np.shape(v) != truth.shape:
+            raise ValueError(f"estimate {name!r} does not match the truth's shape {truth.shape}")
+
+    if fov_deg is not None:
+        fx, fy = float(fov_deg[0]), float(fov_deg[1])
+        extent = (-fx / 2, fx / 2, -fy / 2, fy / 2)
+        strip_aspect = fx / fy
+    else:
+        extent = (-0.5, n_cols_px - 0.5, n_rows_px - 0.5, -0.5)
+        strip_aspect = n_cols_px / n_rows_px
+
+    rows = [("truth", np.where(surface_mask(truth, max_range_m), truth, max_range_m), None)]
+    for name, (r, v, _i) in estimates.items():
+        shown = shown_range_m(truth, r, v, max_range_m=max_range_m, tolerance_m=tolerance_m)
+        m = architecture_metrics(truth, r, v, max_range_m=max_range_m, tolerance_m=tolerance_m)
+        rows.append((name, shown, m["within_tolerance_fraction"]))
+
+    views: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for name, _, _ in rows:
+        if name not in points:
+            continue
+        xyz = np.asarray(points[name][0], dtype=np.float64).reshape(-1, 3)
+        intensity = np.asarray(points[name][1], dtype=np.float64).reshape(-1)
+        if intensity.size != xyz.shape[0]:
+            raise ValueError(f"points {name!r}: {xyz.shape[0]} points, "
+                             f"{intensity.size} intensities")
+        u, w, _depth, index = chase_view(xyz, max_range_m=max_range_m)
+        views[name] = (u, w, intensity[index])
+    ulim, vlim = _view_limits([(u, w) for u, w, _ in views.values()])
+
+    layout = _Layout.of(len(rows), strip_aspect, bool(title), fov_deg is not None)
+    fig = Figure(figsize=(layout.width_in, layout.height_in), dpi=dpi)
+    FigureCanvasAgg(fig)
+    depth_norm = Normalize(0.0, float(max_range_m))
+    depth_image = cloud_art = None
+    for k, (name, shown, fraction) in enumerate(rows):
+        ax = fig.add_axes(layout.depth_rect(k))
+        depth_image = ax.imshow(shown, cmap=DEPTH_CMAP, norm=depth_norm, extent=extent,
+                                aspect="auto", interpolation="nearest", origin="upper")
+        label = name if fraction is None else (
+            f"{name}: {100.0 * fraction:.1f} % within \u00b1{100 * tolerance_m:g} cm")
+        ax.set_title(label, fontsize=9, loc="left", pad=3)
+        ax.tick_params(labelsize=7, labelbottom=k == len(rows) - 1)
+        if fov_deg is not None:
+            ax.set_ylabel("elev. [deg]", fontsize=7)
+            if k == len(rows) - 1:
+                ax.set_xlabel("azimuth [deg]", fontsize=8)
+        cax = fig.add_axes(layout.cloud_rect(k))
+        cax.set_xticks([])
+        cax.set_yticks([])
+        cax.set_xlim(*ulim)
+        cax.set_ylim(*vlim)
+        cax.set_facecolor("0.1")
+        if name in views:
+            u, w, colour = views[name]
+            cloud_art = cax.scatter(u, w, c=colour, s=1.5, marker="s", linewidths=0,
+                                    cmap=INTENSITY_CMAP, norm=_robust_norm(colour),
+                                    rasterized=True)
+            cax.set_title(f"{name}: {u.size} points", fontsize=8, pad=3)
+        else:
+            cax.set_title(f"{name}: no points", fontsize=8, pad=3)
+    cbar = fig.colorbar(depth_image, cax=fig.add_axes(layout.depth_bar_rect()))
+    cbar.set_label("range [m]", fontsize=8)
+    cbar.ax.tick_params(labelsize=7)
+    if cloud_art is not None:
+        icbar = fig.colorbar(cloud_art, cax=fig.add_axes(layout.cloud_bar_rect()), ticks=[])
+        icbar.set_label("intensity (2-98 % per row)", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10, y=1 - 0.1 / layout.height_in, va="top")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+

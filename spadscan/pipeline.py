@@ -1,0 +1,316 @@
+"""``run_scan``: a whole frame from config and scene to the files of ``spadscan scan``.
+
+Order of work: every check that needs no tracing (config, scan plan against
+the laser's repetition rate, output folder writable, scene loadable) first;
+then the columns (:mod:`spadscan.scan`) on worker threads, each saved as it
+finishes (:mod:`spadscan.scan_store`; the histogram cube too, with
+``save_histograms``); then the frame's files, each written to a temporary
+name and renamed. Until ``metrics.json`` exists the folder holds no complete
+frame; an interrupted run leaves only its finished columns (and the cube with
+a per-column ``done`` flag), which a rerun with the same arguments resumes.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spadscan.config import Config
+from spadscan.errors import ConfigError
+from spadscan.frame import ScanFrame
+from spadscan.scan import (
+    C_M_S,
+    ColumnResult,
+    ScanContext,
+    check_scan,
+    column_seeds,
+    default_workers,
+    run_columns,
+)
+
+__all__ = ["ScanResult", "run_scan", "check_out_dir", "frame_metrics", "max_range_m",
+           "ScanInterrupted"]
+
+TOLERANCE_M = 0.15  # the paper's +-15 cm (Fig. 8)
+
+
+class ScanInterrupted(RuntimeError):
+    """Raised by ``run_scan(stop_after=k)`` after k new columns (tests of resuming)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ScanResult:
+    """What ``run_scan`` produced.
+
+    Attributes
+    ----------
+    frame : ScanFrame
+    metrics : dict
+        The document of ``metrics.json``.
+    out_dir : Path or None
+        Where the files went (None: nothing written).
+    resumed_columns : int
+        Columns loaded from an earlier, interrupted run.
+    """
+
+    frame: ScanFrame
+    metrics: dict[str, Any]
+    out_dir: Path | None
+    resumed_columns: int
+
+
+def max_range_m(config: Config) -> float:
+    """Largest range the histogram window holds, c T_window / 2 [m]."""
+    return C_M_S * config.tdc.window_s / 2.0
+
+
+def check_out_dir(out_dir: str | os.PathLike) -> Path:
+    """Create ``out_dir`` if needed and prove it writable, before any work.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``--out`` and the reason.
+    """
+    path = Path(out_dir)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".probe.", delete=True):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ConfigError(f"--out {str(out_dir)!r}: cannot write there ({reason})") from None
+    return path
+
+
+def frame_metrics(frame: ScanFrame, config: Config) -> dict[str, dict[str, Any]]:
+    """Per architecture: ``spadscan.outputs.architecture_metrics`` against the truth."""
+    from spadscan.outputs import architecture_metrics
+
+    truth = frame.truth["range_m"]
+    return {a: architecture_metrics(truth, frame.range_m[a], frame.valid[a],
+                                    max_range_m=max_range_m(config), tolerance_m=TOLERANCE_M,
+                                    truth_reflectivity=frame.truth["reflectivity"])
+            for a in frame.architectures}
+
+
+def _peak_memory_mb() -> float:
+    """Peak resident memory of this process so far [MB] (Linux ru_maxrss is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_scan(
+    config: Config,
+    scene: Any = "street",
+    *,
+    out_dir: str | os.PathLike | None = None,
+    seed: int = 0,
+    save_histograms: bool = False,
+    workers: int | None = None,
+    progress: bool = True,
+    stop_after: int | None = None,
+    preview: bool = True,
+) -> ScanResult:
+    """Scan ``scene`` with the configured system; write the frame's files into ``out_dir``.
+
+    Parameters
+    ----------
+    config : Config
+        Resolved configuration (``scan``, ``laser``, ``receiver``, ``spad``, ``tdc``, ...).
+    scene : str, path or SceneBundle
+        ``"street"``, ``"lab"``, a scene file or a Virtual KITTI folder
+        (:func:`spadscan.scenes.load_scene`), or a loaded bundle.
+    out_dir : path, optional
+        Output folder (module docstring); None computes the frame without files
+        (and without resuming).
+    seed : int
+        Root seed (``spadscan.scan.column_seeds``).
+    save_histograms : bool
+        Also write ``histograms.h5``, the histogram cube per architecture.
+    workers : int, optional
+        Column threads [default: one per core]. Results do not depend on it.
+    progress : bool
+        Progress bar on stderr (tqdm; off when stderr is not a terminal).
+    stop_after : int, optional
+        Stop with :class:`ScanInterrupted` after this many new columns, as an
+        interruption would (for tests of resuming).
+    preview : bool
+        Draw ``preview.png``.
+
+    Returns
+    -------
+    ScanResult
+    """
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    plan, names = check_scan(config)
+    if isinstance(scene, str | os.PathLike):
+        from spadscan.scenes import load_scene
+
+        bundle = load_scene(scene, threads=1)
+    else:
+        bundle = scene
+    out = check_out_dir(out_dir) if out_dir is not None else None
+    ctx = ScanContext.build(config, bundle, keep_histograms=save_histograms)
+    seeds = column_seeds(seed, plan.n_cols)
+    workers = default_workers() if workers is None else max(1, int(workers))
+
+    columns: dict[int, ColumnResult] = {}
+    store = cube = None
+    if out is not None:
+        # the folder holds no complete frame while this run works (metrics.json goes last)
+        for name in ("metrics.json", "frame.exr", "preview.png",
+                     *(f"points_{a}.ply" for a in names)):
+            (out / name).unlink(missing_ok=True)
+        from spadscan.scan_store import ColumnStore, scan_fingerprint
+
+        fingerprint = scan_fingerprint(config.to_dict(), bundle.scene.packed_faces, seed,
+                                       {"save_histograms": save_histograms,
+                                        "scene": bundle.name})
+        store = ColumnStore(out, fingerprint)
+        done = store.open()
+        if save_histograms:
+            cube = _open_cube(out / "histograms.h5", fingerprint, config, plan, names)
+            in_cube = cube.done
+            done = [j for j in done if in_cube[j]]
+        for j in done:
+            columns[j] = store.load(j)
+    resumed = len(columns)
+    todo = [j for j in range(plan.n_cols) if j not in columns]
+
+    bar = tqdm(total=plan.n_cols, initial=resumed, unit="col", desc="scan",
+               disable=(not progress) or None, file=sys.stderr, dynamic_ncols=True)
+    new = 0
+
+    def on_done(col: ColumnResult) -> None:
+        nonlocal new
+        if store is not None:
+            if cube is not None and col.histograms is not None:
+                cube.write_column(col.index, col.histograms)
+            store.save(col)
+        columns[col.index] = dataclass_without_histograms(col)
+        bar.update(1)
+        new += 1
+        if stop_after is not None and new >= stop_after:
+            raise ScanInterrupted(f"stopped after {new} new columns")
+
+    t_cols = time.perf_counter()
+    try:
+        run_columns(ctx, todo, seeds, workers=workers, on_done=on_done)
+    finally:
+        bar.close()
+        if cube is not None and len(columns) < plan.n_cols:
+            cube.close()
+    columns_s = time.perf_counter() - t_cols
+
+    frame = ScanFrame.from_columns(plan, names, list(columns.values()))
+    metrics = _metrics_document(config, bundle, frame, seed=seed, workers=workers,
+                                resumed=resumed, columns_s=columns_s)
+    if out is not None:
+        _write_outputs(out, frame, config, metrics, preview=preview)
+        if cube is not None:
+            cube.close()
+        metrics["elapsed_s"] = time.perf_counter() - t_start
+        metrics["peak_memory_mb"] = _peak_memory_mb()
+        from spadscan.commands._common import write_json
+
+        write_json(metrics, str(out / "metrics.json"))  # last: marks the frame complete
+        store.remove()  # type: ignore[union-attr]
+    else:
+        metrics["elapsed_s"] = time.perf_counter() - t_start
+        metrics["peak_memory_mb"] = _peak_memory_mb()
+    return ScanResult(frame=frame, metrics=metrics, out_dir=out, resumed_columns=resumed)
+
+
+def dataclass_without_histograms(col: ColumnResult) -> ColumnResult:
+    """The column without its histograms (they went to the cube): memory stays flat."""
+    if col.histograms is None:
+        return col
+    import dataclasses
+
+    return dataclasses.replace(col, histograms=None)
+
+
+def _open_cube(path: Path, fingerprint: str, config: Config, plan: Any, names: Any) -> Any:
+    """The histogram cube of this scan: resumed if it belongs to it, else made afresh."""
+    import h5py
+
+    from spadscan.outputs import HistogramCube
+
+    if path.exists():
+        try:
+            with h5py.File(path, "r") as fh:
+                same = fh.attrs.get("fingerprint") == fingerprint
+        except OSError:
+            same = False
+        if same:
+            return HistogramCube.open_or_create(path, names, plan.n_cols, plan.n_rows,
+                                                config.tdc.n_bins, np.uint32)
+        path.unlink()
+    attrs = {"bin_s": config.tdc.bin_s, "window_s": config.tdc.window_s,
+             "fingerprint": fingerprint, "cycles_per_position": plan.cycles}
+    return HistogramCube.create(path, names, plan.n_cols, plan.n_rows, config.tdc.n_bins,
+                                np.uint32, attrs)
+
+
+def _metrics_document(config: Config, bundle: Any, frame: ScanFrame, *, seed: int,
+                      workers: int, resumed: int, columns_s: float) -> dict[str, Any]:
+    signal = frame.signal_photons_per_cycle
+    surface = np.isfinite(frame.truth["range_m"])
+    return {
+        "config": config.to_dict(),
+        "scene": bundle.name,
+        "scene_source": getattr(bundle, "source", ""),
+        "frame_shape": [frame.plan.n_rows, frame.plan.n_cols],
+        "pattern": frame.plan.pattern,
+        "cycles_per_position": frame.plan.cycles,
+        "seed": seed,
+        "workers": workers,
+        "elapsed_s": None,  # set once the files are written
+        "columns_elapsed_s": columns_s,
+        "stage_thread_s": frame.stage_s,
+        "avalanches": int(frame.avalanches.sum()),
+        "counts_by_cause": frame.counts_by_cause,
+        "rays_traced": frame.rays_traced,
+        "peak_memory_mb": None,
+        "resumed_columns": resumed,
+        "max_range_m": max_range_m(config),
+        "tolerance_m": TOLERANCE_M,
+        "surface_pixels": int(surface.sum()),
+        "signal_photons_per_cycle": {
+            "median_on_surfaces": float(np.median(signal[surface])) if surface.any() else None,
+            "fraction_above_1": float(np.mean(signal[surface] > 1.0)) if surface.any() else None,
+        },
+        "architectures": frame_metrics(frame, config),
+    }
+
+
+def _write_outputs(out: Path, frame: ScanFrame, config: Config, metrics: dict[str, Any],
+                   *, preview: bool) -> None:
+    from spadscan.outputs import write_frame_exr, write_points_ply, write_preview
+
+    write_frame_exr(out / "frame.exr", frame.channels())
+    points = {}
+    for a in frame.architectures:
+        xyz, intensity = frame.points(a)
+        write_points_ply(out / f"points_{a}.ply", xyz, intensity)
+        points[a] = (xyz, intensity)
+    if preview:
+        estimates = {a: (frame.range_m[a], frame.valid[a], frame.intensity[a])
+                     for a in frame.architectures}
+        scan = config.scan
+        write_preview(out / "preview.png", frame.truth["range_m"], estimates, points,
+                      max_range_m=max_range_m(config), tolerance_m=TOLERANCE_M,
+                      title=f"{metrics['scene']}: {frame.plan.n_cols} x {frame.plan.n_rows}, "
+                            f"{frame.plan.cycles} cycles/position, "
+                            f"{config.ambient.irradiance_w_m2:g} W/m^2 ambient",
+                      fov_deg=(scan.fov_x_deg, scan.fov_y_deg))

@@ -1,0 +1,436 @@
+r"""A full scan: every position through raycast -> optics -> detector -> the four TDCs -> depth.
+
+The composition behind ``spadscan scan`` (issue 5; Patanwala et al., sections
+IV and V.B). Two scan patterns (``scan.pattern``):
+
+``line`` (the automotive system of Tables I and II)
+    A vertical laser line (:class:`raycast.beam.LineBeam`, fan
+    ``laser.fan_angle_rad``) lights one column of the field; the receiver's
+    active column of macro-pixels (120 x 4 SPADs = 30 macro-pixels) looks at
+    it. Laser and receiver turn together from column to column (a descanned
+    head: :class:`raycast.geometry.Pose` by the column's azimuth), so one
+    **position** is one column, traced once for all its macro-pixels, and
+    its SPAD array runs as one free-running Monte-Carlo, crosstalk across
+    macro-pixel borders included.
+``raster`` (the lab scanner)
+    The galvos point beam and receiver at one position at a time; the sensor
+    is one macro-pixel. A column of the frame is a sequence of positions.
+
+Columns are independent and run in parallel (threads: Embree and the numba
+kernels release the GIL), each with its own seeds:
+``SeedSequence(seed).spawn(n_cols)[j]`` for column ``j``, whose children are
+the stages of :data:`spadscan.histogram.STAGES` (per position in ``raster``).
+A frame is therefore bit-identical whatever the worker count and the order
+in which columns finish, and a scan interrupted and rerun with the same
+arguments resumes from the columns already on disk (:mod:`spadscan.scan_store`).
+
+Frame coordinates: row 0 is the top of the field, column 0 its left edge;
+column ``j`` is centred on azimuth :math:`-\mathrm{FoV}_x / 2 + (j + 1/2)\,
+\delta_x` (positive to the right, +x of the scene frame of ``docs/scenes.md``).
+Ranges are along each macro-pixel's centre ray from the pupil (the truth) and
+:math:`c t / 2` of the TDC's return time (the estimates), which agree because
+the delays are round-trip path lengths from the pupil reference plane.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from spadscan.config import Config
+from spadscan.errors import ConfigError
+from spadscan.histogram import STAGES, _stage, resolve_architectures
+
+if TYPE_CHECKING:
+    from raycast.instrument import Instrument
+    from spadscan.scenes import SceneBundle
+
+__all__ = [
+    "ColumnResult",
+    "ScanPlan",
+    "check_scan",
+    "column_seeds",
+    "plan_scan",
+    "simulate_column",
+    "ScanContext",
+]
+
+C_M_S = 299_792_458.0  # speed of light [m/s]
+
+
+# ----------------------------------------------------------------------------- the plan
+@dataclass(frozen=True)
+class ScanPlan:
+    """Where each column and row of the frame looks.
+
+    Attributes
+    ----------
+    pattern : str
+        ``line`` or ``raster`` (module docstring).
+    n_rows, n_cols : int
+        Frame shape [-].
+    azimuth_rad : (n_cols,) float
+        Column centres, positive to the right [rad].
+    elevation_rad : (n_rows,) float
+        Row centres, positive up, row 0 on top [rad]. For ``line`` the rows
+        are the receiver's macro-pixels, whose actual centre rays are traced.
+    cycles : int
+        Laser cycles per position [-].
+    """
+
+    pattern: str
+    n_rows: int
+    n_cols: int
+    azimuth_rad: np.ndarray
+    elevation_rad: np.ndarray
+    cycles: int
+
+    @property
+    def positions(self) -> int:
+        """Scan positions per frame: columns for ``line``, columns x rows for ``raster``."""
+        return self.n_cols if self.pattern == "line" else self.n_cols * self.n_rows
+
+
+def _centres(fov_rad: float, res_rad: float, n: int) -> np.ndarray:
+    return -0.5 * fov_rad + (np.arange(n) + 0.5) * res_rad
+
+
+def plan_scan(config: Config) -> ScanPlan:
+    """The frame of the ``[scan]`` section (shape and pointing), checked against the instrument.
+
+    Raises
+    ------
+    ConfigError
+        A line scan whose rows differ from the receiver's macro-pixels, a line
+        laser without a fan, a raster with more than one macro-pixel, or a scan
+        that does not fit the laser's repetition rate.
+    """
+    scan, receiver, laser = config.scan, config.receiver, config.laser
+    n_rows, n_cols = scan.n_rows, scan.n_cols
+    n_macro = (receiver.sensor_rows // receiver.macro_size) * (receiver.sensor_cols
+                                                              // receiver.macro_size)
+    if scan.pattern == "line":
+        if config.galvo.enabled and receiver.type == "oap_lens":
+            raise ConfigError("scan.pattern = 'line' turns the whole head per column: set "
+                              "galvo.enabled = false (or scan.pattern = 'raster')")
+        if n_rows != n_macro or receiver.sensor_cols != receiver.macro_size:
+            raise ConfigError(
+                f"scan.fov_y_deg / scan.res_y_deg = {n_rows} rows, but a line scan needs one "
+                f"column of macro-pixels with as many: receiver.sensor_rows / macro_size x "
+                f"sensor_cols / macro_size = {receiver.sensor_rows // receiver.macro_size} x "
+                f"{receiver.sensor_cols // receiver.macro_size}")
+        if not laser.fan_angle_rad > 0.0:
+            raise ConfigError("laser.fan_angle_rad must be > 0 for scan.pattern = 'line' "
+                              "(the line laser's full fan angle)")
+        positions = n_cols
+    else:
+        if n_macro != 1:
+            raise ConfigError(f"scan.pattern = 'raster' points one macro-pixel at a time; the "
+                              f"receiver has {n_macro} (receiver.sensor_rows/cols, macro_size)")
+        positions = n_cols * n_rows
+    if scan.frame_rate_hz > 0.0:
+        needed = positions * scan.cycles_per_position * scan.frame_rate_hz
+        if needed > laser.rep_rate_hz * (1.0 + 1e-12):
+            raise ConfigError(
+                f"the scan does not fit the laser: {positions} positions x "
+                f"{scan.cycles_per_position} cycles (scan.cycles_per_position) x "
+                f"{scan.frame_rate_hz:g} fps (scan.frame_rate_hz) = {needed / 1e3:.6g} kHz "
+                f"> laser.rep_rate_hz = {laser.rep_rate_hz / 1e3:.6g} kHz")
+    return ScanPlan(
+        pattern=scan.pattern, n_rows=n_rows, n_cols=n_cols,
+        azimuth_rad=_centres(scan.fov_x_rad, scan.res_x_rad, n_cols),
+        elevation_rad=-_centres(scan.fov_y_rad, scan.res_y_rad, n_rows),
+        cycles=scan.cycles_per_position,
+    )
+
+
+def check_scan(config: Config) -> tuple[ScanPlan, tuple[str, ...]]:
+    """Everything checkable before any work: the TDC window and the plan. Returns both."""
+    from tdc import check_window_in_period
+
+    check_window_in_period(config.tdc.window_s, config.laser.period_s)
+    return plan_scan(config), resolve_architectures("all")
+
+
+def column_seeds(seed: int, n_cols: int) -> list[np.random.SeedSequence]:
+    """One ``SeedSequence`` per column, from the root ``seed`` (module docstring)."""
+    return np.random.SeedSequence(seed).spawn(n_cols)
+
+
+# ----------------------------------------------------------------------------- one column
+@dataclass(frozen=True, eq=False)
+class ColumnResult:
+    """Everything one column of the frame produced (arrays over its ``n_rows`` rows).
+
+    Attributes
+    ----------
+    index : int
+        Column ``j``.
+    truth : dict of str to ndarray
+        ``range_m``, ``reflectivity``, ``object_id``, ``incidence_rad`` of the
+        centre rays (NaN / -1 for sky).
+    direction : (n_rows, 3) float
+        Unit centre-ray directions in the scene frame.
+    origin : (n_rows, 3) float
+        Centre-ray origins (the pupil) in the scene frame [m].
+    range_m, intensity, valid, snr : dict of str to ndarray
+        Depth estimate per architecture (``range_m`` NaN where invalid).
+    signal_photons_per_cycle : (n_rows,) float
+        Detected signal photons per cycle per macro-pixel (before dead time).
+    signal_photons_per_spad : (n_rows, macro_size**2) float
+        The same per SPAD of each macro-pixel (row-major within it).
+    histograms : dict of str to ndarray, optional
+        (n_rows, n_bins) counts per architecture, when kept.
+    avalanches : int
+        Avalanches of the column (all causes).
+    counts_by_cause : dict of str to int
+    rays_traced : int
+    elapsed_s : dict of str to float
+        CPU-thread wall time per stage (raycast, optics, detector_tdc, depth).
+    """
+
+    index: int
+    truth: dict[str, np.ndarray]
+    direction: np.ndarray
+    origin: np.ndarray
+    range_m: dict[str, np.ndarray]
+    intensity: dict[str, np.ndarray]
+    valid: dict[str, np.ndarray]
+    snr: dict[str, np.ndarray]
+    signal_photons_per_cycle: np.ndarray
+    signal_photons_per_spad: np.ndarray
+    histograms: dict[str, np.ndarray] | None
+    avalanches: int
+    counts_by_cause: dict[str, int]
+    rays_traced: int
+    elapsed_s: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(eq=False)
+class ScanContext:
+    """What every column shares (read-only once built): config, plan, scene, instrument."""
+
+    config: Config
+    plan: ScanPlan
+    bundle: SceneBundle
+    architectures: tuple[str, ...]
+    keep_histograms: bool = False
+    instrument: Instrument | None = None
+    _row_order: np.ndarray | None = None
+
+    @classmethod
+    def build(cls, config: Config, bundle: SceneBundle, *, keep_histograms: bool = False
+              ) -> ScanContext:
+        from spadscan.power_ratio import instrument_from_config
+
+        plan, names = check_scan(config)
+        single = config.replace("numerics", threads=1)  # parallel over columns instead
+        ctx = cls(single, plan, bundle, names, keep_histograms)
+        if plan.pattern == "line":
+            ctx.instrument = instrument_from_config(single)
+            ctx._row_order = _rows_by_elevation(ctx.instrument)
+        return ctx
+
+    def line_beam(self) -> Any:
+        """The line laser in the instrument frame: fan along the column, centred on the beam."""
+        from raycast.beam import LineBeam
+
+        assert self.instrument is not None
+        beam = self.instrument.beam
+        return LineBeam(beam.origin, beam.direction, _column_axis(self.instrument),
+                        self.config.laser.beam_waist_m, self.config.laser.divergence_rad,
+                        self.config.laser.fan_angle_rad)
+
+
+def _column_axis(instrument: Instrument) -> np.ndarray:
+    """Unit direction along which the macro-pixels' centre rays spread (the line's fan axis)."""
+    from raycast.estimator import centre_rays
+
+    _o, d = centre_rays(instrument)
+    axis = d[-1] - d[0]
+    axis -= (axis @ instrument.beam.direction) * instrument.beam.direction
+    return axis / np.linalg.norm(axis)
+
+
+def _rows_by_elevation(instrument: Instrument) -> np.ndarray:
+    """Macro-pixel index of each frame row, top row first (most negative y = up)."""
+    from raycast.estimator import centre_rays
+
+    _o, d = centre_rays(instrument)
+    return np.argsort(d[:, 1], kind="stable")
+
+
+def _position(ctx: ScanContext, instrument: Instrument, beam: Any, pose: Any,
+              ss: np.random.SeedSequence, accumulate_stats: dict[str, Any]
+              ) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
+    """One scan position: trace, flux, one avalanche stream into every TDC, depth."""
+    import detector
+    import optics
+    import tdc
+    from raycast.estimator import trace_position
+    from spadscan.histogram import _Tap
+
+    config = ctx.config
+    elapsed = accumulate_stats["elapsed_s"]
+    trace_ss, detector_ss = ss.spawn(len(STAGES))
+    t0 = time.perf_counter()
+    with _stage("raycast", ctx.plan.pattern):
+        response = trace_position(ctx.bundle.scene, instrument, rays=config.numerics.rays,
+                                  rng=np.random.default_rng(trace_ss),
+                                  max_bounces=config.numerics.max_specular_bounces,
+                                  forward_rays=0, illumination=beam, pose=pose)
+    t1 = time.perf_counter()
+    with _stage("optics", config.laser.pulse_shape):
+        flux = optics.photon_flux(response, config.laser, config.ambient, config.filter,
+                                  config.instrument, time_step_s=config.numerics.time_step_s)
+    t2 = time.perf_counter()
+    accumulator = tdc.HistogramAccumulator(config.tdc, list(ctx.architectures))
+    tap = _Tap(accumulator, keep=False)
+    with _stage("detector", config.spad.dead_time_model):
+        detector.simulate_into(flux, config.spad, tap, n_cycles=ctx.plan.cycles,
+                               rng=np.random.default_rng(detector_ss), threads=1)
+    with _stage("tdc", ", ".join(ctx.architectures)):
+        histograms = accumulator.histograms()
+    t3 = time.perf_counter()
+    depth_params = dataclasses.replace(tdc.DepthParams.from_tdc(config.tdc),
+                                       pulse_fwhm_s=config.laser.pulse_fwhm_s)
+    with _stage("depth", depth_params.method):
+        depth = {n: tdc.estimate_depth(histograms[n], depth_params) for n in ctx.architectures}
+    t4 = time.perf_counter()
+    for key, dt in (("raycast", t1 - t0), ("optics", t2 - t1), ("detector_tdc", t3 - t2),
+                    ("depth", t4 - t3)):
+        elapsed[key] = elapsed.get(key, 0.0) + dt
+    by_cause = accumulate_stats["counts_by_cause"]
+    for cause, n in tap.by_cause.items():
+        by_cause[cause] = by_cause.get(cause, 0) + n
+    accumulate_stats["rays_traced"] += int(response.rays_traced)
+    layout = flux.layout
+    per_spad = flux.signal_photons_per_cycle() * config.spad.detection_efficiency
+    # SPADs of each macro-pixel, row-major inside it
+    rc = layout.spad_rc
+    order = np.lexsort((rc[:, 1], rc[:, 0], layout.macro_of_spad))
+    signal = per_spad[order].reshape(layout.n_macro, -1)
+    return response, signal, histograms, depth
+
+
+def simulate_column(ctx: ScanContext, j: int, ss: np.random.SeedSequence) -> ColumnResult:
+    """Column ``j`` of the frame (module docstring), from its own ``SeedSequence``."""
+    from raycast.estimator import centre_rays
+    from raycast.geometry import Pose
+    from spadscan.power_ratio import instrument_from_config
+
+    plan = ctx.plan
+    stats: dict[str, Any] = {"elapsed_s": {}, "counts_by_cause": {}, "rays_traced": 0}
+    names = ctx.architectures
+    n_rows = plan.n_rows
+    if plan.pattern == "line":
+        assert ctx.instrument is not None and ctx._row_order is not None
+        pose = Pose.azimuth_elevation(float(plan.azimuth_rad[j]))
+        response, signal, histograms, depth = _position(ctx, ctx.instrument, ctx.line_beam(),
+                                                        pose, ss, stats)
+        rows = ctx._row_order
+        origin, direction = centre_rays(ctx.instrument, pose)
+        truth = response.truth
+        out_truth = {"range_m": truth.range_m[rows], "reflectivity": truth.reflectivity[rows],
+                     "object_id": np.asarray(truth.object_id)[rows],
+                     "incidence_rad": truth.incidence_rad[rows]}
+        est = {key: {n: getattr(depth[n], key)[rows] for n in names}
+               for key in ("range_m", "intensity", "valid", "snr")}
+        hist = ({n: histograms[n].counts[rows] for n in names} if ctx.keep_histograms
+                else None)
+        signal_rows = signal[rows]
+        origin, direction = origin[rows], direction[rows]
+    else:
+        seeds = ss.spawn(n_rows)
+        parts = []
+        for i in range(n_rows):
+            angles = (float(plan.azimuth_rad[j]), float(plan.elevation_rad[i]))
+            instrument = instrument_from_config(ctx.config, angles)
+            parts.append((_position(ctx, instrument, None, None, seeds[i], stats),
+                          centre_rays(instrument)))
+        responses = [p[0][0] for p in parts]
+        out_truth = {
+            "range_m": np.array([r.truth.range_m[0] for r in responses]),
+            "reflectivity": np.array([r.truth.reflectivity[0] for r in responses]),
+            "object_id": np.array([np.asarray(r.truth.object_id)[0] for r in responses]),
+            "incidence_rad": np.array([r.truth.incidence_rad[0] for r in responses]),
+        }
+        est = {key: {n: np.array([getattr(p[0][3][n], key)[0] for p in parts]) for n in names}
+               for key in ("range_m", "intensity", "valid", "snr")}
+        hist = ({n: np.stack([p[0][2][n].counts[0] for p in parts]) for n in names}
+                if ctx.keep_histograms else None)
+        signal_rows = np.stack([p[0][1][0] for p in parts])
+        origin = np.stack([p[1][0][0] for p in parts])
+        direction = np.stack([p[1][1][0] for p in parts])
+    valid = {n: np.asarray(est["valid"][n], bool) for n in names}
+    range_m = {n: np.where(valid[n], est["range_m"][n], np.nan) for n in names}
+    by_cause = stats["counts_by_cause"]
+    return ColumnResult(
+        index=j, truth=out_truth, direction=direction, origin=origin, range_m=range_m,
+        intensity=est["intensity"], valid=valid, snr=est["snr"],
+        signal_photons_per_cycle=signal_rows.sum(axis=1), signal_photons_per_spad=signal_rows,
+        histograms=hist,
+        avalanches=int(sum(by_cause.values())), counts_by_cause=dict(by_cause),
+        rays_traced=int(stats["rays_traced"]), elapsed_s=dict(stats["elapsed_s"]),
+    )
+
+
+def run_columns(ctx: ScanContext, columns: Sequence[int], seeds: Sequence[np.random.SeedSequence],
+                *, workers: int, on_done: Callable[[ColumnResult], None]) -> None:
+    """Simulate ``columns`` on ``workers`` threads, calling ``on_done`` as each finishes.
+
+    ``on_done`` runs on the calling thread, in completion order. An exception
+    in a column (or in ``on_done``, e.g. Ctrl-C) cancels the columns not yet
+    started and propagates; the columns already handed to ``on_done`` stay done.
+    """
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    columns = list(columns)
+    if workers <= 1 or len(columns) <= 1:
+        for j in columns:
+            on_done(simulate_column(ctx, j, seeds[j]))
+        return
+    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="spadscan-column")
+    pending: set[Any] = set()
+    it = iter(columns)
+    try:
+        # at most 2 x workers columns in flight: memory stays flat with frame size
+        for j in it:
+            pending.add(pool.submit(simulate_column, ctx, j, seeds[j]))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in sorted(done, key=lambda f: f.result().index):
+                on_done(fut.result())
+            for j in it:
+                pending.add(pool.submit(simulate_column, ctx, j, seeds[j]))
+                if len(pending) >= 2 * workers:
+                    break
+    finally:
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def default_workers() -> int:
+    """Worker threads for the columns: one per core [-]."""
+    import os
+
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else (os.cpu_count() or 1))
+
+
+def frame_rate_budget_hz(config: Config, plan: ScanPlan) -> float:
+    """Laser cycles per second the scan needs at ``scan.frame_rate_hz`` [1/s]."""
+    return plan.positions * plan.cycles * config.scan.frame_rate_hz
+
+
+def degrees(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x) * (180.0 / math.pi)

@@ -1,0 +1,142 @@
+"""Finished columns of a scan on disk, so that an interrupted scan resumes where it stopped.
+
+Each finished column is one ``.npz`` in ``OUT/columns/`` (written to a
+temporary name and renamed, so a file under its final name is complete),
+beside ``manifest.json`` holding the scan's fingerprint: a SHA-256 of the
+resolved config, the scene's traced geometry and materials, the seed and the
+options that change the output. A rerun with the same fingerprint loads the
+finished columns instead of simulating them; their numbers are the ones the
+first run computed, and the remaining columns get the same seeds as before
+(``spadscan.scan.column_seeds``), so the frame is bit-identical to an
+uninterrupted run. A different fingerprint starts afresh. The folder is
+removed once the frame's outputs are written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spadscan.scan import ColumnResult
+
+__all__ = ["ColumnStore", "scan_fingerprint"]
+
+_FORMAT = 1  # bump when the column file layout changes
+
+
+def scan_fingerprint(config_dict: dict[str, Any], scene_arrays: tuple[np.ndarray, ...],
+                     seed: int, options: dict[str, Any]) -> str:
+    """SHA-256 (hex) of everything that decides a column's numbers."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"format": _FORMAT, "config": config_dict, "seed": int(seed),
+                         "options": options}, sort_keys=True, default=str).encode())
+    for a in scene_arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _pack(col: ColumnResult) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {
+        "direction": col.direction, "origin": col.origin,
+        "signal_photons_per_cycle": col.signal_photons_per_cycle,
+        "signal_photons_per_spad": col.signal_photons_per_spad,
+    }
+    for key, value in col.truth.items():
+        out[f"truth.{key}"] = value
+    for group in ("range_m", "intensity", "valid", "snr"):
+        for arch, value in getattr(col, group).items():
+            out[f"{group}.{arch}"] = value
+    meta = {"index": col.index, "avalanches": col.avalanches,
+            "counts_by_cause": col.counts_by_cause, "rays_traced": col.rays_traced,
+            "elapsed_s": col.elapsed_s}
+    out["meta"] = np.array(json.dumps(meta))
+    return out
+
+
+def _unpack(data: Any) -> ColumnResult:
+    meta = json.loads(str(data["meta"]))
+    groups: dict[str, dict[str, np.ndarray]] = {g: {} for g in
+                                                ("truth", "range_m", "intensity", "valid", "snr")}
+    for name in data.files:
+        head, _, tail = name.partition(".")
+        if tail and head in groups:
+            groups[head][tail] = data[name]
+    return ColumnResult(
+        index=int(meta["index"]), truth=groups["truth"], direction=data["direction"],
+        origin=data["origin"], range_m=groups["range_m"], intensity=groups["intensity"],
+        valid=groups["valid"], snr=groups["snr"],
+        signal_photons_per_cycle=data["signal_photons_per_cycle"],
+        signal_photons_per_spad=data["signal_photons_per_spad"], histograms=None,
+        avalanches=int(meta["avalanches"]), counts_by_cause=dict(meta["counts_by_cause"]),
+        rays_traced=int(meta["rays_traced"]), elapsed_s=dict(meta["elapsed_s"]),
+    )
+
+
+class ColumnStore:
+    """The ``columns/`` folder of one scan output folder (module docstring).
+
+    Parameters
+    ----------
+    out_dir : path
+        The scan's output folder.
+    fingerprint : str
+        :func:`scan_fingerprint` of this scan.
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, fingerprint: str) -> None:
+        self.dir = Path(out_dir) / "columns"
+        self.fingerprint = fingerprint
+
+    def _path(self, j: int) -> Path:
+        return self.dir / f"col_{j:04d}.npz"
+
+    def open(self) -> list[int]:
+        """Prepare the folder; return the finished columns of the same scan (sorted)."""
+        manifest = self.dir / "manifest.json"
+        if manifest.exists():
+            try:
+                same = json.loads(manifest.read_text())["fingerprint"] == self.fingerprint
+            except (OSError, ValueError, KeyError):
+                same = False
+            if same:
+                return sorted(int(p.stem[4:]) for p in self.dir.glob("col_*.npz"))
+            shutil.rmtree(self.dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self._atomic_write(manifest, json.dumps({"fingerprint": self.fingerprint}).encode())
+        return []
+
+    def _atomic_write(self, path: Path, payload: bytes) -> None:
+        fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(payload)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def save(self, col: ColumnResult) -> None:
+        """Write one finished column (atomically)."""
+        import io
+
+        buf = io.BytesIO()
+        np.savez(buf, **_pack(col))
+        self._atomic_write(self._path(col.index), buf.getvalue())
+
+    def load(self, j: int) -> ColumnResult:
+        """A column written by :meth:`save`."""
+        with np.load(self._path(j), allow_pickle=False) as data:
+            return _unpack(data)
+
+    def remove(self) -> None:
+        """Delete the folder (the frame is complete)."""
+        shutil.rmtree(self.dir, ignore_errors=True)
