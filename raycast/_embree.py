@@ -18,6 +18,7 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from functools import cache
+from typing import Any
 
 import numpy as np
 from embreex import rtcore_scene
@@ -44,6 +45,43 @@ def executor(n_threads: int) -> ThreadPoolExecutor:
 
 
 _local = threading.local()
+
+
+class RayTally:
+    """Rays handed to Embree by one computation, whatever thread ran its queries.
+
+    Installed with :func:`counting_rays`; a worker thread joins the tally of
+    the computation it works for with :meth:`joined`. Scenes shared by
+    computations running at the same time (the columns of a scan) thus count
+    each computation's own rays, unlike ``EmbreeScene.rays_traced``.
+    """
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._lock = threading.Lock()
+
+    def add(self, n: int) -> None:
+        with self._lock:
+            self.n += n
+
+    @contextmanager
+    def joined(self) -> Iterator[RayTally]:
+        previous = getattr(_local, "tally", None)
+        _local.tally = self
+        try:
+            yield self
+        finally:
+            _local.tally = previous
+
+
+def counting_rays() -> Any:
+    """``with counting_rays() as tally:`` counts this thread's Embree rays in ``tally.n``."""
+    return RayTally().joined()
+
+
+def current_tally() -> RayTally | None:
+    """The tally this thread counts into, if any."""
+    return getattr(_local, "tally", None)
 
 
 @contextmanager
@@ -97,6 +135,9 @@ class EmbreeScene:
         n = len(o)
         with self._count_lock:
             self.rays_traced += n
+        tally = current_tally()
+        if tally is not None:
+            tally.add(n)
         n_chunks = min(self.threads, max(1, n // _MIN_RAYS_PER_THREAD))
         if getattr(_local, "serial", False):
             n_chunks = 1

@@ -50,13 +50,14 @@ rays by Fermat's principle and drop out.
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.constants as const
 
 from raycast import _kernels
-from raycast._embree import executor, serial_queries
+from raycast._embree import counting_rays, current_tally, executor, serial_queries
 from raycast.beam import GaussianBeam, LineBeam
 from raycast.brdf import reflect
 from raycast.geometry import Pose
@@ -292,8 +293,10 @@ def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces:
     seeds = rng.integers(0, 2**63, size=len(sizes))
     tallies = [Tally.empty(tally.n_spad) for _ in sizes]
 
+    counted = current_tally()  # the worker threads count their rays into the caller's
+
     def one(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        with serial_queries():
+        with serial_queries(), (counted.joined() if counted is not None else nullcontext()):
             spad, sig, bg = _backward(scene, instrument, sizes[k], max_bounces,
                                       np.random.default_rng(seeds[k]), tallies[k], beam, pose)
         # each chunk estimated the total with its own n: reweight to the whole
@@ -353,25 +356,26 @@ def trace_position(
     """
     layout = instrument.layout
     tally = Tally.empty(layout.n_spad)
-    counters = (scene.embree, instrument.embree)
-    rays_before = sum(c.rays_traced for c in counters)
     if pose is not None and pose.is_identity:
         pose = None
     beam = instrument.beam if illumination is None else illumination
     if pose is not None:
         beam = beam.posed(pose)
-    spad_b, signal_b, background_b = _backward_chunked(scene, instrument, rays, max_bounces, rng,
-                                                       tally, beam, pose)
-    var_macro = _macro_variance(layout, spad_b, signal_b)
-    bg_coupling = np.bincount(np.maximum(spad_b, 0), weights=np.where(spad_b >= 0,
-                              background_b, 0.0), minlength=layout.n_spad)
-    if forward_rays is None:
-        forward_rays = rays if scene.has_mirror else 0
-    if forward_rays > 0:
-        spad_f, energy_f = _forward(scene, instrument, forward_rays, max_bounces, rng, tally,
-                                    beam, pose)
-        var_macro += _macro_variance(layout, spad_f, energy_f)
-    truth = _truth(scene, instrument, pose)
+    # counted per call (and its worker threads), so that concurrent traces on shared
+    # scenes each report their own rays
+    with counting_rays() as counted:
+        spad_b, signal_b, background_b = _backward_chunked(scene, instrument, rays, max_bounces,
+                                                           rng, tally, beam, pose)
+        var_macro = _macro_variance(layout, spad_b, signal_b)
+        bg_coupling = np.bincount(np.maximum(spad_b, 0), weights=np.where(spad_b >= 0,
+                                  background_b, 0.0), minlength=layout.n_spad)
+        if forward_rays is None:
+            forward_rays = rays if scene.has_mirror else 0
+        if forward_rays > 0:
+            spad_f, energy_f = _forward(scene, instrument, forward_rays, max_bounces, rng, tally,
+                                        beam, pose)
+            var_macro += _macro_variance(layout, spad_f, energy_f)
+        truth = _truth(scene, instrument, pose)
     spad_s, delay_s, energy_s = tally.arrays()
     return OpticalResponse(
         layout=layout,
@@ -381,5 +385,5 @@ def trace_position(
         signal_std_error=np.sqrt(var_macro),
         background_coupling_m2=bg_coupling,
         truth=truth,
-        rays_traced=sum(c.rays_traced for c in counters) - rays_before,
+        rays_traced=counted.n,
     )

@@ -118,6 +118,7 @@ def run_scan(
     progress: bool = True,
     stop_after: int | None = None,
     preview: bool = True,
+    backend: str = "process",
 ) -> ScanResult:
     """Scan ``scene`` with the configured system; write the frame's files into ``out_dir``.
 
@@ -136,7 +137,7 @@ def run_scan(
     save_histograms : bool
         Also write ``histograms.h5``, the histogram cube per architecture.
     workers : int, optional
-        Column threads [default: one per core]. Results do not depend on it.
+        Column workers [default: one per core]. Results do not depend on it.
     progress : bool
         Progress bar on stderr (tqdm; off when stderr is not a terminal).
     stop_after : int, optional
@@ -144,6 +145,9 @@ def run_scan(
         interruption would (for tests of resuming).
     preview : bool
         Draw ``preview.png``.
+    backend : {"process", "thread"}
+        Forked worker processes (default: no GIL between columns) or threads
+        (``spadscan.scan.run_columns``). Results do not depend on it.
 
     Returns
     -------
@@ -205,7 +209,7 @@ def run_scan(
 
     t_cols = time.perf_counter()
     try:
-        run_columns(ctx, todo, seeds, workers=workers, on_done=on_done)
+        run_columns(ctx, todo, seeds, workers=workers, on_done=on_done, backend=backend)
     finally:
         bar.close()
         if cube is not None and len(columns) < plan.n_cols:

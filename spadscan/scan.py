@@ -160,7 +160,17 @@ def check_scan(config: Config) -> tuple[ScanPlan, tuple[str, ...]]:
 
 def column_seeds(seed: int, n_cols: int) -> list[np.random.SeedSequence]:
     """One ``SeedSequence`` per column, from the root ``seed`` (module docstring)."""
-    return np.random.SeedSequence(seed).spawn(n_cols)
+    return children(np.random.SeedSequence(seed), n_cols)
+
+
+def children(ss: np.random.SeedSequence, n: int) -> list[np.random.SeedSequence]:
+    """The first ``n`` children of ``ss``, as ``ss.spawn(n)`` on a fresh ``ss`` gives them.
+
+    Unlike ``spawn`` this does not advance ``ss``'s counter, so simulating a
+    column twice from the same ``SeedSequence`` gives the same numbers.
+    """
+    return [np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, i),
+                                   pool_size=ss.pool_size) for i in range(n)]
 
 
 # ----------------------------------------------------------------------------- one column
@@ -278,7 +288,7 @@ def _position(ctx: ScanContext, instrument: Instrument, beam: Any, pose: Any,
 
     config = ctx.config
     elapsed = accumulate_stats["elapsed_s"]
-    trace_ss, detector_ss = ss.spawn(len(STAGES))
+    trace_ss, detector_ss = children(ss, len(STAGES))
     t0 = time.perf_counter()
     with _stage("raycast", ctx.plan.pattern):
         response = trace_position(ctx.bundle.scene, instrument, rays=config.numerics.rays,
@@ -347,7 +357,7 @@ def simulate_column(ctx: ScanContext, j: int, ss: np.random.SeedSequence) -> Col
         signal_rows = signal[rows]
         origin, direction = origin[rows], direction[rows]
     else:
-        seeds = ss.spawn(n_rows)
+        seeds = children(ss, n_rows)
         parts = []
         for i in range(n_rows):
             angles = (float(plan.azimuth_rad[j]), float(plan.elevation_rad[i]))
@@ -381,37 +391,74 @@ def simulate_column(ctx: ScanContext, j: int, ss: np.random.SeedSequence) -> Col
     )
 
 
-def run_columns(ctx: ScanContext, columns: Sequence[int], seeds: Sequence[np.random.SeedSequence],
-                *, workers: int, on_done: Callable[[ColumnResult], None]) -> None:
-    """Simulate ``columns`` on ``workers`` threads, calling ``on_done`` as each finishes.
+_FORKED: ScanContext | None = None  # the context a forked worker process inherited
 
+
+def _forked_init() -> None:
+    """Worker start: drop the inherited Embree scenes, each process builds its own."""
+    assert _FORKED is not None
+    for obj in (_FORKED.bundle.scene, _FORKED.instrument):
+        if obj is not None:
+            obj.__dict__.pop("embree", None)
+
+
+def _forked_column(j: int, ss: np.random.SeedSequence) -> ColumnResult:
+    assert _FORKED is not None
+    return simulate_column(_FORKED, j, ss)
+
+
+def _executor(ctx: ScanContext, workers: int, backend: str) -> Any:
+    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+    if backend == "thread":
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="spadscan-column")
+        return pool, lambda j, ss: pool.submit(simulate_column, ctx, j, ss)
+    if backend != "process":
+        raise ValueError(f"backend {backend!r}: expected 'thread' or 'process'")
+    import multiprocessing
+
+    global _FORKED
+    _FORKED = ctx  # inherited by fork: no pickling of scene, instrument or numba code
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_forked_init,
+                               mp_context=multiprocessing.get_context("fork"))
+    return pool, lambda j, ss: pool.submit(_forked_column, j, ss)
+
+
+def run_columns(ctx: ScanContext, columns: Sequence[int], seeds: Sequence[np.random.SeedSequence],
+                *, workers: int, on_done: Callable[[ColumnResult], None],
+                backend: str = "process") -> None:
+    """Simulate ``columns`` on ``workers`` workers, calling ``on_done`` as each finishes.
+
+    ``backend`` is ``process`` (forked worker processes that inherit the
+    context: no GIL between the columns' Python-level work) or ``thread``.
     ``on_done`` runs on the calling thread, in completion order. An exception
     in a column (or in ``on_done``, e.g. Ctrl-C) cancels the columns not yet
     started and propagates; the columns already handed to ``on_done`` stay done.
+    The results do not depend on the backend or the worker count.
     """
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
 
     columns = list(columns)
     if workers <= 1 or len(columns) <= 1:
         for j in columns:
             on_done(simulate_column(ctx, j, seeds[j]))
         return
-    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="spadscan-column")
+    pool, submit = _executor(ctx, workers, backend)
     pending: set[Any] = set()
     it = iter(columns)
+    depth = 2 * workers  # columns in flight: memory stays flat with frame size
     try:
-        # at most 2 x workers columns in flight: memory stays flat with frame size
         for j in it:
-            pending.add(pool.submit(simulate_column, ctx, j, seeds[j]))
-            if len(pending) >= 2 * workers:
+            pending.add(submit(j, seeds[j]))
+            if len(pending) >= depth:
                 break
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in sorted(done, key=lambda f: f.result().index):
                 on_done(fut.result())
             for j in it:
-                pending.add(pool.submit(simulate_column, ctx, j, seeds[j]))
-                if len(pending) >= 2 * workers:
+                pending.add(submit(j, seeds[j]))
+                if len(pending) >= depth:
                     break
     finally:
         for fut in pending:

@@ -119,12 +119,14 @@ def test_sst_range_follows_its_dead_time_pile_up(plane_scan) -> None:
     assert plane_scan.metrics["architectures"]["sst"]["valid_fraction"] == 1.0
 
 
-def test_same_frame_for_any_worker_count(plane_bundle, plane_scan) -> None:
-    two = run_scan(_config(), plane_bundle, workers=2, progress=False)
+@pytest.mark.parametrize("backend", ["process", "thread"])
+def test_same_frame_for_any_worker_count(plane_bundle, plane_scan, backend: str) -> None:
+    two = run_scan(_config(), plane_bundle, workers=2, progress=False, backend=backend)
     for a in plane_scan.frame.architectures:
         np.testing.assert_array_equal(two.frame.range_m[a], plane_scan.frame.range_m[a])
         np.testing.assert_array_equal(two.frame.intensity[a], plane_scan.frame.intensity[a])
     np.testing.assert_array_equal(two.frame.avalanches, plane_scan.frame.avalanches)
+    assert two.frame.rays_traced == plane_scan.frame.rays_traced
 
 
 def test_interrupted_scan_resumes_bit_identically(tmp_path, plane_bundle, plane_scan) -> None:
