@@ -401,101 +401,153 @@ def build_alias(weights):  # pragma: no cover - numba
 
 
 @njit(cache=True)
-def fold_signal(signal, t0, dt, period, eta):  # pragma: no cover - numba
-    """Fold the per-SPAD signal rate of a fine time grid into one laser cycle.
-
-    The laser fires every ``period``, so a photon at ``t`` of pulse ``k``
-    arrives at ``k * period + t``: the signal is a periodic rate, and a grid
-    that starts before 0 or runs past ``period`` wraps around. Returns the
-    detectable rate (``eta`` x incident) as non-overlapping pieces sorted by
-    start, per SPAD ``i`` the slice ``ptr[i]:ptr[i+1]``:
-
-    ``(ptr, start, rate, cum, lam)`` with ``cum`` the integrated rate at each
-    piece's start (0 for the first piece of a SPAD) and ``lam[i]`` the
-    expected detectable signal photons per cycle.
-    """
-    n_spad, n_t = signal.shape
-    nnz = 0
-    for i in range(n_spad):
+def _spad_pieces(
+    signal, lo_row, hi_row, row_t0, dt, period, eta, pa, pb, pr, off
+):  # pragma: no cover - numba
+    """The pieces [pa, pb) of rate pr of rows lo_row:hi_row folded into [0, period), in row
+    order, written from index ``off``; returns (count, in time order without overlap)."""
+    n_t = signal.shape[1]
+    npc = off
+    ok = True
+    last_end = -np.inf
+    for row in range(lo_row, hi_row):
+        t0 = row_t0[row]
+        w = float(math.floor(t0 / period))  # winding of the row's first bin
         for j in range(n_t):
-            if signal[i, j] > 0.0:
-                nnz += 1
-    cap = 2 * nnz + 2
-    ptr = np.zeros(n_spad + 1, np.int64)
-    start = np.empty(cap)
-    rate = np.empty(cap)
-    cum = np.empty(cap)
-    lam = np.zeros(n_spad)
-    pa = np.empty(2 * n_t + 2)
-    pb = np.empty(2 * n_t + 2)
-    pr = np.empty(2 * n_t + 2)
-    pos = 0
-    for i in range(n_spad):
-        npc = 0
-        for j in range(n_t):
-            r = signal[i, j]
+            r = signal[row, j]
             if not r > 0.0:
                 continue
-            a = t0 + j * dt
-            w = math.floor(a / period)
-            a -= w * period
-            b = a + dt
+            a0 = t0 + j * dt
+            a = a0 - w * period
+            while a >= period:  # the grid runs into the next winding
+                w += 1.0
+                a = a0 - w * period
+            while a < 0.0:  # round-off of floor(t0 / period) * period
+                w -= 1.0
+                a = a0 - w * period
+            # the end as the next bin's start: bins of one winding are contiguous
+            # exactly (no round-off overlap that would need the sweep)
+            b = (t0 + (j + 1) * dt) - w * period
+            rr = r * eta
+            if a < last_end:
+                ok = False
             if b <= period:
                 pa[npc] = a
                 pb[npc] = b
-                pr[npc] = r * eta
+                pr[npc] = rr
                 npc += 1
-            else:
+                last_end = b
+            else:  # wraps: the rest of the bin opens the next cycle
                 pa[npc] = a
                 pb[npc] = period
-                pr[npc] = r * eta
-                npc += 1
-                pa[npc] = 0.0
-                pb[npc] = b - period
-                pr[npc] = r * eta
-                npc += 1
-        ok = True
-        for m in range(1, npc):
-            if pa[m] < pb[m - 1]:
+                pr[npc] = rr
+                pa[npc + 1] = 0.0
+                pb[npc + 1] = b - period
+                pr[npc + 1] = rr
+                npc += 2
                 ok = False
-                break
+    return npc - off, ok
+
+
+@njit(cache=True)
+def fold_signal(signal, row_spad, row_t0, dt, period, eta, n_spad):  # pragma: no cover - numba
+    """Fold the per-SPAD signal rate of fine time grids into one laser cycle.
+
+    Row ``r`` of ``signal`` (n_rows, n_t) is a rate on the grid
+    ``row_t0[r] + j * dt`` of SPAD ``row_spad[r]`` (non-decreasing: rows
+    grouped by SPAD; a SPAD may own several rows, and none). The laser fires
+    every ``period``, so a photon at ``t`` of pulse ``k`` arrives at
+    ``k * period + t``: the signal is a periodic rate, and a grid that starts
+    before 0 or runs past ``period`` wraps around. Returns the detectable rate
+    (``eta`` x incident) as non-overlapping pieces sorted by start, per SPAD
+    ``i`` the slice ``ptr[i]:ptr[i+1]``; where pieces of a SPAD overlap (several
+    rows, or windings of a grid longer than a cycle) their rates add.
+
+    ``(ptr, start, rate, cum, lam)`` with ``cum`` the integrated rate at each
+    piece's start (0 for the first piece of a SPAD) and ``lam[i]`` the
+    expected detectable signal photons per cycle. The dense flux of one grid
+    per SPAD is ``row_spad = arange(n_spad)``, ``row_t0 = t0``.
+
+    Cost: linear in the non-zero bins when a SPAD's pieces come in time order
+    without overlap (one row, or rows of separate clusters); a sort of the
+    piece edges for a SPAD whose pieces overlap or wrap around the period.
+    """
+    n_rows, n_t = signal.shape
+    row_ptr = np.zeros(n_spad + 1, np.int64)  # rows of SPAD i: row_ptr[i]:row_ptr[i+1]
+    for r in range(n_rows):
+        row_ptr[row_spad[r] + 1] += 1
+    most = 0
+    for i in range(n_spad):
+        most = max(most, row_ptr[i + 1])
+        row_ptr[i + 1] += row_ptr[i]
+    width = 2 * n_t * most + 2  # a bin gives one piece, two where it wraps
+    pa = np.empty(width)
+    pb = np.empty(2 * width)  # the sweep's piece ends: at most two per input piece
+    pr = np.empty(width)
+    nnz = 0
+    for r in range(n_rows):
+        for j in range(n_t):
+            nnz += signal[r, j] > 0.0
+    # A non-zero bin gives at most two pieces (a wrap), and the sweep at most two per
+    # input piece. One allocation for the three outputs, which are views into it at
+    # staggered offsets: untouched pages of the bound cost nothing, and three separate
+    # arrays of one size (same addresses modulo 4 KiB) made the writes ~4x slower.
+    cap = 4 * nnz + 2
+    big = np.empty(3 * cap + 144)
+    start = big[0:cap]
+    rate = big[cap + 72 : 2 * cap + 72]
+    cum = big[2 * cap + 144 : 3 * cap + 144]
+    ptr = np.zeros(n_spad + 1, np.int64)
+    lam = np.zeros(n_spad)
+    pos = 0
+    for i in range(n_spad):
+        # straight into the output, the piece ends parked in cum
+        npc, ok = _spad_pieces(signal, row_ptr[i], row_ptr[i + 1], row_t0, dt, period, eta,
+                               start, cum, rate, pos)  # fmt: skip
         if ok:
-            for m in range(npc):
-                start[pos + m] = pa[m]
-                rate[pos + m] = pr[m]
-            n_out = npc
-        else:
-            # Overlapping windings (grid longer than a cycle) or a wrap: sweep the
-            # +rate / -rate edge events in time order and sum the rates.
-            ev_t = np.empty(2 * npc)
-            ev_r = np.empty(2 * npc)
-            for m in range(npc):
-                ev_t[2 * m] = pa[m]
-                ev_r[2 * m] = pr[m]
-                ev_t[2 * m + 1] = pb[m]
-                ev_r[2 * m + 1] = -pr[m]
-            order = np.argsort(ev_t, kind="mergesort")
-            r_max = 0.0
-            for m in range(npc):
-                r_max = max(r_max, pr[m])
-            level = 0.0
-            n_out = 0
-            m = 0
-            while m < 2 * npc:
-                tt = ev_t[order[m]]
-                while m < 2 * npc and ev_t[order[m]] == tt:
-                    level += ev_r[order[m]]
-                    m += 1
-                if m < 2 * npc:
-                    nxt = ev_t[order[m]]
-                    # gaps between pieces: the level returns to ~0 (round-off)
-                    if level > 1e-12 * r_max and nxt > tt:
-                        start[pos + n_out] = tt
-                        rate[pos + n_out] = level
-                        pb[n_out] = nxt  # reuse as the piece end
-                        n_out += 1
-            for m in range(n_out):
-                pa[m] = start[pos + m]
+            acc = 0.0
+            for m in range(pos, pos + npc):
+                end = cum[m]
+                cum[m] = acc
+                acc += rate[m] * (end - start[m])
+            lam[i] = acc
+            pos += npc
+            ptr[i + 1] = pos
+            continue
+        for m in range(npc):
+            pa[m] = start[pos + m]
+            pb[m] = cum[pos + m]
+            pr[m] = rate[pos + m]
+        # Overlapping pieces (rows of one SPAD, windings of a grid longer than a
+        # cycle) or a wrap: sweep the +rate / -rate edge events in time order and
+        # sum the rates.
+        ev_t = np.empty(2 * npc)
+        ev_r = np.empty(2 * npc)
+        for m in range(npc):
+            ev_t[2 * m] = pa[m]
+            ev_r[2 * m] = pr[m]
+            ev_t[2 * m + 1] = pb[m]
+            ev_r[2 * m + 1] = -pr[m]
+        order = np.argsort(ev_t, kind="mergesort")
+        r_max = 0.0
+        for m in range(npc):
+            r_max = max(r_max, pr[m])
+        level = 0.0
+        n_out = 0
+        m = 0
+        while m < 2 * npc:
+            tt = ev_t[order[m]]
+            while m < 2 * npc and ev_t[order[m]] == tt:
+                level += ev_r[order[m]]
+                m += 1
+            if m < 2 * npc:
+                nxt = ev_t[order[m]]
+                # gaps between pieces: the level returns to ~0 (round-off)
+                if level > 1e-12 * r_max and nxt > tt:
+                    start[pos + n_out] = tt
+                    rate[pos + n_out] = level
+                    pb[n_out] = nxt  # reuse as the piece end
+                    n_out += 1
         # cumulative, with the gaps (zero rate) between pieces skipped
         acc = 0.0
         for m in range(n_out):
@@ -504,7 +556,7 @@ def fold_signal(signal, t0, dt, period, eta):  # pragma: no cover - numba
         lam[i] = acc
         pos += n_out
         ptr[i + 1] = pos
-    return ptr, start[:pos].copy(), rate[:pos].copy(), cum[:pos].copy(), lam
+    return ptr, start[:pos], rate[:pos], cum[:pos], lam
 
 
 @njit(cache=True)

@@ -90,14 +90,46 @@ class RunStats:
     n_truncated: int
 
 
-def _check_flux(flux: PhotonFlux) -> None:
+def _check_flux(flux: PhotonFlux) -> tuple[np.ndarray, np.ndarray]:
+    """Check the flux; return the SPAD (int64) and grid start (float64) of every signal row.
+
+    Dense form (``row_spad`` None): one row per SPAD on one grid from ``t0_s``.
+    Row form: ``row_spad`` (n_rows,) non-decreasing SPAD indices, ``t0_s``
+    (n_rows,) finite starts.
+    """
     n = flux.layout.n_spad
     sig = np.asarray(flux.signal_rate_cps)
     bg = np.asarray(flux.background_rate_cps)
-    if sig.ndim != 2 or sig.shape[0] != n:
-        raise ParameterError(
-            "flux.signal_rate_cps", f"<shape {sig.shape}>", reason=f"must have shape ({n}, n_t)"
-        )
+    row_spad = getattr(flux, "row_spad", None)
+    if row_spad is None:
+        if sig.ndim != 2 or sig.shape[0] != n:
+            raise ParameterError(
+                "flux.signal_rate_cps", f"<shape {sig.shape}>",
+                reason=f"must have shape ({n}, n_t)",
+            )  # fmt: skip
+        t0 = float(flux.t0_s)
+        if not np.isfinite(t0):
+            raise ParameterError("flux.t0_s", t0, reason="must be finite")
+        rows, row_t0 = np.arange(n, dtype=np.int64), np.full(n, t0)
+    else:
+        rows = np.asarray(row_spad)
+        if rows.ndim != 1 or (rows.size and not np.issubdtype(rows.dtype, np.integer)):
+            raise ParameterError("flux.row_spad", f"<{rows.dtype} {rows.shape}>",
+                                 reason="must be a 1-d integer array")  # fmt: skip
+        rows = rows.astype(np.int64)
+        if sig.ndim != 2 or sig.shape[0] != rows.size:
+            raise ParameterError(
+                "flux.signal_rate_cps", f"<shape {sig.shape}>",
+                reason=f"must have shape ({rows.size}, n_t): one row per flux.row_spad",
+            )  # fmt: skip
+        if rows.size and (rows.min() < 0 or rows.max() >= n or np.any(np.diff(rows) < 0)):
+            raise ParameterError(
+                "flux.row_spad", "<array>", reason=f"must be non-decreasing SPADs in [0, {n})"
+            )
+        row_t0 = np.asarray(flux.t0_s, dtype=np.float64)
+        if row_t0.shape != rows.shape or not np.all(np.isfinite(row_t0)):
+            raise ParameterError("flux.t0_s", f"<shape {row_t0.shape}>",
+                                 reason=f"must be ({rows.size},) finite row starts")  # fmt: skip
     if bg.shape != (n,):
         raise ParameterError(
             "flux.background_rate_cps", f"<shape {bg.shape}>", reason=f"must have shape ({n},)"
@@ -109,6 +141,7 @@ def _check_flux(flux: PhotonFlux) -> None:
         raise ParameterError("flux.period_s", flux.period_s, 0.0, reason="must be > 0")
     if sig.shape[1] and not (0.0 < flux.dt_s <= flux.period_s):
         raise ParameterError("flux.dt_s", flux.dt_s, 0.0, flux.period_s)
+    return rows, np.ascontiguousarray(row_t0, dtype=np.float64)
 
 
 # Block sizes of the variate streams (the last entry repeats). They are
@@ -254,7 +287,7 @@ class _Run:
         threads = _streams.default_threads() if threads is None else int(threads)
         if threads < 1:
             raise ParameterError("threads", threads, 1)
-        _check_flux(flux)
+        row_spad, row_t0 = _check_flux(flux)
         self.flux = flux
         self.spad = spad
         self.n_cycles = int(n_cycles)
@@ -367,10 +400,11 @@ class _Run:
             _streams.attach(self.producer)
 
         # signal: periodic inhomogeneous stream per SPAD
+        # (rows of one grid each, grouped by SPAD; a SPAD's rows add)
         sig = np.ascontiguousarray(flux.signal_rate_cps, dtype=np.float64)
-        if sig.shape[1] and eta > 0.0:
+        if sig.shape[0] and sig.shape[1] and eta > 0.0:
             ptr, start, srate, cum, lam = K.fold_signal(
-                sig, float(flux.t0_s), float(flux.dt_s), period, eta
+                sig, row_spad, row_t0, float(flux.dt_s), period, eta, n
             )
             self.sig = (lam, ptr, start, srate, cum)
         else:

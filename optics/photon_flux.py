@@ -7,17 +7,25 @@ the traced ambient coupling times the in-band irradiance, in photons/s
 (DESIGN.md sections 3 and 4). Instrument non-idealities (stray light, ghost)
 enter as extra delay samples before the convolution.
 
-Time grid
----------
+Time grid: rows
+---------------
 Bins of width :math:`\Delta t` = ``time_step_s`` on edges that are integer
 multiples of :math:`\Delta t` (time zero = pulse centre lies on an edge, so
-grids of different scan positions line up). The grid is compact: it spans the
-reduced delays (see below) from the smallest minus the pulse's leading support
-(4 FWHM) to the largest plus its trailing support (4 FWHM, plus
-:math:`\tau \ln(f / 10^{-12})` for a tailed pulse), rounded out to whole bins:
-see :func:`optics.pulse.pulse_support_s`. Whatever pulse energy lies beyond
-either end (at most ~1e-12) is added to the end bin, so energy is conserved
-exactly.
+grids of different scan positions line up). The flux comes in rows
+(:class:`optics.flux.PhotonFlux`, row form): the samples of each macro-pixel,
+sorted by delay, are split into *clusters* wherever two consecutive delays are
+more than the pulse kernel's length apart (and, to bound a row's length, where
+a cluster would span more than that length), and every cluster gives one row
+per SPAD that has samples in it, with its own start. A row spans its cluster's
+delays from the smallest minus the pulse's leading support (4 FWHM) to the
+largest plus its trailing support (4 FWHM, plus :math:`\tau \ln(f / 10^{-12})`
+for a tailed pulse), rounded out to whole bins (see
+:func:`optics.pulse.pulse_support_s`); all rows have the length of the longest
+(zero-padded). Whatever pulse energy lies beyond either end (at most ~1e-12) is
+added to the end bin, so energy is conserved exactly. A scan column with
+returns from 10 m to 200 m thus costs rows x (pulse span + spread within a
+cluster), a few hundred bins each, instead of n_spad x the whole 1.3 us.
+Rows of one SPAD add (``PhotonFlux.dense`` shows the sum on one grid).
 
 Times within the cycle
 ----------------------
@@ -37,7 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.constants as const
-from scipy import signal
+from numba import njit
 
 from optics.ambient import AmbientParams
 from optics.filter import FilterParams
@@ -184,28 +192,100 @@ def _check_response(response: OpticalResponse) -> tuple[np.ndarray, np.ndarray, 
     return spad.astype(np.intp), delay, fraction
 
 
-def _deposit_and_convolve(
-    spad: np.ndarray, x: np.ndarray, fraction: np.ndarray, kernel: np.ndarray
-) -> tuple[np.ndarray, int, np.ndarray]:
-    """Bin weighted samples at ``x = delay / dt`` on grid nodes and convolve with ``kernel``.
+@njit(cache=True, nogil=True)
+def _rows(spad, node, macro_of_spad, gap, max_span):  # pragma: no cover - numba
+    """Clusters and rows of the samples.
 
-    Returns the SPAD rows, the node index of the block's first column, and the
-    (n_rows, n_nodes + n_k - 1) block of energy fractions per fine bin.
+    Samples are ordered by macro-pixel, then node; a new cluster starts at a new
+    macro-pixel, after a gap of more than ``gap`` nodes, or where the cluster
+    would span more than ``max_span`` nodes. Every (SPAD, cluster) pair is a row,
+    numbered here in order of first appearance.
+
+    Returns ``(order, cid, c_lo, c_hi, row, row_spad, row_cluster)``: the sample
+    order, each ordered sample's cluster, each cluster's first and last node,
+    each ordered sample's row, and each row's SPAD and cluster.
     """
-    node = np.floor(x).astype(np.int64)
-    a = x - node  # linear deposit: weight (1 - a) on node m, a on node m + 1
-    lo = int(node.min())
-    n_nodes = int(node.max()) - lo + 2  # node - lo + 1 <= n_nodes - 1: m + 1 stays in its row
-    rows, row_of = np.unique(spad, return_inverse=True)
-    flat = row_of * n_nodes + (node - lo)
-    size = rows.size * n_nodes
-    binned = np.bincount(flat, weights=fraction * (1.0 - a), minlength=size)
-    binned += np.bincount(flat + 1, weights=fraction * a, minlength=size)
-    block = signal.convolve(binned.reshape(rows.size, n_nodes), kernel[np.newaxis, :],
-                            mode="full", method="auto")
-    # method="auto" may take the FFT path, whose float noise (~1e-16 of the peak)
-    # can be negative: a rate is never negative, so clip.
-    return rows, lo, np.maximum(block, 0.0)
+    n = node.shape[0]
+    n_spad = macro_of_spad.shape[0]
+    order = np.empty(n, np.int64)
+    if n:
+        n_lo = node.min()
+        span = node.max() - n_lo + 1
+        key = np.empty(n, np.int64)
+        for k in range(n):
+            key[k] = macro_of_spad[spad[k]] * span + (node[k] - n_lo)
+        order = np.argsort(key, kind="mergesort")
+    cid = np.empty(n, np.int64)
+    lo = np.empty(n, np.int64)
+    hi = np.empty(n, np.int64)
+    row = np.empty(n, np.int64)
+    row_spad = np.empty(n, np.int64)
+    row_cluster = np.empty(n, np.int64)
+    last = np.full(n_spad, -1, np.int64)  # the cluster of each SPAD's current row
+    row_of = np.empty(n_spad, np.int64)
+    c = -1
+    n_rows = 0
+    prev_macro = -1
+    prev_node = 0
+    for q in range(n):
+        k = order[q]
+        s = spad[k]
+        m = macro_of_spad[s]
+        nd = node[k]
+        if c < 0 or m != prev_macro or nd - prev_node > gap or nd - lo[c] > max_span:
+            c += 1
+            lo[c] = nd
+        hi[c] = nd
+        cid[q] = c
+        prev_macro = m
+        prev_node = nd
+        if last[s] != c:
+            last[s] = c
+            row_of[s] = n_rows
+            row_spad[n_rows] = s
+            row_cluster[n_rows] = c
+            n_rows += 1
+        row[q] = row_of[s]
+    return (order, cid, lo[: c + 1].copy(), hi[: c + 1].copy(), row,
+            row_spad[:n_rows].copy(), row_cluster[:n_rows].copy())  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _deposit_convolve(row, off, a, weight, row_nodes, kernel, n_t):  # pragma: no cover - numba
+    """Rows of ``sum_k w_k [(1 - a_k) K(i - m_k) + a_k K(i - m_k - 1)]``: each sample split
+    linearly between its two grid nodes, then every node convolved with the kernel.
+
+    ``row`` and ``off`` give each sample's row and node within the row,
+    ``row_nodes`` the nodes of each row (its cluster's span + 2).
+    """
+    n_rows = row_nodes.shape[0]
+    n_k = kernel.shape[0]
+    width = 0
+    for r in range(n_rows):
+        width = max(width, row_nodes[r])
+    binned = np.zeros((n_rows, width))
+    for k in range(row.shape[0]):
+        binned[row[k], off[k]] += weight[k] * (1.0 - a[k])
+        binned[row[k], off[k] + 1] += weight[k] * a[k]
+    # four nodes per pass over a row (one read-modify-write per four products):
+    # out[i] += b0 K[i - o] + b1 K[i - o - 1] + b2 K[i - o - 2] + b3 K[i - o - 3]
+    kp = np.zeros(n_k + 6)
+    kp[3 : 3 + n_k] = kernel
+    out = np.zeros((n_rows, n_t))
+    for r in range(n_rows):
+        nn = row_nodes[r]
+        for o in range(0, nn, 4):
+            v0 = binned[r, o]
+            v1 = binned[r, o + 1] if o + 1 < nn else 0.0
+            v2 = binned[r, o + 2] if o + 2 < nn else 0.0
+            v3 = binned[r, o + 3] if o + 3 < nn else 0.0
+            if v0 == 0.0 and v1 == 0.0 and v2 == 0.0 and v3 == 0.0:
+                continue
+            # past n_t only the zero nodes beyond the row's last would land
+            seg = out[r, o : min(o + n_k + 3, n_t)]  # 1-d view: the loop vectorises
+            for j in range(seg.shape[0]):
+                seg[j] += v0 * kp[j + 3] + v1 * kp[j + 2] + v2 * kp[j + 1] + v3 * kp[j]
+    return out
 
 
 def photon_flux(
@@ -240,8 +320,10 @@ def photon_flux(
     Returns
     -------
     PhotonFlux
-        ``signal_rate_cps`` (n_spad, n_t) and ``background_rate_cps`` (n_spad,)
-        [photons/s] on the compact grid of the module docstring.
+        Row form: ``signal_rate_cps`` (n_rows, n_t), one row per SPAD and cluster
+        of delays (``row_spad``, start ``t0_s`` per row; module docstring), and
+        ``background_rate_cps`` (n_spad,) [photons/s]. ``flux.dense()`` gives the
+        same rates on one grid per SPAD.
 
     Notes
     -----
@@ -258,6 +340,11 @@ def photon_flux(
     pulse variance by at most :math:`\Delta t^2 / 4`; the binned samples are
     then convolved with :func:`pulse_kernel`. Hence
     :math:`\sum_i R_{s,i} \Delta t = N \sum_k w_k` exactly up to float error.
+    The sum over :math:`k` runs over the samples of one row (a cluster of
+    delays on SPAD :math:`s`); :math:`R_{s,i}` is the sum of the SPAD's rows,
+    and by linearity nothing depends on how the samples are split into rows.
+    The convolution is direct (one kernel per occupied node): each row holds
+    a few occupied nodes, so this costs about (occupied nodes) x (kernel bins).
 
     Before that, the instrument adds (i) stray light: a sample of
     :math:`r_j / M^2` at delay :math:`\delta_j` on every SPAD
@@ -305,27 +392,38 @@ def photon_flux(
     spad, delay_s, fraction = spad[keep], np.mod(delay_s[keep], laser.period_s), fraction[keep]
 
     dt = float(time_step_s)
+    j_lo, kernel = pulse_kernel(laser, dt)
     x = delay_s / dt
     node = np.floor(x).astype(np.int64)
-    m_lo = int(node.min()) if node.size else 0
-    n_nodes = (int(node.max()) if node.size else 0) - m_lo + 2
-    j_lo, kernel = pulse_kernel(laser, dt)
-    rate = np.zeros((layout.n_spad, n_nodes + kernel.size - 1))
-    # One block per macro-pixel: its SPADs see one patch of the scene, so a block
-    # spans far fewer bins than the whole grid when delays differ along the column.
-    macro = layout.macro_of_spad[spad]
-    for m in np.unique(macro):
-        sel = macro == m
-        rows, block_lo, block = _deposit_and_convolve(spad[sel], x[sel], fraction[sel], kernel)
-        start = block_lo - m_lo
-        rate[rows, start:start + block.shape[1]] = block * (photons / dt)
+    order, cid, c_lo, c_hi, row, row_spad, row_cluster = _rows(
+        spad.astype(np.int64), node, np.asarray(layout.macro_of_spad, dtype=np.int64),
+        kernel.size, kernel.size,
+    )  # fmt: skip
+    node, x, fraction = node[order], x[order], fraction[order]
+    # rows grouped by SPAD, each SPAD's clusters in time order
+    by_spad = np.lexsort((row_cluster, row_spad))
+    rank = np.empty_like(by_spad)
+    rank[by_spad] = np.arange(by_spad.size)
+    row, row_spad, row_cluster = rank[row], row_spad[by_spad], row_cluster[by_spad]
+    row_nodes = (c_hi - c_lo + 2)[row_cluster]  # node m + 1 of the last sample stays in
+    n_t = int(row_nodes.max()) + kernel.size - 1 if row_spad.size else 0
+    rate = _deposit_convolve(
+        row,
+        node - c_lo[cid],
+        x - node,  # linear deposit: weight (1 - a) on node m, a on node m + 1
+        fraction * (photons / dt),
+        row_nodes.astype(np.int64),
+        kernel,
+        n_t,
+    )
 
     return PhotonFlux(
         layout=layout,
-        t0_s=(m_lo + j_lo) * dt,
+        t0_s=(c_lo[row_cluster] + j_lo) * dt,
         dt_s=dt,
         signal_rate_cps=rate,
         background_rate_cps=background_rate_cps(response.background_coupling_m2, ambient,
                                                  band_filter),
         period_s=laser.period_s,
+        row_spad=row_spad,
     )

@@ -251,17 +251,12 @@ def centre_rays(instrument: Instrument, pose: Pose | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Origins and unit directions (n_macro, 3) of the macro-pixels' centre rays (scene frame).
 
-    The centre ray leaves the pupil centre in the direction imaged on the
-    macro-pixel centre (inverse of :attr:`Instrument.image_jacobian`).
+    :attr:`Instrument.macro_centre_rays`, placed by ``pose``.
     """
-    layout = instrument.layout
-    uv0, jac = instrument.image_jacobian
-    t = (layout.macro_centres_m - uv0) @ np.linalg.inv(jac).T
-    d = instrument.direction_of(t)
-    o = np.broadcast_to(instrument.pupil[0], d.shape)
+    o, d = instrument.macro_centre_rays
     if pose is not None:
-        o, d = pose.points(o), pose.directions(d)
-    return np.ascontiguousarray(o), d
+        return pose.points(o), pose.directions(d)
+    return o.copy(), d.copy()
 
 
 def _truth(scene: Scene, instrument: Instrument, pose: Pose | None) -> Truth:

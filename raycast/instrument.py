@@ -266,6 +266,21 @@ class Instrument:
         return centre, float(radius * 1.05 + 2 * h + _PUPIL_MARGIN_M)
 
     @cached_property
+    def macro_centre_rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Origins and unit directions (n_macro, 3) of the macro-pixels' centre rays.
+
+        The centre ray leaves the pupil centre in the direction imaged on the
+        macro-pixel centre (inverse of :attr:`image_jacobian`). Read-only.
+        """
+        uv0, jac = self.image_jacobian
+        t = (self.layout.macro_centres_m - uv0) @ np.linalg.inv(jac).T
+        d = self.direction_of(t)
+        o = np.ascontiguousarray(np.broadcast_to(self.pupil[0], d.shape))
+        for a in (o, d):
+            a.flags.writeable = False
+        return o, d
+
+    @cached_property
     def image_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
         """Sensor position of a far-field direction: ``uv = uv0 + J t`` [m, m per unit tan].
 

@@ -44,7 +44,6 @@ class ScanFrame:
     signal_photons_per_spad : (n_rows, n_cols, macro_size**2) float
         The same per SPAD (row-major inside the macro-pixel).
     avalanches : (n_cols,) int
-    counts_by_cause : dict of str to int
     rays_traced : int
     stage_s : dict of str to float
         Thread time per stage summed over the columns [s].
@@ -62,7 +61,6 @@ class ScanFrame:
     signal_photons_per_cycle: np.ndarray
     signal_photons_per_spad: np.ndarray
     avalanches: np.ndarray
-    counts_by_cause: dict[str, int]
     rays_traced: int
     stage_s: dict[str, float]
 
@@ -74,11 +72,8 @@ class ScanFrame:
         if [c.index for c in cols] != list(range(plan.n_cols)):
             raise ValueError("a frame needs every column exactly once")
         names = tuple(architectures)
-        by_cause: dict[str, int] = {}
         stage: dict[str, float] = {}
         for c in cols:
-            for k, v in c.counts_by_cause.items():
-                by_cause[k] = by_cause.get(k, 0) + int(v)
             for k, v in c.elapsed_s.items():
                 stage[k] = stage.get(k, 0.0) + float(v)
 
@@ -95,7 +90,7 @@ class ScanFrame:
             signal_photons_per_cycle=_stack(cols, lambda c: c.signal_photons_per_cycle),
             signal_photons_per_spad=_stack(cols, lambda c: c.signal_photons_per_spad),
             avalanches=np.array([c.avalanches for c in cols], dtype=np.int64),
-            counts_by_cause=by_cause, rays_traced=int(sum(c.rays_traced for c in cols)),
+            rays_traced=int(sum(c.rays_traced for c in cols)),
             stage_s=stage,
         )
 

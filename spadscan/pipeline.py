@@ -197,10 +197,8 @@ def run_scan(
 
     def on_done(col: ColumnResult) -> None:
         nonlocal new
-        if store is not None:
-            if cube is not None and col.histograms is not None:
-                cube.write_column(col.index, col.histograms)
-            store.save(col)
+        if cube is not None and col.histograms is not None:
+            cube.write_column(col.index, col.histograms)  # one writer: this process
         columns[col.index] = dataclass_without_histograms(col)
         bar.update(1)
         new += 1
@@ -209,7 +207,8 @@ def run_scan(
 
     t_cols = time.perf_counter()
     try:
-        run_columns(ctx, todo, seeds, workers=workers, on_done=on_done, backend=backend)
+        run_columns(ctx, todo, seeds, workers=workers, on_done=on_done, backend=backend,
+                    in_worker=None if store is None else store.save)
     finally:
         bar.close()
         if cube is not None and len(columns) < plan.n_cols:
@@ -283,7 +282,6 @@ def _metrics_document(config: Config, bundle: Any, frame: ScanFrame, *, seed: in
         "columns_elapsed_s": columns_s,
         "stage_thread_s": frame.stage_s,
         "avalanches": int(frame.avalanches.sum()),
-        "counts_by_cause": frame.counts_by_cause,
         "rays_traced": frame.rays_traced,
         "peak_memory_mb": None,
         "resumed_columns": resumed,

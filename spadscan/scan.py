@@ -35,6 +35,7 @@ the delays are round-trip path lengths from the pupil reference plane.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -198,8 +199,7 @@ class ColumnResult:
     histograms : dict of str to ndarray, optional
         (n_rows, n_bins) counts per architecture, when kept.
     avalanches : int
-        Avalanches of the column (all causes).
-    counts_by_cause : dict of str to int
+        Avalanches (SPAD output pulses, every cause) of the column.
     rays_traced : int
     elapsed_s : dict of str to float
         CPU-thread wall time per stage (raycast, optics, detector_tdc, depth).
@@ -217,7 +217,6 @@ class ColumnResult:
     signal_photons_per_spad: np.ndarray
     histograms: dict[str, np.ndarray] | None
     avalanches: int
-    counts_by_cause: dict[str, int]
     rays_traced: int
     elapsed_s: dict[str, float] = field(default_factory=dict)
 
@@ -240,13 +239,16 @@ class ScanContext:
         from spadscan.power_ratio import instrument_from_config
 
         plan, names = check_scan(config)
+        keep_freed_memory()  # before the workers fork: they inherit it
         single = config.replace("numerics", threads=1)  # parallel over columns instead
         ctx = cls(single, plan, bundle, names, keep_histograms)
         if plan.pattern == "line":
             ctx.instrument = instrument_from_config(single)
             ctx._row_order = _rows_by_elevation(ctx.instrument)
+            _ = ctx.line_beam  # made once, before the workers fork
         return ctx
 
+    @functools.cached_property
     def line_beam(self) -> Any:
         """The line laser in the instrument frame: fan along the column, centred on the beam."""
         from raycast.beam import LineBeam
@@ -256,6 +258,36 @@ class ScanContext:
         return LineBeam(beam.origin, beam.direction, _column_axis(self.instrument),
                         self.config.laser.beam_waist_m, self.config.laser.divergence_rad,
                         self.config.laser.fan_angle_rad)
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc's malloc keep freed blocks for reuse instead of returning them to the OS.
+
+    Every column allocates and frees the same tens of MB (avalanches, edges,
+    histograms). With glibc's defaults, blocks above the mmap threshold go
+    back to the kernel on free and the next column page-faults them in anew;
+    raising the mmap and trim thresholds (``mallopt``, glibc's documented
+    tunables M_MMAP_THRESHOLD = -3, M_TRIM_THRESHOLD = -1, M_TOP_PAD = -2)
+    keeps them in the heap. Measured on the automotive street column: 34.7 ->
+    32.7 ms single-threaded, 23.1 -> 21.0 ms per column on two workers. A
+    no-op (False) where the C library is not glibc. Memory stays bounded by
+    the peak of one column per process.
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if not name:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    ok = True
+    for param, value in ((-3, 1 << 30), (-1, 1 << 30), (-2, 64 << 20)):
+        ok &= bool(mallopt(ctypes.c_int(param), ctypes.c_int(value)))
+    return ok
 
 
 def _column_axis(instrument: Instrument) -> np.ndarray:
@@ -284,7 +316,6 @@ def _position(ctx: ScanContext, instrument: Instrument, beam: Any, pose: Any,
     import optics
     import tdc
     from raycast.estimator import trace_position
-    from spadscan.histogram import _Tap
 
     config = ctx.config
     elapsed = accumulate_stats["elapsed_s"]
@@ -301,10 +332,9 @@ def _position(ctx: ScanContext, instrument: Instrument, beam: Any, pose: Any,
                                   config.instrument, time_step_s=config.numerics.time_step_s)
     t2 = time.perf_counter()
     accumulator = tdc.HistogramAccumulator(config.tdc, list(ctx.architectures))
-    tap = _Tap(accumulator, keep=False)
     with _stage("detector", config.spad.dead_time_model):
-        detector.simulate_into(flux, config.spad, tap, n_cycles=ctx.plan.cycles,
-                               rng=np.random.default_rng(detector_ss), threads=1)
+        run = detector.simulate_into(flux, config.spad, accumulator, n_cycles=ctx.plan.cycles,
+                                     rng=np.random.default_rng(detector_ss), threads=1)
     with _stage("tdc", ", ".join(ctx.architectures)):
         histograms = accumulator.histograms()
     t3 = time.perf_counter()
@@ -316,9 +346,7 @@ def _position(ctx: ScanContext, instrument: Instrument, beam: Any, pose: Any,
     for key, dt in (("raycast", t1 - t0), ("optics", t2 - t1), ("detector_tdc", t3 - t2),
                     ("depth", t4 - t3)):
         elapsed[key] = elapsed.get(key, 0.0) + dt
-    by_cause = accumulate_stats["counts_by_cause"]
-    for cause, n in tap.by_cause.items():
-        by_cause[cause] = by_cause.get(cause, 0) + n
+    accumulate_stats["avalanches"] += int(run.n_events)
     accumulate_stats["rays_traced"] += int(response.rays_traced)
     layout = flux.layout
     per_spad = flux.signal_photons_per_cycle() * config.spad.detection_efficiency
@@ -336,13 +364,13 @@ def simulate_column(ctx: ScanContext, j: int, ss: np.random.SeedSequence) -> Col
     from spadscan.power_ratio import instrument_from_config
 
     plan = ctx.plan
-    stats: dict[str, Any] = {"elapsed_s": {}, "counts_by_cause": {}, "rays_traced": 0}
+    stats: dict[str, Any] = {"elapsed_s": {}, "avalanches": 0, "rays_traced": 0}
     names = ctx.architectures
     n_rows = plan.n_rows
     if plan.pattern == "line":
         assert ctx.instrument is not None and ctx._row_order is not None
         pose = Pose.azimuth_elevation(float(plan.azimuth_rad[j]))
-        response, signal, histograms, depth = _position(ctx, ctx.instrument, ctx.line_beam(),
+        response, signal, histograms, depth = _position(ctx, ctx.instrument, ctx.line_beam,
                                                         pose, ss, stats)
         rows = ctx._row_order
         origin, direction = centre_rays(ctx.instrument, pose)
@@ -380,45 +408,55 @@ def simulate_column(ctx: ScanContext, j: int, ss: np.random.SeedSequence) -> Col
         direction = np.stack([p[1][1][0] for p in parts])
     valid = {n: np.asarray(est["valid"][n], bool) for n in names}
     range_m = {n: np.where(valid[n], est["range_m"][n], np.nan) for n in names}
-    by_cause = stats["counts_by_cause"]
     return ColumnResult(
         index=j, truth=out_truth, direction=direction, origin=origin, range_m=range_m,
         intensity=est["intensity"], valid=valid, snr=est["snr"],
         signal_photons_per_cycle=signal_rows.sum(axis=1), signal_photons_per_spad=signal_rows,
         histograms=hist,
-        avalanches=int(sum(by_cause.values())), counts_by_cause=dict(by_cause),
+        avalanches=int(stats["avalanches"]),
         rays_traced=int(stats["rays_traced"]), elapsed_s=dict(stats["elapsed_s"]),
     )
 
 
-_FORKED: ScanContext | None = None  # the context a forked worker process inherited
+# what a forked worker process inherited: the context and the per-column hook
+_FORKED: tuple[ScanContext, Callable[[ColumnResult], Any] | None] | None = None
 
 
 def _forked_init() -> None:
     """Worker start: drop the inherited Embree scenes, each process builds its own."""
     assert _FORKED is not None
-    for obj in (_FORKED.bundle.scene, _FORKED.instrument):
+    ctx = _FORKED[0]
+    for obj in (ctx.bundle.scene, ctx.instrument):
         if obj is not None:
             obj.__dict__.pop("embree", None)
 
 
+def _column_and_hook(ctx: ScanContext, hook: Callable[[ColumnResult], Any] | None, j: int,
+                     ss: np.random.SeedSequence) -> ColumnResult:
+    col = simulate_column(ctx, j, ss)
+    if hook is not None:
+        hook(col)
+    return col
+
+
 def _forked_column(j: int, ss: np.random.SeedSequence) -> ColumnResult:
     assert _FORKED is not None
-    return simulate_column(_FORKED, j, ss)
+    return _column_and_hook(*_FORKED, j, ss)
 
 
-def _executor(ctx: ScanContext, workers: int, backend: str) -> Any:
+def _executor(ctx: ScanContext, workers: int, backend: str,
+              hook: Callable[[ColumnResult], Any] | None) -> Any:
     from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
     if backend == "thread":
         pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="spadscan-column")
-        return pool, lambda j, ss: pool.submit(simulate_column, ctx, j, ss)
+        return pool, lambda j, ss: pool.submit(_column_and_hook, ctx, hook, j, ss)
     if backend != "process":
         raise ValueError(f"backend {backend!r}: expected 'thread' or 'process'")
     import multiprocessing
 
     global _FORKED
-    _FORKED = ctx  # inherited by fork: no pickling of scene, instrument or numba code
+    _FORKED = (ctx, hook)  # inherited by fork: no pickling of scene, instrument or numba code
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_forked_init,
                                mp_context=multiprocessing.get_context("fork"))
     return pool, lambda j, ss: pool.submit(_forked_column, j, ss)
@@ -426,12 +464,15 @@ def _executor(ctx: ScanContext, workers: int, backend: str) -> Any:
 
 def run_columns(ctx: ScanContext, columns: Sequence[int], seeds: Sequence[np.random.SeedSequence],
                 *, workers: int, on_done: Callable[[ColumnResult], None],
-                backend: str = "process") -> None:
+                backend: str = "process",
+                in_worker: Callable[[ColumnResult], Any] | None = None) -> None:
     """Simulate ``columns`` on ``workers`` workers, calling ``on_done`` as each finishes.
 
     ``backend`` is ``process`` (forked worker processes that inherit the
     context: no GIL between the columns' Python-level work) or ``thread``.
-    ``on_done`` runs on the calling thread, in completion order. An exception
+    ``in_worker`` runs on the worker right after a column (saving it: the
+    calling process stays free); ``on_done`` runs on the calling thread, in
+    completion order. An exception
     in a column (or in ``on_done``, e.g. Ctrl-C) cancels the columns not yet
     started and propagates; the columns already handed to ``on_done`` stay done.
     The results do not depend on the backend or the worker count.
@@ -441,9 +482,9 @@ def run_columns(ctx: ScanContext, columns: Sequence[int], seeds: Sequence[np.ran
     columns = list(columns)
     if workers <= 1 or len(columns) <= 1:
         for j in columns:
-            on_done(simulate_column(ctx, j, seeds[j]))
+            on_done(_column_and_hook(ctx, in_worker, j, seeds[j]))
         return
-    pool, submit = _executor(ctx, workers, backend)
+    pool, submit = _executor(ctx, workers, backend, in_worker)
     pending: set[Any] = set()
     it = iter(columns)
     depth = 2 * workers  # columns in flight: memory stays flat with frame size

@@ -1,13 +1,18 @@
-"""numba kernels of the tdc package: the per-event loops of the four architectures.
+"""numba kernels of the tdc package: the preparation, the per-event loops of the four
+architectures, and the per-row loop of the depth extraction.
 
-Every kernel takes only arrays and scalars and walks the SPAD-output rising
-edges of one macro-pixel after another, ``starts[m]:starts[m + 1]``, in time
-order. Times come as the integer cycle ``cyc``, the time within the cycle
-``ts`` in [0, period) and, for comparisons across cycle borders, the absolute
-time ``t_abs = cyc * period + ts`` [s]. Kernels release the GIL (``nogil``), so
-a pipeline can run scan positions on threads. Each kernel has a plain-numpy
-reference in ``tests/tdc/test_tdc_kernels.py`` and is also run through its
-``py_func`` there (STYLE.md, "Tests and numba").
+Every architecture kernel takes only arrays and scalars and walks the SPAD-output
+rising edges of one macro-pixel after another, ``starts[m]:starts[m + 1]``, in
+time order, adding its counts to a caller's (n_macro, n_bins) array. Times come
+as the integer cycle ``cyc``, the time within the cycle ``ts`` in [0, period)
+and, for comparisons across cycle borders, the absolute time
+``t_abs = cyc * period + ts`` [s]. Kernels release the GIL (``nogil``), so a
+pipeline can run scan positions on threads. Each kernel has a plain-numpy
+reference in ``tests/tdc/test_tdc_kernels.py`` (the depth kernel in
+``tests/tdc/test_tdc_depth_kernel.py``) and is also run through its ``py_func``
+there (STYLE.md, "Tests and numba"). Fast paths (the SST sample count, the
+unsaturated SST sum, the TDC code) give the same integers as the definitions,
+which the tests check at ties.
 """
 
 from __future__ import annotations
@@ -19,12 +24,16 @@ __all__ = [
     "coincidence_hist",
     "convert_bin",
     "first_photon_hist",
+    "group_edges",
     "multi_event_hist",
     "or_rising_edges",
+    "pairwise_sum",
+    "peak_rows",
     "samples_before",
     "spad_output_edges",
     "sst_edge_hist",
     "sst_level_hist",
+    "sst_sample_runs",
 ]
 
 
@@ -60,6 +69,144 @@ def spad_output_edges(spad, t_abs, width, n_spad):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
+def group_edges(
+    cycle, spad, ts_in, width, first_cycle, period, macro_of_spad, n_macro
+):  # pragma: no cover - numba
+    """Events (sorted by cycle, t_s) -> SPAD-output rising edges grouped by macro-pixel.
+
+    The one pass of :func:`tdc._prepare.prepare` for events in contract order:
+    ``t_s`` outside ``[0, period)`` moves to the cycle it falls in (clipped
+    below ``period``), a stable counting sort groups by macro-pixel (time order
+    kept; events are scattered to the macro-pixels in input order, so reads and
+    writes stay sequential), and each SPAD's pulses merge as in
+    :func:`spad_output_edges`. Returns ``(status, starts, cyc, ts, t_abs, dur)``:
+    status 0 = done; 1 = the normalised times are far from (cycle, t_s) order (the
+    caller sorts and takes the general path), 2 = a ``spad`` outside the layout;
+    for 1 and 2 the arrays are empty.
+
+    A few events out of order (the jitter of an avalanche near a cycle border
+    carries it into the neighbouring cycle, behind or ahead of rows already
+    emitted) are put in place inside their macro-pixel by a stable insertion
+    sort, which costs one move per inversion; past ``4 n`` moves the input is
+    not "nearly sorted" and status 1 hands it to the caller's full sort. The
+    stable order equals that of the caller's ``lexsort``, so both paths give
+    the same edges.
+    """
+    n = ts_in.shape[0]
+    n_spad = macro_of_spad.shape[0]
+    below = np.nextafter(period, 0.0)
+    near = 0.999999 * period  # below this, floor(t / period) is 0 whatever the rounding
+    ordered = True
+    counts = np.zeros(n_macro, np.int64)
+    c_prev = np.int64(0)
+    t_prev = 0.0
+    for i in range(n):  # check and count (the normalised times are remade below, not stored)
+        s = spad[i]
+        if s < 0 or s >= n_spad:
+            e = np.empty(0, np.int64)
+            f = np.empty(0)
+            return 2, e, e, f, f, f
+        c = cycle[i] - first_cycle
+        t = ts_in[i]
+        if t < 0.0 or t >= near:  # as numpy: shift = floor(t / period), then clip
+            sh = np.int64(np.floor(t / period))
+            if sh != 0:
+                c += sh
+                t = min(max(t - sh * period, 0.0), below)
+        if i > 0 and (c < c_prev or (c == c_prev and t < t_prev)):
+            ordered = False
+        c_prev = c
+        t_prev = t
+        counts[macro_of_spad[s]] += 1
+    pos = np.empty(n_macro, np.int64)
+    acc = np.int64(0)
+    for m in range(n_macro):
+        pos[m] = acc
+        acc += counts[m]
+    seg_start = pos.copy()
+    # the float arrays live in one block, as views at staggered offsets: separate
+    # arrays of one size (same addresses modulo 4 KiB, fresh pages each) made this
+    # kernel ~1.6x slower; the returned edges are views into the blocks
+    fblk = np.empty(3 * n + 48)
+    g_ts = fblk[0:n]
+    g_w = fblk[n + 24 : 2 * n + 24]
+    t_abs = fblk[2 * n + 48 : 3 * n + 48]
+    g_cyc = np.empty(n, np.int64)
+    g_spad = np.empty(n, np.int32)
+    for i in range(n):  # stable scatter: the (cycle, t_s) order is kept inside each macro-pixel
+        s = spad[i]
+        c = cycle[i] - first_cycle
+        t = ts_in[i]
+        if t < 0.0 or t >= near:
+            sh = np.int64(np.floor(t / period))
+            if sh != 0:
+                c += sh
+                t = min(max(t - sh * period, 0.0), below)
+        j = pos[macro_of_spad[s]]
+        pos[macro_of_spad[s]] = j + 1
+        g_cyc[j] = c
+        g_ts[j] = t
+        g_w[j] = width[i]
+        g_spad[j] = s
+    if not ordered:  # stable insertion sort per macro-pixel, bounded (docstring)
+        budget = 4 * n + 64
+        moves = 0
+        for m in range(n_macro):
+            a = seg_start[m]
+            for i in range(a + 1, a + counts[m]):
+                c = g_cyc[i]
+                t = g_ts[i]
+                j = i - 1
+                if g_cyc[j] < c or (g_cyc[j] == c and g_ts[j] <= t):
+                    continue
+                w = g_w[i]
+                sp = g_spad[i]
+                while j >= a and (g_cyc[j] > c or (g_cyc[j] == c and g_ts[j] > t)):
+                    g_cyc[j + 1] = g_cyc[j]
+                    g_ts[j + 1] = g_ts[j]
+                    g_w[j + 1] = g_w[j]
+                    g_spad[j + 1] = g_spad[j]
+                    j -= 1
+                    moves += 1
+                g_cyc[j + 1] = c
+                g_ts[j + 1] = t
+                g_w[j + 1] = w
+                g_spad[j + 1] = sp
+                if moves > budget:
+                    e = np.empty(0, np.int64)
+                    f = np.empty(0)
+                    return 1, e, e, f, f, f
+    # merge each SPAD's pulses; edges are compacted in place (output k <= input j)
+    cur = np.full(n_spad, -1, np.int64)
+    starts = np.zeros(n_macro + 1, np.int64)
+    k = 0
+    j = 0
+    for m in range(n_macro):
+        for _ in range(counts[m]):
+            s = g_spad[j]
+            c = g_cyc[j]
+            t = g_ts[j]
+            ta = c * period + t
+            e = ta + g_w[j]
+            q = cur[s]
+            if q >= 0 and ta < g_w[q]:  # g_w[q] holds the end of the edge at output q
+                if e > g_w[q]:
+                    g_w[q] = e
+            else:
+                g_cyc[k] = c
+                g_ts[k] = t
+                t_abs[k] = ta
+                g_w[k] = e
+                cur[s] = k
+                k += 1
+            j += 1
+        starts[m + 1] = k
+    for q in range(k):
+        g_w[q] = g_w[q] - t_abs[q]
+    return 0, starts, g_cyc[:k], g_ts[:k], t_abs[:k], g_w[:k]
+
+
+@njit(cache=True, nogil=True)
 def or_rising_edges(starts, t_abs, or_width, high_until):  # pragma: no cover - numba
     """Which edges make a rising edge at the output of an OR tree.
 
@@ -89,26 +236,36 @@ def convert_bin(ts, edges):  # pragma: no cover - numba
 
     ``edges`` (P + 1,) are the bin edges of one DNL period, ``edges[0] = 0`` and
     ``edges[P] = P * bin_s``; the ideal converter is ``edges = [0, bin_s]``.
+    The code is ``q P + j`` with ``q = floor(ts / edges[P])`` and ``j`` the last
+    edge at or before the rest (``searchsorted(edges, r, "right") - 1``, clamped
+    to ``[0, P - 1]``), found from the estimate ``r P / edges[P]`` and a few exact
+    comparisons (none for the ideal converter).
     """
-    plen = edges[edges.shape[0] - 1]
     p = edges.shape[0] - 1
+    plen = edges[p]
     q = np.floor(ts / plen)
+    if p == 1:
+        return np.int64(q)
     r = ts - q * plen
-    j = np.searchsorted(edges, r, side="right") - 1
-    if j < 0:
-        j = 0
-    elif j > p - 1:
-        j = p - 1
+    j = np.int64(r * p / plen) if r > 0.0 else np.int64(0)
+    j = min(j, p - 1)
+    while j > 0 and edges[j] > r:
+        j -= 1
+    while j < p - 1 and edges[j + 1] <= r:
+        j += 1
     return np.int64(q) * p + j
 
 
 @njit(cache=True, nogil=True)
 def first_photon_hist(
-    starts, cyc, ts, mask, window, n_cycles, edges, n_bins
+    starts, cyc, ts, mask, window, n_cycles, edges, n_bins, counts
 ):  # pragma: no cover - numba
-    """First OR rising edge of each cycle inside [0, window) -> one count at most per cycle."""
+    """First OR rising edge of each cycle inside [0, window) -> one count at most per cycle.
+
+    Counts are added to ``counts`` (n_macro, n_bins) in place (and it is returned),
+    so a stream accumulates without a new array per chunk.
+    """
     n_macro = starts.shape[0] - 1
-    counts = np.zeros((n_macro, n_bins), np.int64)
     for m in range(n_macro):
         last = -1
         for i in range(starts[m], starts[m + 1]):
@@ -127,7 +284,7 @@ def first_photon_hist(
 
 @njit(cache=True, nogil=True)
 def coincidence_hist(
-    starts, cyc, ts, t_abs, k, tau, conversions, window, n_cycles, edges, n_bins, prev
+    starts, cyc, ts, t_abs, k, tau, conversions, window, n_cycles, edges, n_bins, prev, counts
 ):  # pragma: no cover - numba
     """k-fold coincidence detector: an event at each up-crossing of (open windows >= k).
 
@@ -136,9 +293,9 @@ def coincidence_hist(
     coincidence) is converted if it falls in [0, window), up to ``conversions``
     per cycle. ``prev`` (n_macro, k) holds the times of the last ``k`` edges
     before this chunk (ascending, ``-inf`` padded); it is updated in place.
+    Counts are added to ``counts`` (n_macro, n_bins) in place (and it is returned).
     """
     n_macro = starts.shape[0] - 1
-    counts = np.zeros((n_macro, n_bins), np.int64)
     for m in range(n_macro):
         lo = starts[m]
         last_c = -1
@@ -177,14 +334,14 @@ def coincidence_hist(
 
 @njit(cache=True, nogil=True)
 def multi_event_hist(
-    starts, cyc, ts, t_abs, mask, dead_time, window, n_cycles, edges, n_bins, free_at_in
+    starts, cyc, ts, t_abs, mask, dead_time, window, n_cycles, edges, n_bins, free_at_in, counts
 ):  # pragma: no cover - numba
     """Every OR rising edge in [0, window) converted, unless inside the converter dead time.
 
     ``free_at_in`` (n_macro,) is when each converter is free again (updated in place).
+    Counts are added to ``counts`` (n_macro, n_bins) in place (and it is returned).
     """
     n_macro = starts.shape[0] - 1
-    counts = np.zeros((n_macro, n_bins), np.int64)
     for m in range(n_macro):
         free_at = free_at_in[m]
         for i in range(starts[m], starts[m + 1]):
@@ -219,9 +376,129 @@ def samples_before(ts, offsets, plen, n_bins):  # pragma: no cover - numba
     return k
 
 
+_EPS_BIN = 1e-6
+"""Margin, in bins, of the fast sample count: closer than this to a sample instant or a bin
+edge, :func:`sst_sample_runs` asks :func:`samples_before` (rounding errors are ~1e-12 bin)."""
+
+
 @njit(cache=True, nogil=True)
-def _add_range(diff, m, g0, g1, v, n_bins, n_cycles):  # pragma: no cover - numba
-    """Add ``v`` to global samples [g0, g1), folded onto the bins of each cycle."""
+def _runs_uniform(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: no cover - numba
+    """Fast sample counts when every phase sits at the same fraction ``thr`` of its bin.
+
+    Branch-free (vectorised): the sample of bin ``a = floor(t / b)`` is before ``t``
+    when ``t / b - a > thr``. Flags ``bad`` where that test or ``a`` is within
+    ``_EPS_BIN`` of a tie, or the pulse ends beyond the next cycle.
+    """
+    nb = np.float64(n_bins)
+    per_lo = period - _EPS_BIN / inv_b
+    n_bad = 0
+    for i in range(ts.shape[0]):
+        t = ts[i]
+        te = t + dur[i]
+        sh = te >= period
+        te = te - period if sh else te
+        y0 = t * inv_b
+        a0 = np.floor(y0)
+        f0 = y0 - a0
+        d0 = f0 - thr
+        y1 = te * inv_b
+        a1 = np.floor(y1)
+        f1 = y1 - a1
+        d1 = f1 - thr
+        u = min(min(min(f0, 1.0 - f0), abs(d0)), min(min(f1, 1.0 - f1), abs(d1)))
+        b = (u < _EPS_BIN) | (y0 < 0.0) | (te >= per_lo)
+        k0[i] = np.int32(min(a0 + (1.0 if d0 > 0.0 else 0.0), nb))
+        k1[i] = np.int32(min(a1 + (1.0 if d1 > 0.0 else 0.0), nb) + (nb if sh else 0.0))
+        bad[i] = b
+        n_bad += b
+    return n_bad
+
+
+@njit(cache=True, nogil=True)
+def _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: no cover - numba
+    """:func:`_runs_uniform` with one fraction ``thr[p]`` per clock phase (skew)."""
+    p = thr.shape[0]
+    nb = np.int64(n_bins)
+    per_lo = period - _EPS_BIN / inv_b
+    n_bad = 0
+    for i in range(ts.shape[0]):
+        t = ts[i]
+        te = t + dur[i]
+        sh = te >= period
+        te = te - period if sh else te
+        y0 = t * inv_b
+        y1 = te * inv_b
+        if y0 < 0.0 or te >= per_lo:
+            bad[i] = True
+            n_bad += 1
+            continue
+        a0 = np.int64(y0)
+        a1 = np.int64(y1)
+        f0 = y0 - a0
+        f1 = y1 - a1
+        d0 = f0 - thr[np.uint64(a0 % p)]
+        d1 = f1 - thr[np.uint64(a1 % p)]
+        u = min(min(min(f0, 1.0 - f0), abs(d0)), min(min(f1, 1.0 - f1), abs(d1)))
+        b = u < _EPS_BIN
+        k0[i] = min(a0 + np.int64(d0 > 0.0), nb)
+        k1[i] = min(a1 + np.int64(d1 > 0.0), nb) + (nb if sh else 0)
+        bad[i] = b
+        n_bad += b
+    return n_bad
+
+
+@njit(cache=True, nogil=True)
+def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover - numba
+    """The samples each SPAD pulse covers, relative to its own cycle.
+
+    A pulse ``[ts, ts + dur)`` of cycle ``c`` covers the global samples
+    ``[c n + k0, c n + k1)`` (``n = n_bins``): ``k0 = samples_before(ts)`` and
+    ``k1 = s n + samples_before(ts + dur - s T)``, ``s = floor((ts + dur) / T)``.
+    Returns ``(k0, k1)`` as int32, exactly these integers: a count from
+    ``t / b`` (one multiplication) wherever ``t`` is further than ``_EPS_BIN``
+    bins from a sample instant and a bin edge, :func:`samples_before` elsewhere
+    (and for the rare pulse that ends past the next cycle). ``offsets`` must lie
+    in their own bins, ``p b <= o_p <= (p + 1) b`` (skew within +-b/2).
+    """
+    n = ts.shape[0]
+    if n_bins > 2**29:
+        raise ValueError("sst_sample_runs: too many bins for int32 sample indices")
+    p = offsets.shape[0]
+    inv_b = p / plen
+    thr = np.empty(p)  # where each phase samples inside its bin, as a fraction of the bin
+    uniform = True
+    inside = True
+    for j in range(p):
+        thr[j] = offsets[j] * inv_b - j
+        uniform &= abs(thr[j] - thr[0]) < 1e-12  # no skew: 1/2 up to rounding
+        inside &= -1e-12 <= thr[j] <= 1.0 + 1e-12
+    k0 = np.empty(n, np.int32)
+    k1 = np.empty(n, np.int32)
+    bad = np.empty(n, np.bool_)
+    if not inside:  # a sample outside its own bin: no fast count
+        bad[:] = True
+        n_bad = n
+    elif uniform:
+        n_bad = _runs_uniform(ts, dur, period, thr[0], inv_b, n_bins, k0, k1, bad)
+    else:
+        n_bad = _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad)
+    if n_bad:
+        for i in range(n):
+            if bad[i]:
+                te = ts[i] + dur[i]
+                shift = np.int64(np.floor(te / period))
+                te = te - shift * period
+                e = shift * n_bins + samples_before(te, offsets, plen, n_bins)
+                if e > 2**31 - 1:
+                    raise ValueError("sst_sample_runs: pulse longer than 2**31 samples")
+                k0[i] = samples_before(ts[i], offsets, plen, n_bins)
+                k1[i] = e
+    return k0, k1
+
+
+@njit(cache=True, nogil=True)
+def _add_range(diff, g0, g1, v, n_bins, n_cycles):  # pragma: no cover - numba
+    """Add ``v`` to global samples [g0, g1) of ``diff`` (n_bins + 1,), folded onto each cycle."""
     if g0 < 0:
         g0 = 0
     g_max = n_cycles * n_bins
@@ -233,103 +510,190 @@ def _add_range(diff, m, g0, g1, v, n_bins, n_cycles):  # pragma: no cover - numb
     while c * n_bins < g1:
         lo = max(g0, c * n_bins) - c * n_bins
         hi = min(g1, (c + 1) * n_bins) - c * n_bins
-        diff[m, lo] += v
-        diff[m, hi] -= v
+        diff[lo] += v
+        diff[hi] -= v
         c += 1
 
 
 @njit(cache=True, nogil=True)
-def sst_level_hist(
-    starts, cyc, ts, dur, period, n_cycles, offsets, plen, n_bins, max_level, carry
+def _level_unsaturated(
+    lo, hi, cyc, k0, k1, n_cycles, n_bins, lim, carry_m, diff, ring, carry_out
 ):  # pragma: no cover - numba
-    """SST level histogram: per sample, the number of SPADs high, saturated, summed over cycles.
+    """Runs of edges ``lo:hi`` (and the carried runs) into ``diff``, without saturation.
 
-    Each SPAD pulse ``[t, t + dur)`` covers a run of consecutive samples in the
-    global sample index ``g = cycle * n_bins + k`` (cycles are back to back in
-    it, the unsampled rest of a cycle after the window is skipped). The runs
-    go into a difference array (one +1 and one -1 per cycle a run touches),
-    so the cost is per pulse, not per sample. Saturation at ``max_level`` is a
-    sweep over the run ends of the simultaneously high SPADs (at most
-    ``carry.shape[1]``): where ``n > max_level`` are high, ``-(n - max_level)``
-    is added over that stretch.
-
-    ``carry`` (n_macro, cap) holds the ends (in this chunk's ``g``) of runs that
-    started in the previous chunk, 0 = none; on return, the ends of runs that
-    go on past this chunk, in the next chunk's ``g``.
+    Valid only while no more than ``lim`` runs overlap. That is checked on the
+    fly with a bound that needs no sweep: with runs sorted by start ``g0`` and at
+    most ``D`` samples long (``D`` the longest so far), a run that started at or
+    before ``g0[i - lim]`` has ended by ``g0[i]`` when ``g0[i] - g0[i - lim] >= D``,
+    so at most ``lim`` runs cover the start of run ``i`` (and the level is highest
+    at some run start). Returns ``(ok, n_out)``: False as soon as the bound
+    fails (the caller then sweeps exactly); ``carry_out[:n_out]`` are the ends
+    of runs that go on past the chunk, in the next chunk's index.
     """
-    n_macro = starts.shape[0] - 1
-    cap = carry.shape[1]
+    mask = ring.shape[0] - 1
     g_max = n_cycles * n_bins
-    diff = np.zeros((n_macro, n_bins + 1), np.int64)
-    active = np.empty(cap, np.int64)
-    for m in range(n_macro):
-        n_act = 0
-        last = np.int64(0)
-        for j in range(cap):  # runs carried over from the previous chunk start at g = 0
-            if carry[m, j] > 0:
-                _add_range(diff, m, 0, carry[m, j], 1, n_bins, n_cycles)
-                active[n_act] = carry[m, j]
-                n_act += 1
-        for i in range(starts[m], starts[m + 1]):
-            g0 = cyc[i] * n_bins + samples_before(ts[i], offsets, plen, n_bins)
-            te = ts[i] + dur[i]
-            shift = np.int64(np.floor(te / period))
-            te = te - shift * period
-            g1 = (cyc[i] + shift) * n_bins + samples_before(te, offsets, plen, n_bins)
-            if g1 <= g0:
-                continue  # the pulse falls between two samples
-            _add_range(diff, m, g0, g1, 1, n_bins, n_cycles)
-            # close the runs that ended at or before g0 (earliest first)
-            while n_act > 0:
-                j_min = 0
-                for j in range(1, n_act):
-                    if active[j] < active[j_min]:
-                        j_min = j
-                e = active[j_min]
-                if e > g0:
-                    break
-                if n_act > max_level:
-                    _add_range(diff, m, last, e, max_level - n_act, n_bins, n_cycles)
-                last = e
-                n_act -= 1
-                active[j_min] = active[n_act]
-            if n_act > max_level:
-                _add_range(diff, m, last, g0, max_level - n_act, n_bins, n_cycles)
-            last = g0
-            if n_act >= cap:
-                raise RuntimeError("sst_level_hist: more overlapping pulses than SPADs")
-            active[n_act] = g1
+    d_max = np.int64(0)
+    cnt = 0
+    n_out = 0
+    for j in range(carry_m.shape[0]):  # carried runs start at g = 0
+        e = carry_m[j]
+        if e > 0:
+            _add_range(diff, 0, e, 1, n_bins, n_cycles)
+            d_max = max(d_max, e)
+            ring[cnt & mask] = 0
+            cnt += 1
+            if e > g_max:
+                carry_out[n_out] = e - g_max
+                n_out += 1
+    if cnt > lim:
+        return False, n_out
+    for i in range(lo, hi):
+        base = cyc[i] * n_bins
+        g0 = base + k0[i]
+        g1 = base + k1[i]
+        if g1 <= g0:
+            continue  # the pulse falls between two samples
+        if g1 - base <= n_bins and base >= 0 and base < g_max:
+            diff[g0 - base] += 1  # the common case: inside one cycle of this chunk
+            diff[g1 - base] -= 1
+        else:
+            _add_range(diff, g0, g1, 1, n_bins, n_cycles)
+            if g1 > g_max:
+                if n_out >= carry_out.shape[0]:
+                    return False, n_out
+                carry_out[n_out] = g1 - g_max
+                n_out += 1
+        d_max = max(d_max, g1 - g0)
+        if cnt >= lim and g0 - ring[(cnt - lim) & mask] < d_max:
+            return False, n_out
+        ring[cnt & mask] = g0
+        cnt += 1
+    return True, n_out
+
+
+@njit(cache=True, nogil=True)
+def _level_swept(
+    lo, hi, cyc, k0, k1, n_cycles, n_bins, max_level, carry_m, diff, active
+):  # pragma: no cover - numba
+    """Runs of edges ``lo:hi`` into ``diff`` with saturation: the sweep over run ends.
+
+    Where ``n > max_level`` runs are open, ``-(n - max_level)`` is added over
+    that stretch. ``carry_m`` is updated in place (see :func:`sst_level_hist`).
+    """
+    cap = carry_m.shape[0]
+    g_max = n_cycles * n_bins
+    n_act = 0
+    last = np.int64(0)
+    for j in range(cap):  # runs carried over from the previous chunk start at g = 0
+        if carry_m[j] > 0:
+            _add_range(diff, 0, carry_m[j], 1, n_bins, n_cycles)
+            active[n_act] = carry_m[j]
             n_act += 1
-        n_carry = 0
-        for j in range(cap):
-            carry[m, j] = 0
-        for j in range(n_act):  # runs that go on into the next chunk
-            if active[j] > g_max:
-                carry[m, n_carry] = active[j] - g_max
-                n_carry += 1
-        while n_act > 0:  # drain (corrections past g_max are dropped here, redone next chunk)
+    for i in range(lo, hi):
+        base = cyc[i] * n_bins
+        g0 = base + k0[i]
+        g1 = base + k1[i]
+        if g1 <= g0:
+            continue  # the pulse falls between two samples
+        _add_range(diff, g0, g1, 1, n_bins, n_cycles)
+        # close the runs that ended at or before g0 (earliest first)
+        while n_act > 0:
             j_min = 0
             for j in range(1, n_act):
                 if active[j] < active[j_min]:
                     j_min = j
             e = active[j_min]
+            if e > g0:
+                break
             if n_act > max_level:
-                _add_range(diff, m, last, e, max_level - n_act, n_bins, n_cycles)
+                _add_range(diff, last, e, max_level - n_act, n_bins, n_cycles)
             last = e
             n_act -= 1
             active[j_min] = active[n_act]
-    counts = np.zeros((n_macro, n_bins), np.int64)
+        if n_act > max_level:
+            _add_range(diff, last, g0, max_level - n_act, n_bins, n_cycles)
+        last = g0
+        if n_act >= cap:
+            raise RuntimeError("sst_level_hist: more overlapping pulses than SPADs")
+        active[n_act] = g1
+        n_act += 1
+    n_carry = 0
+    for j in range(cap):
+        carry_m[j] = 0
+    for j in range(n_act):  # runs that go on into the next chunk
+        if active[j] > g_max:
+            carry_m[n_carry] = active[j] - g_max
+            n_carry += 1
+    while n_act > 0:  # drain (corrections past g_max are dropped here, redone next chunk)
+        j_min = 0
+        for j in range(1, n_act):
+            if active[j] < active[j_min]:
+                j_min = j
+        e = active[j_min]
+        if n_act > max_level:
+            _add_range(diff, last, e, max_level - n_act, n_bins, n_cycles)
+        last = e
+        n_act -= 1
+        active[j_min] = active[n_act]
+
+
+@njit(cache=True, nogil=True)
+def sst_level_hist(
+    starts, cyc, ts, dur, period, n_cycles, offsets, plen, n_bins, max_level, carry, counts
+):  # pragma: no cover - numba
+    """SST level histogram: per sample, the number of SPADs high, saturated, summed over cycles.
+
+    Each SPAD pulse ``[t, t + dur)`` covers a run of consecutive samples in the
+    global sample index ``g = cycle * n_bins + k`` (cycles are back to back in
+    it, the unsampled rest of a cycle after the window is skipped;
+    :func:`sst_sample_runs`). The runs go into a difference array (one +1 and
+    one -1 per cycle a run touches), cumulated once per macro-pixel, so the
+    cost is per pulse, not per sample. Saturation at ``max_level`` is a sweep
+    over the run ends of the simultaneously high SPADs (at most
+    ``carry.shape[1]``): where ``n > max_level`` are high, ``-(n - max_level)``
+    is added over that stretch. A macro-pixel whose runs provably never
+    overlap more than ``max_level`` deep skips the sweep
+    (:func:`_level_unsaturated`); the result is the same integers.
+
+    ``carry`` (n_macro, cap) holds the ends (in this chunk's ``g``) of runs that
+    started in the previous chunk, 0 = none; on return, the ends of runs that
+    go on past this chunk, in the next chunk's ``g``. The levels are added to
+    ``counts`` (n_macro, n_bins) in place (and it is returned).
+    """
+    n_macro = starts.shape[0] - 1
+    cap = carry.shape[1]
+    k0, k1 = sst_sample_runs(ts, dur, period, offsets, plen, n_bins)
+    lim = min(max_level, cap)  # more than cap open runs is an error the sweep reports
+    size = 1
+    while size < lim + 1:
+        size *= 2
+    ring = np.empty(size, np.int64)
+    carry_out = np.empty(cap, np.int64)
+    active = np.empty(cap, np.int64)
+    diff = np.zeros(n_bins + 1, np.int64)
     for m in range(n_macro):
+        lo, hi = starts[m], starts[m + 1]
+        ok, n_out = _level_unsaturated(
+            lo, hi, cyc, k0, k1, n_cycles, n_bins, lim, carry[m], diff, ring, carry_out
+        )
+        if ok:
+            for j in range(cap):
+                carry[m, j] = carry_out[j] if j < n_out else 0
+        else:
+            diff[:] = 0
+            _level_swept(lo, hi, cyc, k0, k1, n_cycles, n_bins, max_level, carry[m], diff, active)
         acc = np.int64(0)
         for k in range(n_bins):
-            acc += diff[m, k]
-            counts[m, k] = acc
+            acc += diff[k]
+            diff[k] = 0
+            counts[m, k] += acc
+        diff[n_bins] = 0
     return counts
 
 
 @njit(cache=True, nogil=True)
 def sst_edge_hist(
-    starts, cyc, ts, n_cycles, offsets, plen, n_bins, max_level, wrap, carry
+    starts, cyc, ts, n_cycles, offsets, plen, n_bins, max_level, wrap, carry, counts
 ):  # pragma: no cover - numba
     """SST edge mode: rising edges registered at the first sample at or after them.
 
@@ -337,11 +701,11 @@ def sst_edge_hist(
     next cycle when ``wrap`` (no unstored sample in between), else it is lost.
     More than ``max_level`` edges on one sample saturate. ``carry`` (n_macro,)
     counts edges already registered at this chunk's first sample (wrapped from
-    the previous chunk's last cycle); on return, those for the next chunk.
+    the previous chunk's last cycle); on return, those for the next chunk. Counts
+    are added to ``counts`` (n_macro, n_bins) in place (and it is returned).
     """
     n_macro = starts.shape[0] - 1
     g_max = n_cycles * n_bins
-    counts = np.zeros((n_macro, n_bins), np.int64)
     for m in range(n_macro):
         prev = np.int64(-1)
         run = 0
@@ -370,3 +734,203 @@ def sst_edge_hist(
                 counts[m, g % n_bins] += 1
         carry[m] = n_carry
     return counts
+
+
+@njit("float64(float64[::1], int64, int64)", cache=True, nogil=True)  # typed: it recurses
+def pairwise_sum(a, lo, n):  # pragma: no cover - numba
+    """``a[lo:lo + n].sum()`` with numpy's pairwise summation, bit for bit.
+
+    numpy sums a contiguous float64 run in blocks of up to 128 with eight
+    accumulators, halving longer runs (``pairwise_sum`` in numpy's loops);
+    doing the same here keeps the depth kernel identical to its numpy form.
+    """
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+        r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+        i = 8
+        m = n - (n % 8)
+        while i < m:
+            j = lo + i
+            r0 += a[j]
+            r1 += a[j + 1]
+            r2 += a[j + 2]
+            r3 += a[j + 3]
+            r4 += a[j + 4]
+            r5 += a[j + 5]
+            r6 += a[j + 6]
+            r7 += a[j + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[lo + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return pairwise_sum(a, lo, n2) + pairwise_sum(a, lo + n2, n - n2)
+
+
+@njit(cache=True, nogil=True)
+def _window_peak_int(row, n_w):  # pragma: no cover - numba
+    """First start of the largest sum of ``n_w`` consecutive integer counts (np.argmax of
+    the window sums; integers are exact, so running sums give the same comparisons)."""
+    n = row.shape[0]
+    s = row[0] - row[0]
+    for k in range(n_w):
+        s += row[k]
+    best = s
+    for j in range(1, n - n_w + 1):
+        s += row[j + n_w - 1] - row[j - 1]
+        best = max(best, s)
+    s = row[0] - row[0]
+    for k in range(n_w):
+        s += row[k]
+    j0 = 0
+    while s != best:
+        s += row[j0 + n_w] - row[j0]
+        j0 += 1
+    return j0
+
+
+@njit(cache=True, nogil=True)
+def _window_peak_float(row, n_w, cs, sums):  # pragma: no cover - numba
+    """The same for float counts from sequential prefix sums ``cs`` (as np.cumsum)."""
+    n = row.shape[0]
+    acc = 0.0
+    cs[0] = 0.0
+    for k in range(n):
+        acc += row[k]
+        cs[k + 1] = acc
+    for j in range(n - n_w + 1):
+        sums[j] = cs[j + n_w] - cs[j]
+    j0 = 0
+    best = sums[0]
+    for j in range(1, n - n_w + 1):
+        if sums[j] > best:
+            best = sums[j]
+            j0 = j
+    return j0
+
+
+@njit(cache=True, nogil=True)
+def _run_sum(a, lo, hi, acc):  # pragma: no cover - numba
+    """``acc + a[lo] + ... + a[hi - 1]``, added in order."""
+    for k in range(lo, hi):
+        acc += a[k]
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _run_sum_div(a, lo, hi, acc, div):  # pragma: no cover - numba
+    """``acc + a[lo] / div + ... + a[hi - 1] / div``, added in order."""
+    for k in range(lo, hi):
+        acc += np.float64(a[k]) / div
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover - numba
+    """Peak search, flank background and iterated CMM of every macro-pixel row.
+
+    The per-row work of :func:`tdc.depth._find_peak` (its docstring has the
+    method), in one pass per row instead of full-length array passes:
+    ``values`` (n_macro, n) are the counts the centroid is taken on (int64, with
+    ``is_int``, or float64), the Poisson-equivalent counts are ``eff`` (same shape) or, when
+    ``eff`` is empty, ``values / eff_div``. Float prefix sums are sequential (as
+    ``np.cumsum``; integer ones are exact) and window sums pairwise (as
+    ``ndarray.sum``), so the results equal the numpy form bit for bit.
+
+    Returns ``(j0, n_f, bg, net, centroid, w_e, f_e)`` per row: first bin of the
+    peak window, flank bins, background per bin, net signal of the final window
+    and centroid (NaN where net <= 0) in ``values`` units, and window and flank
+    sums of the Poisson-equivalent counts.
+    """
+    n_macro, n = values.shape
+    j0s = np.empty(n_macro, np.int64)
+    n_fs = np.empty(n_macro, np.int64)
+    bgs = np.empty(n_macro)
+    nets = np.empty(n_macro)
+    cents = np.empty(n_macro)
+    w_es = np.empty(n_macro)
+    f_es = np.empty(n_macro)
+    cs = np.empty(n + 1)
+    sums = np.empty(n - n_w + 1)
+    margin = n_w // 2 + 2
+    n_loc = n_w + 2 * margin
+    net_loc = np.empty(n_loc)
+    t_loc = np.empty(n_loc)
+    lo_loc = np.empty(n_loc)
+    prod = np.empty(n_loc)
+    half = 0.5 * n_w * b
+    c_max = n * b - half
+    own_eff = eff.shape[0] == n_macro
+    for m in range(n_macro):
+        row = values[m]
+        if is_int:
+            j0 = _window_peak_int(row, n_w)
+        else:
+            j0 = _window_peak_float(row, n_w, cs, sums)
+        lo = max(j0 - n_w, 0)
+        hi = min(j0 + 2 * n_w, n)
+        n_f = (j0 - lo) + (hi - j0 - n_w)
+        # prefix sums at lo <= j0 <= j0 + n_w <= hi: of the counts (c_*) and of the
+        # Poisson-equivalent counts (e_*), each accumulated in order as np.cumsum does
+        if is_int:
+            c_lo = _run_sum(row, 0, lo, row[0] - row[0])
+            c_j0 = _run_sum(row, lo, j0, c_lo)
+            c_jw = _run_sum(row, j0, j0 + n_w, c_j0)
+            c_hi = _run_sum(row, j0 + n_w, hi, c_jw)
+        else:
+            c_lo, c_j0, c_jw, c_hi = cs[lo], cs[j0], cs[j0 + n_w], cs[hi]
+        if own_eff:
+            er = eff[m]
+            e_lo = _run_sum(er, 0, lo, 0.0)
+            e_j0 = _run_sum(er, lo, j0, e_lo)
+            e_jw = _run_sum(er, j0, j0 + n_w, e_j0)
+            e_hi = _run_sum(er, j0 + n_w, hi, e_jw)
+        elif eff_div != 1.0:
+            e_lo = _run_sum_div(row, 0, lo, 0.0, eff_div)
+            e_j0 = _run_sum_div(row, lo, j0, e_lo, eff_div)
+            e_jw = _run_sum_div(row, j0, j0 + n_w, e_j0, eff_div)
+            e_hi = _run_sum_div(row, j0 + n_w, hi, e_jw, eff_div)
+        else:  # values / 1.0 == values
+            e_lo, e_j0, e_jw, e_hi = (
+                np.float64(c_lo), np.float64(c_j0), np.float64(c_jw), np.float64(c_hi)
+            )
+        fl = np.float64((c_j0 - c_lo) + (c_hi - c_jw))
+        bg = fl / max(n_f, 1) if n_f > 0 else 0.0
+        # iterated CMM on the bins near the peak window
+        for q in range(n_loc):
+            i = j0 - margin + q
+            ic = min(max(i, 0), n - 1)
+            net_loc[q] = np.float64(row[ic]) - bg if 0 <= i < n else 0.0
+            t_loc[q] = (ic + 0.5) * b
+            lo_loc[q] = ic * b
+        centre = (j0 + 0.5 * n_w) * b
+        net = 0.0
+        for _ in range(n_iter):
+            top = centre + half
+            bot = centre - half
+            for q in range(n_loc):
+                w = min(lo_loc[q] + b, top) - max(lo_loc[q], bot)
+                w = min(max(w, 0.0), b)
+                prod[q] = w * net_loc[q]
+            net = pairwise_sum(prod, 0, n_loc) / b
+            for q in range(n_loc):
+                prod[q] = prod[q] * t_loc[q]
+            moment = pairwise_sum(prod, 0, n_loc) / b
+            new = moment / net if net > 0 else centre
+            centre = min(max(new, half), c_max)
+        j0s[m] = j0
+        n_fs[m] = n_f
+        bgs[m] = bg
+        nets[m] = net
+        cents[m] = centre if net > 0 else np.nan
+        w_es[m] = e_jw - e_j0
+        f_es[m] = (e_j0 - e_lo) + (e_hi - e_jw)
+    return j0s, n_fs, bgs, nets, cents, w_es, f_es

@@ -86,11 +86,47 @@ def _prepare(events: Events) -> Prepared:
     macro_of_spad = np.asarray(events.layout.macro_of_spad, dtype=np.int64)
     n_macro = int(events.layout.n_macro)
     n_spad = macro_of_spad.shape[0]
-    spad = np.asarray(data["spad"], dtype=np.int64)
-    if spad.size and (spad.min() < 0 or spad.max() >= n_spad):
+    first = int(getattr(events, "first_cycle", 0))
+    counts = np.bincount(macro_of_spad, minlength=n_macro)
+    max_spads = int(counts.max()) if counts.size else 0
+    status, starts, cyc, ts, t_abs, dur = _kernels.group_edges(
+        np.asarray(data["cycle"], dtype=np.int64),
+        np.asarray(data["spad"]),
+        np.asarray(data["t_s"], dtype=np.float64),
+        np.asarray(data["pulse_width_s"], dtype=np.float64),
+        first,
+        period,
+        macro_of_spad,
+        n_macro,
+    )
+    if status == 2:
         raise ValueError(f"Events.spad outside the layout's {n_spad} SPADs")
+    if status == 1:  # not in contract order: sort, then the same steps in numpy
+        starts, cyc, ts, t_abs, dur = _prepare_unordered(
+            data, first, period, macro_of_spad, n_macro
+        )
+    return Prepared(
+        starts=starts,
+        cyc=cyc,
+        ts=ts,
+        t_abs=t_abs,
+        dur=dur,
+        n_events=int(data.shape[0]),
+        n_cycles=int(events.n_cycles),
+        period_s=period,
+        n_macro=n_macro,
+        max_spads_per_macro=max_spads,
+    )
+
+
+def _prepare_unordered(
+    data: np.ndarray, first: int, period: float, macro_of_spad: np.ndarray, n_macro: int
+) -> tuple[np.ndarray, ...]:
+    """``group_edges`` for events out of (cycle, t_s) order (not the contract; kept general)."""
+    n_spad = macro_of_spad.shape[0]
+    spad = np.asarray(data["spad"], dtype=np.int64)
     # cycles relative to the first cycle of this chunk of a stream (0 for a whole run)
-    cyc = np.asarray(data["cycle"], dtype=np.int64) - int(getattr(events, "first_cycle", 0))
+    cyc = np.asarray(data["cycle"], dtype=np.int64) - first
     ts = np.asarray(data["t_s"], dtype=np.float64).copy()
     width = np.asarray(data["pulse_width_s"], dtype=np.float64)
     # jitter may leave t_s outside [0, period): move such events to the cycle they fall in
@@ -100,24 +136,10 @@ def _prepare(events: Events) -> Prepared:
         ts -= shift * period
         np.clip(ts, 0.0, np.nextafter(period, 0.0), out=ts)
     macro = macro_of_spad[spad]
-    ordered = np.all((cyc[1:] > cyc[:-1]) | ((cyc[1:] == cyc[:-1]) & (ts[1:] >= ts[:-1])))
-    # the contract order is (cycle, t_s): a stable sort by macro-pixel keeps it
-    order = np.argsort(macro, kind="stable") if ordered else np.lexsort((ts, cyc, macro))
+    order = np.lexsort((ts, cyc, macro))
     macro, spad, cyc, ts, width = macro[order], spad[order], cyc[order], ts[order], width[order]
     t_abs = cyc * period + ts
     is_edge, end = _kernels.spad_output_edges(spad, t_abs, width, n_spad)
     macro = macro[is_edge]
     starts = np.searchsorted(macro, np.arange(n_macro + 1)).astype(np.int64)
-    counts = np.bincount(macro_of_spad, minlength=n_macro)
-    return Prepared(
-        starts=starts,
-        cyc=cyc[is_edge],
-        ts=ts[is_edge],
-        t_abs=t_abs[is_edge],
-        dur=(end - t_abs)[is_edge],
-        n_events=int(data.shape[0]),
-        n_cycles=int(events.n_cycles),
-        period_s=period,
-        n_macro=n_macro,
-        max_spads_per_macro=int(counts.max()) if counts.size else 0,
-    )
+    return starts, cyc[is_edge], ts[is_edge], t_abs[is_edge], (end - t_abs)[is_edge]

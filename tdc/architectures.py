@@ -65,7 +65,8 @@ ARCHITECTURE_PARAMS: dict[str, type] = {
 """Architecture name -> its frozen parameter class (each has ``from_tdc``)."""
 
 
-# name -> module with new_state(p, prep), step(prep, p, state), finish(counts, p, n, state):
+# name -> module with new_state(p, prep), step(prep, p, state, out=None) (adds a chunk's counts
+# to out in place, or to a new array), finish(counts, p, n, state):
 # the streaming form of an architecture (a fifth one without it is summed chunk by chunk)
 _STREAMING: dict[str, ModuleType] = {
     "first_photon": _first_photon,
@@ -181,11 +182,11 @@ class HistogramAccumulator:
             if mod is None:  # an architecture without a streaming form: chunk by chunk
                 self._states[name] = ARCHITECTURES[name](events, p)
                 counts = self._states[name].counts
-            else:
+                self._counts[name] = self._counts[name] + counts if name in self._counts else counts
+            else:  # the running total is updated in place: no new array per chunk
                 if name not in self._states:
                     self._states[name] = mod.new_state(p, prep)
-                counts = mod.step(prep, p, self._states[name])
-            self._counts[name] = self._counts[name] + counts if name in self._counts else counts
+                self._counts[name] = mod.step(prep, p, self._states[name], self._counts.get(name))
         self.n_cycles += int(events.n_cycles)
         self._next_cycle = first + int(events.n_cycles)
 
@@ -196,7 +197,7 @@ class HistogramAccumulator:
         out = {}
         for name in self.names:
             mod = _STREAMING.get(name)
-            counts = self._counts[name]
+            counts = self._counts[name].copy()  # a snapshot: later chunks add in place
             if mod is None:  # summed chunk histograms, metadata of the last chunk
                 last = self._states[name]
                 out[name] = dataclasses.replace(last, counts=counts, n_cycles=self.n_cycles)

@@ -19,6 +19,7 @@ from tdc import _kernels
 from tdc._prepare import Prepared, prepare
 from tdc._timing import converter_edges
 from tdc.histogram import Histogram
+from tdc.histogram import counts_out as _out
 from tdc.params import CoincidenceParams, TdcParams, check_window_in_period
 
 if TYPE_CHECKING:
@@ -70,8 +71,13 @@ def new_state(p: CoincidenceParams, prep: Prepared) -> dict[str, Any]:
     return {"prev": np.full((prep.n_macro, p.k), -np.inf)}
 
 
-def step(prep: Prepared, p: CoincidenceParams, state: dict[str, Any]) -> np.ndarray:
-    """Counts of one chunk; ``state`` moves on to the start of the next chunk."""
+def step(
+    prep: Prepared, p: CoincidenceParams, state: dict[str, Any], out: np.ndarray | None = None
+) -> np.ndarray:
+    """Counts of one chunk, added to ``out`` when given (a stream's running total,
+    updated in place) or to a new array; ``state`` moves on to the start of the next chunk.
+    """
+    n_bins = round(p.window_s / p.bin_s)
     counts = _kernels.coincidence_hist(
         prep.starts,
         prep.cyc,
@@ -83,8 +89,9 @@ def step(prep: Prepared, p: CoincidenceParams, state: dict[str, Any]) -> np.ndar
         p.window_s,
         prep.n_cycles,
         converter_edges(p.bin_s, tuple(p.dnl_lsb)),
-        round(p.window_s / p.bin_s),
+        n_bins,
         state["prev"],
+        _out(out, prep.n_macro, n_bins),
     )
     state["prev"] -= prep.n_cycles * prep.period_s
     return counts

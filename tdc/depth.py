@@ -27,6 +27,7 @@ import numpy as np
 from scipy.special import betainc, ndtr
 
 from spadscan.errors import ConfigError, check_range
+from tdc import _kernels
 from tdc.histogram import Histogram
 from tdc.params import C_M_S, DEPTH_METHOD_NAMES, TdcParams
 
@@ -188,61 +189,39 @@ class _Peak:
 _CMM_ITERATIONS = 6
 
 
-def _find_peak(hist: Histogram, values: np.ndarray, eff: np.ndarray, params: DepthParams) -> _Peak:
+def _find_peak(
+    hist: Histogram,
+    values: np.ndarray,
+    eff: np.ndarray | None,
+    params: DepthParams,
+    eff_div: float = 1.0,
+) -> _Peak:
     """Peak search, flank background, iterated CMM centroid and significance, per macro-pixel.
 
-    ``values`` is the histogram the centroid is taken on, ``eff`` the same
-    histogram in Poisson-equivalent avalanche counts (for the test).
+    ``values`` is the histogram the centroid is taken on (the raw int64 counts, or
+    float64), ``eff`` the same histogram in Poisson-equivalent avalanche counts
+    (for the test), or None for ``values / eff_div``. The per-row work is one
+    numba pass per macro-pixel (:func:`tdc._kernels.peak_rows`, identical to the
+    array form it replaced); the test statistics below are (n_macro,) arrays.
     """
-    n_macro, n = values.shape
+    n = values.shape[1]
     n_w = _window_bins(hist, params)
-    rows = np.arange(n_macro)
-    b = hist.bin_s
-    centres = hist.bin_centres_s
-
-    def csum(a: np.ndarray) -> np.ndarray:
-        return np.concatenate([np.zeros((n_macro, 1)), np.cumsum(a, axis=1)], axis=1)
-
-    cs = csum(values)
-    sums = cs[:, n_w:] - cs[:, : n - n_w + 1]
-    j0 = np.argmax(sums, axis=1)
-    lo = np.maximum(j0 - n_w, 0)
-    hi = np.minimum(j0 + 2 * n_w, n)
-    n_f = (j0 - lo) + (hi - j0 - n_w)
-
-    def flank(c: np.ndarray) -> np.ndarray:
-        return (c[rows, j0] - c[rows, lo]) + (c[rows, hi] - c[rows, j0 + n_w])
-
+    if values.dtype != np.int64:
+        values = np.ascontiguousarray(values, dtype=np.float64)
+    else:
+        values = np.ascontiguousarray(values)
+    eff_arr = _NO_EFF if eff is None else np.ascontiguousarray(eff, dtype=np.float64)
+    j0, n_f, bg, net, centroid, w_e, f_e = _kernels.peak_rows(
+        values,
+        values.dtype == np.int64,
+        eff_arr,
+        float(eff_div),
+        n_w,
+        float(hist.bin_s),
+        _CMM_ITERATIONS,
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
-        bg = np.where(n_f > 0, flank(cs) / np.maximum(n_f, 1), 0.0)
-        # iterated CMM: re-centre a window of n_w bins on the centroid, partial edge bins
-        # weighted by their overlap, until it stops moving (removes the bias of a window
-        # that the integer peak search left off-centre); only bins near the peak window
-        margin = n_w // 2 + 2
-        idx = j0[:, None] + np.arange(-margin, n_w + margin)
-        inside = (idx >= 0) & (idx < n)
-        idx = np.clip(idx, 0, n - 1)
-        net_loc = np.where(inside, np.take_along_axis(values, idx, axis=1) - bg[:, None], 0.0)
-        t_loc = centres[idx]
-        lo_loc = idx * b
-        centre = (j0 + 0.5 * n_w) * b
-        half = 0.5 * n_w * b
-        for _ in range(_CMM_ITERATIONS):
-            w = np.clip(
-                np.minimum(lo_loc + b, (centre + half)[:, None])
-                - np.maximum(lo_loc, (centre - half)[:, None]),
-                0.0,
-                b,
-            )
-            net = (w * net_loc).sum(axis=1) / b
-            moment = (w * net_loc * t_loc).sum(axis=1) / b
-            new = np.where(net > 0, moment / np.where(net > 0, net, 1.0), centre)
-            centre = np.clip(new, half, n * b - half)
-        centroid = np.where(net > 0, centre, np.nan)
         # significance in Poisson-equivalent avalanche counts: conditional binomial test
-        ce = csum(eff)
-        w_e = ce[rows, j0 + n_w] - ce[rows, j0]
-        f_e = flank(ce)
         pi = n_w / (n_w + n_f)
         total = w_e + f_e
         p = np.where(
@@ -257,6 +236,9 @@ def _find_peak(hist: Histogram, values: np.ndarray, eff: np.ndarray, params: Dep
         var = w_e + ratio**2 * f_e
         snr = np.where(var > 0, s_e / np.sqrt(np.where(var > 0, var, 1.0)), 0.0)
     return _Peak(j0=j0, n_w=n_w, bg=bg, net=net, centroid_s=centroid, valid=valid, snr=snr)
+
+
+_NO_EFF = np.zeros((0, 0))
 
 
 def _result(
@@ -331,8 +313,9 @@ def cmm(hist: Histogram, params: DepthParams) -> DepthEstimate:
     :math:`= S / \sqrt{W + (n_w/n_f)^2 F}` with :math:`S = W - (n_w/n_f) F`
     (Gaussian, background and signal shot noise).
     """
-    values = np.asarray(hist.counts, dtype=np.float64)
-    peak = _find_peak(hist, values, values / hist.counts_per_event, params)
+    counts = np.asarray(hist.counts)
+    values = counts if counts.dtype == np.int64 else counts.astype(np.float64)
+    peak = _find_peak(hist, values, None, params, eff_div=hist.counts_per_event)
     time = peak.centroid_s - hist.offset_s
     intensity = peak.net / hist.counts_per_event / hist.n_cycles
     return _result(hist, time, intensity, peak, "cmm")
@@ -418,9 +401,11 @@ def matched_filter_ml(hist: Histogram, params: DepthParams) -> DepthEstimate:
     if first_event:
         values = coates_correction(counts, n)
         eff = values * _armed(counts, n) / n
+        peak = _find_peak(hist, values, eff, params)
     else:
-        values, eff = counts, counts / hist.counts_per_event
-    peak = _find_peak(hist, values, eff, params)
+        raw = np.asarray(hist.counts)
+        values = raw if raw.dtype == np.int64 else counts
+        peak = _find_peak(hist, values, None, params, eff_div=hist.counts_per_event)
     sigma = params.pulse_fwhm_s / _FWHM_PER_SIGMA
     b = hist.bin_s
     a, width = hist.accept_start_s, hist.accept_width_s

@@ -19,6 +19,7 @@ from tdc import _kernels
 from tdc._prepare import Prepared, prepare
 from tdc._timing import converter_edges
 from tdc.histogram import Histogram
+from tdc.histogram import counts_out as _out
 from tdc.params import FirstPhotonParams, TdcParams, check_window_in_period
 
 if TYPE_CHECKING:
@@ -74,8 +75,12 @@ def new_state(p: FirstPhotonParams, prep: Prepared) -> dict[str, Any]:
     return {"or_high_until": np.full(prep.n_macro, -np.inf)}
 
 
-def step(prep: Prepared, p: FirstPhotonParams, state: dict[str, Any]) -> np.ndarray:
-    """Counts of one chunk; ``state`` moves on to the start of the next chunk."""
+def step(
+    prep: Prepared, p: FirstPhotonParams, state: dict[str, Any], out: np.ndarray | None = None
+) -> np.ndarray:
+    """Counts of one chunk, added to ``out`` when given (a stream's running total,
+    updated in place) or to a new array; ``state`` moves on to the start of the next chunk.
+    """
     n_bins = round(p.window_s / p.bin_s)
     mask = _kernels.or_rising_edges(prep.starts, prep.t_abs, p.or_width_s, state["or_high_until"])
     counts = _kernels.first_photon_hist(
@@ -87,6 +92,7 @@ def step(prep: Prepared, p: FirstPhotonParams, state: dict[str, Any]) -> np.ndar
         prep.n_cycles,
         converter_edges(p.bin_s, tuple(p.dnl_lsb)),
         n_bins,
+        _out(out, prep.n_macro, n_bins),
     )
     state["or_high_until"] -= prep.n_cycles * prep.period_s
     return counts

@@ -91,3 +91,19 @@ class Histogram:
     def total(self) -> np.ndarray:
         """(n_macro,) total counts per macro-pixel [-]."""
         return self.counts.sum(axis=1)
+
+
+def counts_out(out: np.ndarray | None, n_macro: int, n_bins: int) -> np.ndarray:
+    """The array a kernel adds its counts to: ``out`` (checked) or a new zero array.
+
+    The streaming ``step`` functions add each chunk's counts to one running total
+    in place (:class:`tdc.HistogramAccumulator`), instead of a new array per chunk.
+    """
+    if out is None:
+        return np.zeros((n_macro, n_bins), np.int64)
+    if out.shape != (n_macro, n_bins) or out.dtype != np.int64 or not out.flags.c_contiguous:
+        raise ValueError(
+            f"out must be a C-contiguous int64 array of shape {(n_macro, n_bins)}, "
+            f"got {out.dtype} {out.shape}"
+        )
+    return out

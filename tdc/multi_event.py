@@ -19,6 +19,7 @@ from tdc import _kernels
 from tdc._prepare import Prepared, prepare
 from tdc._timing import converter_edges
 from tdc.histogram import Histogram
+from tdc.histogram import counts_out as _out
 from tdc.params import MultiEventParams, TdcParams, check_window_in_period
 
 if TYPE_CHECKING:
@@ -72,8 +73,13 @@ def new_state(p: MultiEventParams, prep: Prepared) -> dict[str, Any]:
     }
 
 
-def step(prep: Prepared, p: MultiEventParams, state: dict[str, Any]) -> np.ndarray:
-    """Counts of one chunk; ``state`` moves on to the start of the next chunk."""
+def step(
+    prep: Prepared, p: MultiEventParams, state: dict[str, Any], out: np.ndarray | None = None
+) -> np.ndarray:
+    """Counts of one chunk, added to ``out`` when given (a stream's running total,
+    updated in place) or to a new array; ``state`` moves on to the start of the next chunk.
+    """
+    n_bins = round(p.window_s / p.bin_s)
     mask = _kernels.or_rising_edges(prep.starts, prep.t_abs, p.or_width_s, state["or_high_until"])
     counts = _kernels.multi_event_hist(
         prep.starts,
@@ -85,8 +91,9 @@ def step(prep: Prepared, p: MultiEventParams, state: dict[str, Any]) -> np.ndarr
         p.window_s,
         prep.n_cycles,
         converter_edges(p.bin_s, tuple(p.dnl_lsb)),
-        round(p.window_s / p.bin_s),
+        n_bins,
         state["free_at"],
+        _out(out, prep.n_macro, n_bins),
     )
     duration = prep.n_cycles * prep.period_s
     state["or_high_until"] -= duration

@@ -21,6 +21,7 @@ from tdc import _kernels
 from tdc._prepare import Prepared, prepare
 from tdc._timing import sample_offsets
 from tdc.histogram import Histogram
+from tdc.histogram import counts_out as _out
 from tdc.params import SstParams, TdcParams, check_window_in_period
 
 if TYPE_CHECKING:
@@ -72,8 +73,13 @@ def sst(events: Events, params: SstParams | TdcParams) -> Histogram:
     sample time is :math:`t + w/2`: the centroid sits half a pulse width late.
 
     *Cost.* Each pulse adds a run of samples to a difference array (+1 where it
-    starts, -1 where it ends, per cycle it touches) and saturation is a sweep
-    over run ends; nothing loops over samples (:func:`tdc._kernels.sst_level_hist`).
+    starts, -1 where it ends, per cycle it touches), cumulated once per
+    macro-pixel; saturation is a sweep over run ends, skipped for a macro-pixel
+    whose runs provably never overlap more than ``2**bits - 1`` deep; the
+    sample counts come from one multiplication per time, exact (ties go to
+    :func:`tdc._kernels.samples_before`). Nothing loops over samples
+    (:func:`tdc._kernels.sst_level_hist`): ~1.4 ms for the 1.2e5 pulses of an
+    automotive column.
     """
     p = params if isinstance(params, SstParams) else SstParams.from_tdc(params)
     check_window_in_period(p.window_s, events.period_s)
@@ -92,8 +98,11 @@ def new_state(p: SstParams, prep: Prepared) -> dict[str, Any]:
     }
 
 
-def step(prep: Prepared, p: SstParams, state: dict[str, Any]) -> np.ndarray:
-    """Counts of one chunk; ``state`` moves on to the start of the next chunk.
+def step(
+    prep: Prepared, p: SstParams, state: dict[str, Any], out: np.ndarray | None = None
+) -> np.ndarray:
+    """Counts of one chunk, added to ``out`` when given (a stream's running total,
+    updated in place) or to a new array; ``state`` moves on to the start of the next chunk.
 
     Pulses still high at the end of the chunk go on in the next chunk's first
     samples (carried runs), exactly as in one long run.
@@ -103,6 +112,7 @@ def step(prep: Prepared, p: SstParams, state: dict[str, Any]) -> np.ndarray:
     plen = p.phases * p.bin_s
     state["sum_dur_s"] += float(np.sum(prep.dur))
     state["n_pulses"] += int(prep.dur.size)
+    counts = _out(out, prep.n_macro, n_bins)
     if p.mode == "level":
         return _kernels.sst_level_hist(
             prep.starts,
@@ -116,6 +126,7 @@ def step(prep: Prepared, p: SstParams, state: dict[str, Any]) -> np.ndarray:
             n_bins,
             p.max_level,
             state["carry_runs"],
+            counts,
         )
     wrap = p.window_s + 0.5 * p.bin_s >= prep.period_s
     return _kernels.sst_edge_hist(
@@ -129,6 +140,7 @@ def step(prep: Prepared, p: SstParams, state: dict[str, Any]) -> np.ndarray:
         p.max_level,
         wrap,
         state["carry_edges"],
+        counts,
     )
 
 

@@ -55,12 +55,12 @@ def _response(spad: list[int], delay_s: list[float], fraction: list[float],
 
 
 def _centres(flux: PhotonFlux) -> np.ndarray:
-    e = flux.time_edges_s()
+    e = flux.dense().time_edges_s()
     return 0.5 * (e[1:] + e[:-1])
 
 
 def _centroid(flux: PhotonFlux, spad: int) -> float:
-    r = flux.signal_rate_cps[spad]
+    r = flux.dense().signal_rate_cps[spad]
     return float(np.sum(r * _centres(flux)) / np.sum(r))
 
 
@@ -79,7 +79,7 @@ def test_photon_flux_centroid_and_peak_at_delay() -> None:
     flux = photon_flux(_response([3], [delay], [1e-9]), _laser(), DARK, FILTER, time_step_s=DT)
     # The linear deposit keeps the mean arrival time; the binned Gaussian is symmetric about 0.
     assert _centroid(flux, 3) == pytest.approx(delay, abs=1e-6 * DT)
-    peak_t = _centres(flux)[np.argmax(flux.signal_rate_cps[3])]
+    peak_t = _centres(flux)[np.argmax(flux.dense().signal_rate_cps[3])]
     assert abs(peak_t - delay) <= DT  # the peak bin holds or borders the delay
 
 
@@ -96,6 +96,7 @@ def test_photon_flux_matches_exact_bin_integrals() -> None:
     sigma = FWHM / FWHM_PER_SIGMA
     for delay in (400 * DT, 20.0137e-9):
         flux = photon_flux(_response([0], [delay], [w]), laser, DARK, FILTER, time_step_s=DT)
+        flux = flux.dense()
         exact = n_ph * w * gaussian_pulse(flux.time_edges_s() - delay, FWHM) / DT
         # Linear interpolation between node kernels: error <= dt^2 max|d^2 P/dd^2| / 8 per bin,
         # with |d^2 P / dd^2| <= dt max|p''| = dt / (sigma^3 sqrt(2 pi)); 0 on a node.
@@ -106,6 +107,8 @@ def test_photon_flux_matches_exact_bin_integrals() -> None:
 def test_photon_flux_grid_compact_and_aligned() -> None:
     d_min, d_max = 10.03e-9, 45.5e-9
     flux = photon_flux(_response([0, 1], [d_min, d_max], [1e-9, 1e-9]), _laser(), DARK, FILTER)
+    assert flux.n_rows == 2  # two clusters, 35 ns apart: one row each
+    flux = flux.dense()
     assert flux.dt_s == DT
     assert flux.t0_s / DT == pytest.approx(round(flux.t0_s / DT), abs=1e-9)
     t_end = flux.t0_s + flux.n_t * DT
@@ -120,7 +123,7 @@ def test_photon_flux_background_closed_form() -> None:
     flux = photon_flux(_response([], [], [], coupling_m2=coupling), _laser(), ambient, FILTER)
     expected = coupling * 1.962 * 840e-9 / (H_J_S * C_M_S)  # B = C E lambda / (h c)
     assert flux.background_rate_cps == pytest.approx(np.full(16, expected), rel=1e-14)
-    assert not flux.signal_rate_cps.any() and flux.n_t >= 1
+    assert flux.n_rows == 0 and not flux.signal_photons_per_cycle().any()
 
 
 def test_photon_flux_zero_power_gives_zero_signal() -> None:
@@ -137,6 +140,7 @@ def test_photon_flux_ghost_adds_fraction_at_delay() -> None:
     plain = photon_flux(resp, laser, DARK, FILTER)
     ghost = photon_flux(resp, laser, DARK, FILTER,
                         InstrumentParams(ghost_delay_s=d_g, ghost_fraction=g))
+    plain, ghost = plain.dense(), ghost.dense()
     assert ghost.t0_s == plain.t0_s
     extra = ghost.signal_rate_cps[2].copy()
     extra[: plain.n_t] -= plain.signal_rate_cps[2]
@@ -156,7 +160,7 @@ def test_photon_flux_stray_light_per_macro_pixel() -> None:
     assert layout.per_macro(per_spad) == pytest.approx([laser.photons_per_pulse * r] * 2,
                                                        rel=1e-12)
     assert _centroid(flux, 31) == pytest.approx(d, abs=1e-6 * DT)
-    assert flux.t0_s < 0.0  # the leading edge of a return near zero delay precedes t = 0
+    assert flux.dense().t0_s < 0.0  # the leading edge of a return near zero delay precedes t = 0
 
 
 def test_photon_flux_delay_beyond_period_wraps() -> None:
@@ -177,7 +181,8 @@ def test_photon_flux_pickles() -> None:
     flux = photon_flux(_response([0], [20e-9], [1e-9]), _laser(), DARK, FILTER)
     back = pickle.loads(pickle.dumps(flux))
     assert np.array_equal(back.signal_rate_cps, flux.signal_rate_cps)
-    assert back.t0_s == flux.t0_s and back.layout == flux.layout
+    assert np.array_equal(back.t0_s, flux.t0_s) and back.layout == flux.layout
+    assert np.array_equal(back.row_spad, flux.row_spad)
 
 
 @pytest.mark.parametrize(

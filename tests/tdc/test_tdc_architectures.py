@@ -154,3 +154,25 @@ def test_streamed_chunks_equal_one_run(window, mode):
         assert streamed[name].offset_s == pytest.approx(h.offset_s, rel=1e-12)
     with pytest.raises(ValueError, match="does not continue"):
         acc(_chunks(ev, [0, 10])[0])
+
+
+def test_accumulator_adds_in_place_and_histograms_are_snapshots():
+    """The running totals are updated in place (no new array per chunk); a Histogram
+    taken between chunks keeps its counts when more chunks arrive."""
+    ev = _events(seed=5, n_cycles=60)
+    chunks = _chunks(ev, [0, 20, 40, 60])
+    acc = tdc.HistogramAccumulator(PARAMS)
+    acc(chunks[0])
+    totals = {k: id(v) for k, v in acc._counts.items()}
+    early = acc.histograms()
+    early_counts = {k: h.counts.copy() for k, h in early.items()}
+    acc(chunks[1])
+    acc(chunks[2])
+    assert {k: id(v) for k, v in acc._counts.items()} == totals
+    for name, h in early.items():
+        np.testing.assert_array_equal(h.counts, early_counts[name])
+    whole = tdc.run_architectures(Events.concatenate(chunks), PARAMS)
+    for name, h in acc.histograms().items():
+        np.testing.assert_array_equal(h.counts, whole[name].counts)
+    with pytest.raises(ValueError, match="out must be"):
+        tdc.histogram.counts_out(np.zeros((2, 3)), 3, 320)

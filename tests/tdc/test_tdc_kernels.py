@@ -133,7 +133,7 @@ def test_first_photon_hist_two_paths(or_width):
     got = _both(
         _kernels.first_photon_hist,
         prep.starts, prep.cyc, prep.ts, mask, window, prep.n_cycles,
-        converter_edges(BIN, ()), n_bins,
+        converter_edges(BIN, ()), n_bins, np.zeros((2, n_bins), np.int64),
     )  # fmt: skip
     np.testing.assert_array_equal(got, _ref_first_photon(prep, mask, window, n_bins))
     assert got.sum() > 0
@@ -147,6 +147,7 @@ def test_coincidence_hist_two_paths(k, conversions):
         _kernels.coincidence_hist,
         prep.starts, prep.cyc, prep.ts, prep.t_abs, k, tau, conversions, window,
         prep.n_cycles, converter_edges(BIN, ()), n_bins, np.full((2, k), -np.inf),
+        np.zeros((2, n_bins), np.int64),
     )  # fmt: skip
     ref = np.zeros_like(got)
     for m in range(prep.n_macro):
@@ -171,7 +172,7 @@ def test_multi_event_hist_two_paths(or_width, dead):
     got = _both(
         _kernels.multi_event_hist,
         prep.starts, prep.cyc, prep.ts, prep.t_abs, mask, dead, window, prep.n_cycles,
-        converter_edges(BIN, ()), n_bins, np.full(2, -np.inf),
+        converter_edges(BIN, ()), n_bins, np.full(2, -np.inf), np.zeros((2, n_bins), np.int64),
     )  # fmt: skip
     ref = np.zeros_like(got)
     for m in range(prep.n_macro):
@@ -228,6 +229,7 @@ def test_sst_level_hist_two_paths(n_bins, skew, bits, width):
         _kernels.sst_level_hist,
         prep.starts, prep.cyc, prep.ts, prep.dur, PERIOD, prep.n_cycles,
         sample_offsets(BIN, 16, skew), 16 * BIN, n_bins, 2**bits - 1, np.zeros((2, 4), np.int64),
+        np.zeros((2, n_bins), np.int64),
     )  # fmt: skip
     np.testing.assert_array_equal(got, _ref_level(ev, n_bins, skew, 2**bits - 1))
 
@@ -240,7 +242,7 @@ def test_sst_edge_hist_two_paths(n_bins, bits):
     got = _both(
         _kernels.sst_edge_hist,
         prep.starts, prep.cyc, prep.ts, prep.n_cycles, sample_offsets(BIN, 16, ()),
-        16 * BIN, n_bins, 2**bits - 1, wrap, np.zeros(2, np.int64),
+        16 * BIN, n_bins, 2**bits - 1, wrap, np.zeros(2, np.int64), np.zeros((2, n_bins), np.int64),
     )  # fmt: skip
     s = _sample_times(ev.n_cycles, n_bins, ())
     ref = np.zeros((prep.n_macro, ev.n_cycles * n_bins), np.int64)
@@ -253,3 +255,176 @@ def test_sst_edge_hist_two_paths(n_bins, bits):
         np.add.at(ref[m], idx[ok], 1)
     ref = np.minimum(ref, 2**bits - 1).reshape(prep.n_macro, ev.n_cycles, n_bins).sum(axis=1)
     np.testing.assert_array_equal(got, ref)
+
+
+def _ref_runs(ts, dur, period, offsets, plen, n_bins):
+    """k0, k1 of the SST runs from their definition with samples_before (the slow count)."""
+    sb = _kernels.samples_before.py_func
+    k0 = np.array([sb(t, offsets, plen, n_bins) for t in ts])
+    shift = np.floor((ts + dur) / period).astype(np.int64)
+    te = ts + dur - shift * period
+    k1 = shift * n_bins + np.array([sb(t, offsets, plen, n_bins) for t in te])
+    return k0, k1
+
+
+@pytest.mark.parametrize(
+    ("phases", "skew", "n_bins"),
+    [
+        (16, (), 80),  # no skew: the vectorised count
+        (16, (), 64),
+        (16, tuple(np.linspace(-0.125e-9, 0.125e-9, 16)), 80),  # skew up to +-b/2
+        (16, (0.125e-9,) * 16, 80),  # uniform skew at the limits: samples on the bin edges
+        (16, (-0.125e-9,) * 16, 72),
+        (12, tuple(np.random.default_rng(5).uniform(-0.12e-9, 0.12e-9, 12)), 72),  # P not 2**k
+    ],
+)
+def test_sst_sample_runs_equal_samples_before(phases, skew, n_bins):
+    """The fast sample count is exactly samples_before, also at ties: times on sample
+    instants, on bin edges, one ulp either side, ends at and past the period."""
+    rng = np.random.default_rng(11)
+    offsets = sample_offsets(BIN, phases, skew)
+    plen = phases * BIN
+    k = np.arange(n_bins + 8)
+    inst = (k // phases) * plen + offsets[k % phases]  # sample instants as samples_before sees them
+    edges = k * BIN
+    special = np.concatenate([inst, edges, [PERIOD, PERIOD - BIN / 2]])
+    special = np.concatenate([special, np.nextafter(special, 0), np.nextafter(special, 1)])
+    ts = np.concatenate([rng.uniform(0, PERIOD, 3000), special])
+    ts = ts[(ts >= 0) & (ts < PERIOD)]
+    dur = rng.choice([3e-9, 5e-9, 10e-9, 0.1e-9, 0.0, 1.5 * PERIOD], ts.size)
+    # pulses that end exactly on special instants (of this cycle and of the next)
+    te = rng.choice(np.concatenate([special, special + PERIOD]), ts.size)
+    sel = rng.uniform(size=ts.size) < 0.3
+    dur[sel] = np.maximum(te[sel] - ts[sel], 0.0)
+    k0, k1 = _both(_kernels.sst_sample_runs, ts, dur, PERIOD, offsets, plen, n_bins)
+    r0, r1 = _ref_runs(ts, dur, PERIOD, offsets, plen, n_bins)
+    np.testing.assert_array_equal(k0, r0)
+    np.testing.assert_array_equal(k1, r1)
+
+
+def test_sst_level_hist_fast_and_swept_macro_pixels_agree_with_brute_force():
+    """One call where some macro-pixels take the unsaturated path and others need the
+    saturation sweep (max_level 2 of 4 SPADs): both equal the brute-force count."""
+    from detector.events import Events
+    from tdc._synthetic import BlockLayout
+
+    lo, hi = _kernels_events(12, 1e6, 0.1), _kernels_events(13, 1.5e8, 6.0)
+    data = np.concatenate([lo.data, hi.data])
+    data["spad"][lo.data.size :] += 8
+    data = data[np.lexsort((data["t_s"], data["cycle"]))]
+    ev = Events(data=data, n_cycles=lo.n_cycles, period_s=PERIOD, layout=BlockLayout(4, 4))
+    prep = prepare(ev)
+    offsets = sample_offsets(BIN, 16, ())
+    k0, k1 = _kernels.sst_sample_runs(prep.ts, prep.dur, PERIOD, offsets, 16 * BIN, 80)
+    paths = []
+    for m in range(prep.n_macro):
+        res, _ = _kernels._level_unsaturated(
+            prep.starts[m], prep.starts[m + 1], prep.cyc, k0, k1, prep.n_cycles, 80, 2,
+            np.zeros(4, np.int64), np.zeros(81, np.int64), np.empty(4, np.int64),
+            np.empty(4, np.int64),
+        )  # fmt: skip
+        paths.append(res)
+    assert paths == [True, True, False, False]
+    got = _both(
+        _kernels.sst_level_hist,
+        prep.starts, prep.cyc, prep.ts, prep.dur, PERIOD, prep.n_cycles,
+        offsets, 16 * BIN, 80, 2, np.zeros((4, 4), np.int64), np.zeros((4, 80), np.int64),
+    )  # fmt: skip
+    np.testing.assert_array_equal(got, _ref_level(ev, 80, (), 2))
+
+
+def _kernels_events(seed, background_cps, signal_photons):
+    return synthetic_events(
+        rng=np.random.default_rng(seed), n_cycles=60, period_s=PERIOD, n_macro=2,
+        spads_per_macro=4, background_cps=background_cps, signal_photons=signal_photons,
+        signal_t_s=15e-9, signal_sigma_s=1e-9, dead_time_s=3e-9,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("width", [None, 5e-9])
+def test_group_edges_puts_nearly_sorted_events_in_place(width):
+    """Jitter that carries an avalanche across a cycle border *behind* rows already
+    emitted (the detector emits in cycle order before jitter): the kernel's bounded
+    insertion sort gives exactly the general path's (stable lexsort) edges."""
+    from tdc._prepare import _prepare_unordered
+
+    ev = _events(22, width=width)
+    d = ev.data.copy()
+    macro = ev.layout.macro_of_spad.astype(np.int64)
+    in3 = np.flatnonzero(d["cycle"] == 3)
+    in5 = np.flatnonzero(d["cycle"] == 5)
+    late2 = d["t_s"][d["cycle"] == 2].max()
+    d["t_s"][in3[0]] = -0.5 * (PERIOD - late2)  # to cycle 2, after its last row
+    d["t_s"][in3[1]] = -0.9 * PERIOD  # to cycle 2, far behind its last rows
+    d["t_s"][in5[-1]] = PERIOD + 0.4 * PERIOD  # to cycle 6, ahead of its first rows
+    shift = np.floor(d["t_s"] / PERIOD)
+    key = (d["cycle"] + shift) * PERIOD + (d["t_s"] - shift * PERIOD)
+    assert np.any(np.diff(key) < 0)  # the input really is out of order
+    got = _kernels.group_edges(d["cycle"].astype(np.int64), d["spad"], d["t_s"],
+                               d["pulse_width_s"], 2, PERIOD, macro, ev.layout.n_macro)
+    assert got[0] == 0
+    ref = _prepare_unordered(d, 2, PERIOD, macro, ev.layout.n_macro)
+    for a, b in zip(got[1:], ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("width", [None, 5e-9])
+def test_group_edges_equals_the_sorting_path(width):
+    """prepare's one-pass kernel (events in contract order) == the general numpy path
+    (lexsort, spad_output_edges), with jittered times outside [0, period) that move to
+    the neighbouring cycle, and self-overlapping pulses that merge."""
+    from detector.events import Events
+    from tdc._prepare import _prepare_unordered
+
+    ev = _events(21, width=width)
+    d = ev.data.copy()
+    rng = np.random.default_rng(4)
+    first = np.flatnonzero(d["cycle"] == 3)[:3]
+    last = np.flatnonzero(d["cycle"] == 7)[-3:]
+    frac = np.array([0.75, 0.5, 0.25])
+    gap = PERIOD - d["t_s"][d["cycle"] == 2].max()  # order kept once moved to cycle 2
+    d["t_s"][first] = -gap * frac  # jitter before the cycle start
+    gap = d["t_s"][d["cycle"] == 8].min()
+    d["t_s"][last] = PERIOD + gap * frac[::-1]  # and past its end
+    d["t_s"][np.flatnonzero(d["cycle"] == 9)[-1]] = PERIOD  # exactly the period
+    got = _both(
+        _kernels.group_edges,
+        d["cycle"].astype(np.int64), d["spad"], d["t_s"], d["pulse_width_s"], 2, PERIOD,
+        ev.layout.macro_of_spad.astype(np.int64), ev.layout.n_macro,
+    )  # fmt: skip
+    assert got[0] == 0
+    ref = _prepare_unordered(d, 2, PERIOD, ev.layout.macro_of_spad.astype(np.int64), 2)
+    for a, b in zip(got[1:], ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+        assert a.dtype == b.dtype
+    # out of order: the kernel says so, prepare takes the sorting path
+    shuffled = d[rng.permutation(d.size)]
+    assert _kernels.group_edges(
+        shuffled["cycle"].astype(np.int64), shuffled["spad"], shuffled["t_s"],
+        shuffled["pulse_width_s"], 2, PERIOD, ev.layout.macro_of_spad.astype(np.int64), 2,
+    )[0] == 1  # fmt: skip
+    prep = prepare(Events(data=shuffled, n_cycles=ev.n_cycles, period_s=PERIOD,
+                          layout=ev.layout, first_cycle=2))  # fmt: skip
+    for a, b in zip((prep.starts, prep.cyc, prep.ts, prep.t_abs, prep.dur), ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    bad = d.copy()
+    bad["spad"][5] = ev.layout.n_spad
+    with pytest.raises(ValueError, match="outside the layout"):
+        prepare(Events(data=bad, n_cycles=ev.n_cycles, period_s=PERIOD, layout=ev.layout))
+
+
+@pytest.mark.parametrize("dnl", [(), (0.3, -0.2, 0.1, -0.2), (0.45, -0.45, 0.2, -0.2, 0.0)])
+def test_convert_bin_at_the_edges_equals_searchsorted(dnl):
+    """Times on every bin edge of 40 periods, one ulp either side, and random times."""
+    edges = converter_edges(BIN, dnl)
+    p = len(edges) - 1
+    full = np.concatenate([edges[:-1] + q * edges[-1] for q in range(41)])
+    ts = np.concatenate([full, np.nextafter(full, 0), np.nextafter(full, 1),
+                         np.random.default_rng(9).uniform(0, 40 * edges[-1], 2000)])  # fmt: skip
+    ts = ts[ts >= 0]
+    got = np.array([_kernels.convert_bin(t, edges) for t in ts])
+    q = np.floor(ts / edges[-1])  # the definition: period, then the DNL bin inside it
+    r = ts - q * edges[-1]
+    j = np.clip(np.searchsorted(edges, r, side="right") - 1, 0, p - 1)
+    np.testing.assert_array_equal(got, q.astype(np.int64) * p + j)
