@@ -26,7 +26,7 @@ import subprocess
 import sys
 
 _CHILD = r"""
-import json, resource, sys, time, tempfile
+import json, sys, time, tempfile
 t0 = time.perf_counter()
 from spadscan.config import load_config, resolve_config
 from spadscan.pipeline import run_scan
@@ -48,7 +48,9 @@ print(json.dumps({
     "stage_thread_s": m["stage_thread_s"], "avalanches": m["avalanches"],
     "rays_traced": m["rays_traced"], "frame_shape": m["frame_shape"],
     "cycles_per_position": m["cycles_per_position"], "workers": m["workers"],
-    "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    "peak_memory_mb": m["peak_memory_mb"],
+    "peak_memory_mb_parent": m["peak_memory_mb_parent"],
+    "peak_memory_mb_worker": m["peak_memory_mb_worker"],
     "within_15cm_fraction": {a: v["within_15cm_fraction"]
                               for a, v in m["architectures"].items()},
 }))

@@ -102,9 +102,16 @@ def frame_metrics(frame: ScanFrame, config: Config) -> dict[str, dict[str, Any]]
             for a in frame.architectures}
 
 
-def _peak_memory_mb() -> float:
-    """Peak resident memory of this process so far [MB] (Linux ru_maxrss is in KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def _peak_memory_mb(workers: int) -> dict[str, float]:
+    """Peak resident memory [MB] of this process, of its largest worker process, and
+
+    the bound ``parent + workers x largest worker`` on the whole run (it counts
+    the pages a forked worker shares with its parent twice). Linux ru_maxrss
+    is in KiB; the workers are reaped by then, so RUSAGE_CHILDREN holds them.
+    """
+    parent = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return {"parent": parent, "worker": child, "bound": parent + workers * child}
 
 
 def run_scan(
@@ -223,15 +230,22 @@ def run_scan(
         if cube is not None:
             cube.close()
         metrics["elapsed_s"] = time.perf_counter() - t_start
-        metrics["peak_memory_mb"] = _peak_memory_mb()
+        _set_memory(metrics, workers)
         from spadscan.commands._common import write_json
 
         write_json(metrics, str(out / "metrics.json"))  # last: marks the frame complete
         store.remove()  # type: ignore[union-attr]
     else:
         metrics["elapsed_s"] = time.perf_counter() - t_start
-        metrics["peak_memory_mb"] = _peak_memory_mb()
+        _set_memory(metrics, workers)
     return ScanResult(frame=frame, metrics=metrics, out_dir=out, resumed_columns=resumed)
+
+
+def _set_memory(metrics: dict[str, Any], workers: int) -> None:
+    mem = _peak_memory_mb(workers)
+    metrics["peak_memory_mb"] = mem["bound"]
+    metrics["peak_memory_mb_parent"] = mem["parent"]
+    metrics["peak_memory_mb_worker"] = mem["worker"]
 
 
 def dataclass_without_histograms(col: ColumnResult) -> ColumnResult:
@@ -310,7 +324,8 @@ def _write_outputs(out: Path, frame: ScanFrame, config: Config, metrics: dict[st
         estimates = {a: (frame.range_m[a], frame.valid[a], frame.intensity[a])
                      for a in frame.architectures}
         scan = config.scan
-        write_preview(out / "preview.png", frame.truth["range_m"], estimates, points,
+        clouds = {"truth": frame.truth_points(), **points}
+        write_preview(out / "preview.png", frame.truth["range_m"], estimates, clouds,
                       max_range_m=max_range_m(config), tolerance_m=TOLERANCE_M,
                       title=f"{metrics['scene']}: {frame.plan.n_cols} x {frame.plan.n_rows}, "
                             f"{frame.plan.cycles} cycles/position, "
