@@ -51,11 +51,16 @@ class ParameterError(ConfigError):
         reason: str | None = None,
     ) -> None:
         self.key, self.value, self.low, self.high = key, value, low, high
+        self.reason = reason
         if reason is None:
             lo = "-inf" if low is None else f"{low:g}"
             hi = "inf" if high is None else f"{high:g}"
             reason = f"is outside [{lo}, {hi}]"
         super().__init__(f"{key} = {value!r} {reason}")
+
+    def __reduce__(self) -> tuple:
+        # rebuilt from its arguments, so that it crosses a process boundary (scan workers)
+        return (type(self), (self.key, self.value, self.low, self.high, self.reason))
 
 
 class SceneError(SpadscanError):

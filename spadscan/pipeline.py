@@ -1,9 +1,9 @@
 """``run_scan``: a whole frame from config and scene to the files of ``spadscan scan``.
 
 Order of work: every check that needs no tracing (config, scan plan against
-the laser's repetition rate, output folder writable, scene loadable) first;
-then the columns (:mod:`spadscan.scan`) on worker threads, each saved as it
-finishes (:mod:`spadscan.scan_store`; the histogram cube too, with
+the laser's repetition rate, scene loadable, output folder writable) first;
+then the columns (:mod:`spadscan.scan`) on forked worker processes, each
+saved by its worker as it finishes (:mod:`spadscan.scan_store`; the histogram cube too, with
 ``save_histograms``); then the frame's files, each written to a temporary
 name and renamed. Until ``metrics.json`` exists the folder holds no complete
 frame; an interrupted run leaves only its finished columns (and the cube with
@@ -180,13 +180,16 @@ def run_scan(
     if out is not None:
         # the folder holds no complete frame while this run works (metrics.json goes last)
         for name in ("metrics.json", "frame.exr", "preview.png",
-                     *(f"points_{a}.ply" for a in names)):
+                     *(f"points_{a}.ply" for a in names),
+                     *(() if save_histograms else ("histograms.h5",))):
             (out / name).unlink(missing_ok=True)
         from spadscan.scan_store import ColumnStore, scan_fingerprint
 
-        fingerprint = scan_fingerprint(config.to_dict(), bundle.scene.packed_faces, seed,
+        fingerprint = scan_fingerprint(config.to_dict(), scene_arrays(bundle.scene), seed,
                                        {"save_histograms": save_histograms,
-                                        "scene": bundle.name})
+                                        "scene": bundle.name,
+                                        "objects": [(o.name, o.material)
+                                                    for o in bundle.scene.objects]})
         store = ColumnStore(out, fingerprint)
         done = store.open()
         if save_histograms:
@@ -194,7 +197,9 @@ def run_scan(
             in_cube = cube.done
             done = [j for j in done if in_cube[j]]
         for j in done:
-            columns[j] = store.load(j)
+            col = store.load(j)
+            if col is not None:  # an unreadable file is simulated again
+                columns[j] = col
     resumed = len(columns)
     todo = [j for j in range(plan.n_cols) if j not in columns]
 
@@ -239,6 +244,15 @@ def run_scan(
         metrics["elapsed_s"] = time.perf_counter() - t_start
         _set_memory(metrics, workers)
     return ScanResult(frame=frame, metrics=metrics, out_dir=out, resumed_columns=resumed)
+
+
+def scene_arrays(scene: Any) -> tuple[np.ndarray, ...]:
+    """What the fingerprint hashes of a scene: every mesh's vertices and faces, and the
+    per-face BRDF parts (``Scene.packed_faces``)."""
+    meshes = []
+    for o in scene.objects:
+        meshes += [np.asarray(o.mesh.vertices), np.asarray(o.mesh.faces)]
+    return (*meshes, *scene.packed_faces)
 
 
 def _set_memory(metrics: dict[str, Any], workers: int) -> None:

@@ -16,10 +16,11 @@ IV and V.B). Two scan patterns (``scan.pattern``):
     The galvos point beam and receiver at one position at a time; the sensor
     is one macro-pixel. A column of the frame is a sequence of positions.
 
-Columns are independent and run in parallel (threads: Embree and the numba
-kernels release the GIL), each with its own seeds:
-``SeedSequence(seed).spawn(n_cols)[j]`` for column ``j``, whose children are
-the stages of :data:`spadscan.histogram.STAGES` (per position in ``raster``).
+Columns are independent and run in parallel (forked worker processes by
+default, or threads), each with its own seeds: child ``j`` of
+``SeedSequence(seed)`` for column ``j`` (:func:`children`), whose children
+are the stages of :data:`spadscan.histogram.STAGES` (per position in
+``raster``).
 A frame is therefore bit-identical whatever the worker count and the order
 in which columns finish, and a scan interrupted and rerun with the same
 arguments resumes from the columns already on disk (:mod:`spadscan.scan_store`).
@@ -423,7 +424,12 @@ _FORKED: tuple[ScanContext, Callable[[ColumnResult], Any] | None] | None = None
 
 
 def _forked_init() -> None:
-    """Worker start: drop the inherited Embree scenes, each process builds its own."""
+    """Worker start: drop the inherited Embree scenes and thread pools (their threads
+
+    stayed in the parent); each process builds its own."""
+    from raycast._embree import executor
+
+    executor.cache_clear()
     assert _FORKED is not None
     ctx = _FORKED[0]
     for obj in (ctx.bundle.scene, ctx.instrument):

@@ -130,10 +130,15 @@ class ColumnStore:
         np.savez(buf, **_pack(col))
         self._atomic_write(self._path(col.index), buf.getvalue())
 
-    def load(self, j: int) -> ColumnResult:
-        """A column written by :meth:`save`."""
-        with np.load(self._path(j), allow_pickle=False) as data:
-            return _unpack(data)
+    def load(self, j: int) -> ColumnResult | None:
+        """A column written by :meth:`save`; None if its file cannot be read."""
+        import zipfile
+
+        try:
+            with np.load(self._path(j), allow_pickle=False) as data:
+                return _unpack(data)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            return None
 
     def remove(self) -> None:
         """Delete the folder (the frame is complete)."""

@@ -89,6 +89,8 @@ def check_output_dir(path: str | Path) -> Path:
 
 
 def _check_sets(args: argparse.Namespace) -> None:
+    if args.seed < 0:
+        raise ConfigError(f"--seed {args.seed} must be >= 0")
     for item in args.sets:
         key = item.split("=", 1)[0].strip()
         if key in _SWEPT_KEYS:

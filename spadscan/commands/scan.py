@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also write the histogram cube of every architecture (histograms.h5)")
     p.add_argument("--seed", type=int, default=0, help="random seed [0]")
     p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="column threads [one per core]; the frame does not depend on it")
+                   help="worker processes over the columns [one per core]; the frame does "
+                        "not depend on it")
     p.add_argument("--no-preview", action="store_true", help="skip preview.png")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
 
@@ -60,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers {args.workers} must be >= 1")
+    if args.seed < 0:
+        raise ConfigError(f"--seed {args.seed} must be >= 0")
     config = config_from_args(args)
     try:
         result = run_scan(config, _default_scene(args), out_dir=args.out, seed=args.seed,

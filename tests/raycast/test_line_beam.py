@@ -120,3 +120,34 @@ def test_pose_is_a_rigid_motion(automotive) -> None:
     o, d = centre_rays(instrument, pose)
     np.testing.assert_allclose(d, pose.directions(centre_rays(instrument)[1]), atol=1e-15)
     assert np.allclose(o, pose.points(instrument.pupil[0]))
+
+
+def test_kernel_fluence_equals_the_numpy_line_beam_off_axis() -> None:
+    """shade_hits' line-beam branch against LineBeam.fluence at oblique points across the
+
+    full 15 deg fan (where the r / z factor reaches 1 / cos(7.5 deg)), Lambertian plane."""
+    from raycast import _kernels
+
+    beam = LineBeam(np.array([0.007, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]),
+                    np.array([0.0, 1.0, 0.0]), 1e-3, 2e-3, FAN_RAD)
+    rho = 0.4
+    scene = Scene((plane_target(30.0, lambertian(rho), origin=np.zeros(3),
+                                direction=np.array([0.0, 0.0, 1.0]), size_m=40.0),), threads=1)
+    rng = np.random.default_rng(2)
+    n = 4000
+    tv = rng.uniform(-1.1, 1.1, n) * beam.fan_tan
+    tu = rng.normal(scale=1.5e-3, size=n)
+    d = np.stack([tu, tv, np.ones(n)], axis=1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.zeros((n, 3))
+    geom, prim, _t = scene.embree.intersect(o, d)
+    pos, _seg, x, normal, value, *_ = _kernels.shade_hits(
+        geom, prim, o, d, *scene.packed_faces, *beam.kernel_params(), 1e-6)
+    w_in = beam.origin - x
+    w_in /= np.linalg.norm(w_in, axis=1, keepdims=True)
+    expected = rho / np.pi * beam.fluence(x) * np.einsum("ij,ij->i", normal, w_in)
+    np.testing.assert_allclose(value, expected, rtol=1e-12, atol=0)
+    lit = value > 0
+    assert 0.5 < lit.mean() < 0.99  # both sides of the fan's edges are sampled
+    r_over_z = np.linalg.norm(x - beam.origin, axis=1) / (x[:, 2] - beam.origin[2])
+    assert r_over_z[lit].max() > 1.007  # the oblique factor is exercised

@@ -173,3 +173,40 @@ def test_unwritable_output_folder(tmp_path, plane_bundle) -> None:
     blocker.write_text("not a folder")
     with pytest.raises(ConfigError, match="--out"):
         run_scan(_config(), plane_bundle, out_dir=blocker / "sub", progress=False)
+
+
+def test_a_changed_scene_does_not_resume(tmp_path, plane_bundle) -> None:
+    """Same first vertex and normal, another extent: the fingerprint sees the whole mesh."""
+    out = tmp_path / "out"
+    with pytest.raises(ScanInterrupted):
+        run_scan(_config(), plane_bundle, out_dir=out, workers=1, progress=False, stop_after=2,
+                 preview=False)
+    bigger = Scene((plane_target(PLANE_M, lambertian(0.5), origin=np.zeros(3),
+                                 direction=np.array([0.0, 0.0, 1.0]), size_m=120.0),), threads=1)
+    other = types.SimpleNamespace(scene=bigger, name="plane", object_names=("plane",),
+                                  source="test")
+    again = run_scan(_config(), other, out_dir=out, workers=1, progress=False, preview=False)
+    assert again.resumed_columns == 0
+
+
+def test_unreadable_column_file_is_simulated_again(tmp_path, plane_bundle, plane_scan) -> None:
+    out = tmp_path / "out"
+    with pytest.raises(ScanInterrupted):
+        run_scan(_config(), plane_bundle, out_dir=out, workers=1, progress=False, stop_after=2,
+                 preview=False)
+    victim = sorted((out / "columns").glob("col_*.npz"))[0]
+    victim.write_bytes(b"not a zip")
+    again = run_scan(_config(), plane_bundle, out_dir=out, workers=1, progress=False,
+                     preview=False)
+    assert again.resumed_columns == 1
+    np.testing.assert_array_equal(again.frame.range_m["sst"], plane_scan.frame.range_m["sst"])
+
+
+def test_parameter_error_crosses_a_process_boundary() -> None:
+    """A worker's ParameterError reaches the parent as itself (one line, exit 2)."""
+    import pickle
+
+    from spadscan.errors import ParameterError
+
+    err = pickle.loads(pickle.dumps(ParameterError("spad.pdp", 1.2, 0.0, 1.0)))
+    assert isinstance(err, ParameterError) and str(err) == "spad.pdp = 1.2 is outside [0, 1]"

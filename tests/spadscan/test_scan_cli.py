@@ -127,7 +127,8 @@ def _cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("case", ["missing_scene", "unparsable_scene", "unknown_material",
-                                  "vkitti_missing_png", "unwritable_out", "repetition_rate"])
+                                  "vkitti_missing_png", "unwritable_out", "repetition_rate",
+                                  "negative_seed"])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path: Path, case: str) -> None:
     out = tmp_path / "out"
     args = ["scan", "--out", str(out), *SMALL]
@@ -154,6 +155,9 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path: Path, case: s
         out = blocker / "out"
         args[2] = str(out)
         fragment = "--out"
+    elif case == "negative_seed":
+        args += ["--seed", "-1"]
+        fragment = "--seed"
     else:
         args += ["--set", "scan.fov_x_deg=96", "--set", "scan.cycles_per_position=200"]
         fragment = "laser.rep_rate_hz"
