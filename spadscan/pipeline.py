@@ -125,6 +125,7 @@ def run_scan(
     progress: bool = True,
     stop_after: int | None = None,
     preview: bool = True,
+    intensity_images: bool = False,
     backend: str = "process",
 ) -> ScanResult:
     """Scan ``scene`` with the configured system; write the frame's files into ``out_dir``.
@@ -152,6 +153,8 @@ def run_scan(
         interruption would (for tests of resuming).
     preview : bool
         Draw ``preview.png``.
+    intensity_images : bool
+        Also draw ``intensity.png``, one intensity image per architecture (Fig. 7).
     backend : {"process", "thread"}
         Forked worker processes (default: no GIL between columns) or threads
         (``spadscan.scan.run_columns``). Results do not depend on it.
@@ -179,7 +182,7 @@ def run_scan(
     store = cube = None
     if out is not None:
         # the folder holds no complete frame while this run works (metrics.json goes last)
-        for name in ("metrics.json", "frame.exr", "preview.png",
+        for name in ("metrics.json", "frame.exr", "preview.png", "intensity.png",
                      *(f"points_{a}.ply" for a in names),
                      *(() if save_histograms else ("histograms.h5",))):
             (out / name).unlink(missing_ok=True)
@@ -231,7 +234,8 @@ def run_scan(
     metrics = _metrics_document(config, bundle, frame, seed=seed, workers=workers,
                                 resumed=resumed, columns_s=columns_s)
     if out is not None:
-        _write_outputs(out, frame, config, metrics, preview=preview)
+        _write_outputs(out, frame, config, metrics, preview=preview,
+                       intensity_images=intensity_images)
         if cube is not None:
             cube.close()
         metrics["elapsed_s"] = time.perf_counter() - t_start
@@ -325,8 +329,13 @@ def _metrics_document(config: Config, bundle: Any, frame: ScanFrame, *, seed: in
 
 
 def _write_outputs(out: Path, frame: ScanFrame, config: Config, metrics: dict[str, Any],
-                   *, preview: bool) -> None:
-    from spadscan.outputs import write_frame_exr, write_points_ply, write_preview
+                   *, preview: bool, intensity_images: bool = False) -> None:
+    from spadscan.outputs import (
+        write_frame_exr,
+        write_intensity_images,
+        write_points_ply,
+        write_preview,
+    )
 
     write_frame_exr(out / "frame.exr", frame.channels())
     points = {}
@@ -345,3 +354,9 @@ def _write_outputs(out: Path, frame: ScanFrame, config: Config, metrics: dict[st
                             f"{frame.plan.cycles} cycles/position, "
                             f"{config.ambient.irradiance_w_m2:g} W/m^2 ambient",
                       fov_deg=(scan.fov_x_deg, scan.fov_y_deg))
+    if intensity_images:
+        estimates = {a: (frame.range_m[a], frame.valid[a], frame.intensity[a])
+                     for a in frame.architectures}
+        write_intensity_images(out / "intensity.png", estimates,
+                               fov_deg=(config.scan.fov_x_deg, config.scan.fov_y_deg),
+                               title=f"{metrics['scene']}: intensity per architecture")

@@ -13,7 +13,8 @@ specular object 1-5 m in front of the scanner, ``docs/scenes.md``) under the
 room's ambient light, same laser, ``--cycles`` cycles per position, through
 the scan pipeline of ``spadscan scan``: ``raster/frame.exr``,
 ``raster/points_<arch>.ply``, ``raster/preview.png`` (depth maps and point
-clouds coloured by intensity per architecture) and ``raster/metrics.json``.
+clouds coloured by intensity per architecture), ``raster/intensity.png`` (the
+intensity images) and ``raster/metrics.json``.
 """
 
 from __future__ import annotations
@@ -147,12 +148,13 @@ def run(args: argparse.Namespace) -> int:
         from spadscan.pipeline import run_scan
 
         raster = run_scan(raster_config, "lab", out_dir=out / "raster", seed=args.seed,
-                          progress=not args.quiet)
+                          progress=not args.quiet, intensity_images=True)
         if not args.quiet:
             m = raster.metrics
             print(f"Fig. 7 raster: {m['frame_shape'][1]} x {m['frame_shape'][0]} positions, "
                   f"{args.cycles} cycles each, {args.room_w_m2:g} W/m^2 room light, "
-                  f"{m['elapsed_s']:.1f} s; wrote {out / 'raster'}/preview.png, frame.exr")
+                  f"{m['elapsed_s']:.1f} s; wrote {out / 'raster'}/preview.png, "
+                  "intensity.png, frame.exr")
             print("\n".join(summary_lines(m)))
     return 0
 

@@ -11,7 +11,8 @@ module                  holds
 ``metrics``             :func:`architecture_metrics` (within +-15 cm, valid,
                         detected and false-alarm fractions, bias, RMSE, binned
                         by range and reflectivity)
-``preview``             :func:`write_preview`: the paper's Fig. 8 as a PNG
+``preview``             :func:`write_preview`: the paper's Fig. 8 as a PNG;
+                        :func:`write_intensity_images` (Fig. 7's intensity)
 ``cube``                :class:`HistogramCube`, :func:`read_cube`: per-column
                         streamed HDF5 histogram cube with resume
 ``_atomic``             :func:`atomic_path`, :class:`OutputError`
@@ -39,7 +40,7 @@ if TYPE_CHECKING:
         within_tolerance_mask,
     )
     from spadscan.outputs.ply import frame_cloud, frame_points, read_points_ply, write_points_ply
-    from spadscan.outputs.preview import chase_view, write_preview
+    from spadscan.outputs.preview import chase_view, write_intensity_images, write_preview
 
 _EXPORTS: dict[str, str] = {
     "OutputError": "_atomic",
@@ -59,6 +60,7 @@ _EXPORTS: dict[str, str] = {
     "write_points_ply": "ply",
     "chase_view": "preview",
     "write_preview": "preview",
+    "write_intensity_images": "preview",
 }
 
 __all__ = [
@@ -77,6 +79,7 @@ __all__ = [
     "surface_mask",
     "within_tolerance_mask",
     "write_frame_exr",
+    "write_intensity_images",
     "write_points_ply",
     "write_preview",
 ]

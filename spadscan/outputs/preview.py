@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 from spadscan.outputs._atomic import atomic_path
 from spadscan.outputs.metrics import architecture_metrics, shown_range_m, surface_mask
 
-__all__ = ["chase_view", "write_preview"]
+__all__ = ["chase_view", "write_intensity_images", "write_preview"]
 
 Estimate = tuple[np.ndarray, np.ndarray, np.ndarray]
 """(range_m, valid, intensity), each (rows, cols)."""
@@ -299,3 +299,49 @@ def write_preview(
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
 
+
+
+def write_intensity_images(
+    path: str | os.PathLike[str],
+    estimates: Mapping[str, Estimate],
+    *,
+    fov_deg: tuple[float, float] | None = None,
+    title: str = "",
+    dpi: float = 100.0,
+) -> None:
+    """One intensity image per architecture (the paper's Fig. 7, right): valid pixels only.
+
+    Each image is scaled between its own 2nd and 98th percentile (the
+    architectures count different things: conversions, edges, SPAD-high
+    samples); invalid pixels are left blank. Written atomically.
+    """
+    names = list(estimates)
+    first = next(iter(estimates.values()))[0]
+    n_rows, n_cols = first.shape
+    extent = None
+    aspect_hw = n_rows / n_cols
+    if fov_deg is not None:
+        extent = (-fov_deg[0] / 2, fov_deg[0] / 2, -fov_deg[1] / 2, fov_deg[1] / 2)
+        aspect_hw = fov_deg[1] / fov_deg[0]
+    width_in = 6.0
+    panel_h = max(1.0, width_in * aspect_hw)
+    fig = Figure(figsize=(width_in + 1.2, (panel_h + 0.5) * len(names) + 0.5))
+    FigureCanvasAgg(fig)
+    for k, name in enumerate(names):
+        _range, valid, intensity = estimates[name]
+        shown = np.where(np.asarray(valid, bool), np.asarray(intensity, float), np.nan)
+        ax = fig.add_subplot(len(names), 1, k + 1)
+        art = ax.imshow(shown, cmap=INTENSITY_CMAP, norm=_robust_norm(shown), extent=extent,
+                        origin="upper", interpolation="nearest", aspect="auto")
+        ax.set_title(f"{name}: intensity (valid pixels)", fontsize=9)
+        ax.tick_params(labelsize=7)
+        if fov_deg is not None:
+            ax.set_ylabel("elev. [deg]", fontsize=8)
+        fig.colorbar(art, ax=ax, fraction=0.04, pad=0.01).ax.tick_params(labelsize=7)
+    if fov_deg is not None:
+        ax.set_xlabel("azimuth [deg]", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.98 if title else 1.0))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)

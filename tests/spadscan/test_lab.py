@@ -37,7 +37,10 @@ C_M_S = 299_792_458.0
 FAST = ["--set", "numerics.rays=20000"]
 ROW_KEYS = {"architecture", "target", "reflectivity", "actual_m", "mean_m", "std_m",
             "valid_fraction", "signal_photons_per_cycle", "bias_m", "truth_range_m"}
-SMALL = ["--measurements", "5", "--cycles", "2000", "--distances", "1", "--seed", "7", *FAST]
+# the Fig. 7 raster at 10 deg steps: 3 x 2 positions
+RASTER = ["--raster-res-deg", "10", "--raster-rays", "1000"]
+SMALL = ["--measurements", "5", "--cycles", "2000", "--distances", "1", "--seed", "7", *FAST,
+         *RASTER]
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +56,23 @@ def _rows(doc: dict) -> dict[tuple[str, str, float], dict]:
 
 
 # ----------------------------------------------------------------------------- the contract
+def test_lab_cli_writes_the_fig7_raster(lab_run) -> None:
+    """The galvo raster of the lab scene: the scan files, in room light, 3 x 2 positions."""
+    from spadscan.outputs import read_frame_exr
+
+    out, _doc = lab_run
+    raster = out / "raster"
+    metrics = json.loads((raster / "metrics.json").read_text())
+    assert metrics["scene"] == "lab" and metrics["pattern"] == "raster"
+    assert metrics["frame_shape"] == [2, 3] and metrics["cycles_per_position"] == 2000
+    assert metrics["config"]["ambient"]["irradiance_w_m2"] == 1.6
+    ch = read_frame_exr(raster / "frame.exr")
+    assert ch["truth.Z"].shape == (2, 3)
+    assert np.all((ch["truth.Z"] > 1.0) & (ch["truth.Z"] < 5.5))  # the lab scene's 1-5 m
+    for name in ("preview.png", "intensity.png"):
+        assert (raster / name).stat().st_size > 5_000
+
+
 def test_lab_cli_writes_json_and_png(lab_run) -> None:
     out, doc = lab_run
     assert doc["measurements"] == 5 and doc["cycles"] == 2000 and doc["seed"] == 7
@@ -119,7 +139,8 @@ def test_point_seed_does_not_depend_on_the_other_points() -> None:
 )
 def test_lab_bad_input_one_line_exit_2(args, needle, tmp_path, capsys) -> None:
     out = tmp_path / "out"
-    assert main(["lab", "--out", str(out), "-q", "--measurements", "2", "--cycles", "10",
+    assert main(["lab", "--out", str(out), "-q", "--no-raster", "--measurements", "2",
+                 "--cycles", "10",
                  *args]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("spadscan: error:") and needle in err
