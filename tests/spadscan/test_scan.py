@@ -210,3 +210,23 @@ def test_parameter_error_crosses_a_process_boundary() -> None:
 
     err = pickle.loads(pickle.dumps(ParameterError("spad.pdp", 1.2, 0.0, 1.0)))
     assert isinstance(err, ParameterError) and str(err) == "spad.pdp = 1.2 is outside [0, 1]"
+
+
+def test_resumed_histogram_cube_equals_an_uninterrupted_one(tmp_path, plane_bundle) -> None:
+    from spadscan.outputs import read_cube
+
+    fresh = tmp_path / "fresh"
+    run_scan(_config(), plane_bundle, out_dir=fresh, workers=1, progress=False, preview=False,
+             save_histograms=True)
+    out = tmp_path / "out"
+    with pytest.raises(ScanInterrupted):
+        run_scan(_config(), plane_bundle, out_dir=out, workers=1, progress=False, stop_after=2,
+                 preview=False, save_histograms=True)
+    assert not read_cube(out / "histograms.h5")["done"].all()  # visibly incomplete
+    again = run_scan(_config(), plane_bundle, out_dir=out, workers=2, progress=False,
+                     preview=False, save_histograms=True)
+    assert again.resumed_columns == 2
+    a, b = read_cube(fresh / "histograms.h5"), read_cube(out / "histograms.h5")
+    assert a["done"].all() and b["done"].all()
+    for arch, counts in a["histograms"].items():
+        np.testing.assert_array_equal(b["histograms"][arch], counts)
