@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -55,12 +54,16 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ColumnResult",
+    "ScanContext",
     "ScanPlan",
     "check_scan",
+    "children",
     "column_seeds",
+    "default_workers",
+    "keep_freed_memory",
     "plan_scan",
+    "run_columns",
     "simulate_column",
-    "ScanContext",
 ]
 
 C_M_S = 299_792_458.0  # speed of light [m/s]
@@ -514,17 +517,8 @@ def run_columns(ctx: ScanContext, columns: Sequence[int], seeds: Sequence[np.ran
 
 
 def default_workers() -> int:
-    """Worker threads for the columns: one per core [-]."""
+    """Workers for the columns: one per core [-]."""
     import os
 
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else (os.cpu_count() or 1))
-
-
-def frame_rate_budget_hz(config: Config, plan: ScanPlan) -> float:
-    """Laser cycles per second the scan needs at ``scan.frame_rate_hz`` [1/s]."""
-    return plan.positions * plan.cycles * config.scan.frame_rate_hz
-
-
-def degrees(x: np.ndarray) -> np.ndarray:
-    return np.asarray(x) * (180.0 / math.pi)
