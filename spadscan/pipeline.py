@@ -343,9 +343,9 @@ def _write_outputs(out: Path, frame: ScanFrame, config: Config, metrics: dict[st
         xyz, intensity = frame.points(a)
         write_points_ply(out / f"points_{a}.ply", xyz, intensity)
         points[a] = (xyz, intensity)
+    estimates = {a: (frame.range_m[a], frame.valid[a], frame.intensity[a])
+                 for a in frame.architectures}
     if preview:
-        estimates = {a: (frame.range_m[a], frame.valid[a], frame.intensity[a])
-                     for a in frame.architectures}
         scan = config.scan
         clouds = {"truth": frame.truth_points(), **points}
         write_preview(out / "preview.png", frame.truth["range_m"], estimates, clouds,
@@ -355,8 +355,6 @@ def _write_outputs(out: Path, frame: ScanFrame, config: Config, metrics: dict[st
                             f"{config.ambient.irradiance_w_m2:g} W/m^2 ambient",
                       fov_deg=(scan.fov_x_deg, scan.fov_y_deg))
     if intensity_images:
-        estimates = {a: (frame.range_m[a], frame.valid[a], frame.intensity[a])
-                     for a in frame.architectures}
         write_intensity_images(out / "intensity.png", estimates,
                                fov_deg=(config.scan.fov_x_deg, config.scan.fov_y_deg),
                                title=f"{metrics['scene']}: intensity per architecture")

@@ -1,7 +1,7 @@
 """Finished columns of a scan on disk, so that an interrupted scan resumes where it stopped.
 
-Each finished column is one ``.npz`` in ``OUT/columns/`` (written to a
-temporary name and renamed, so a file under its final name is complete),
+Each finished column is one ``.npz`` in ``OUT/columns/`` (written through
+``spadscan.outputs.atomic_path``: a file under its final name is complete),
 beside ``manifest.json`` holding the scan's fingerprint: a SHA-256 of the
 resolved config, the scene's traced geometry and materials, the seed and the
 options that change the output. A rerun with the same fingerprint loads the
@@ -18,7 +18,6 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -112,15 +111,12 @@ class ColumnStore:
         self._atomic_write(manifest, json.dumps({"fingerprint": self.fingerprint}).encode())
         return []
 
-    def _atomic_write(self, path: Path, payload: bytes) -> None:
-        fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(payload)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+    @staticmethod
+    def _atomic_write(path: Path, payload: bytes) -> None:
+        from spadscan.outputs import atomic_path
+
+        with atomic_path(path, durable=False) as tmp:  # a cache: remade if lost
+            tmp.write_bytes(payload)
 
     def save(self, col: ColumnResult) -> None:
         """Write one finished column (atomically)."""

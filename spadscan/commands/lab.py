@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import io
 import sys
-import tempfile
 from pathlib import Path
 
 from spadscan.commands._common import atomic_output, config_from_args, to_jsonable, write_json
@@ -76,19 +75,6 @@ def parse_distances(text: str) -> list[float]:
                           "metres, e.g. 1,1.5,2") from None
 
 
-def check_output_dir(path: str | Path) -> Path:
-    """Create ``path`` if needed and prove it writable before any work (ConfigError: --out)."""
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=out):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"--out {str(out)!r}: cannot write there "
-                          f"({exc.strerror or exc})") from None
-    return out
-
-
 def _check_sets(args: argparse.Namespace) -> None:
     if args.seed < 0:
         raise ConfigError(f"--seed {args.seed} must be >= 0")
@@ -115,7 +101,9 @@ def run(args: argparse.Namespace) -> int:
     distances = parse_distances(args.distances)
     config = config_from_args(args)
     distances = check_lab_inputs(config, distances, args.measurements, args.cycles)
-    out = check_output_dir(args.out)
+    from spadscan.pipeline import check_out_dir
+
+    out = check_out_dir(args.out)
     n_points = len(lab_points(distances))
     jobs = args.jobs or default_jobs(n_points)
     raster_config = None if args.no_raster else _raster_config(args)
@@ -164,11 +152,12 @@ def _raster_config(args: argparse.Namespace):  # -> Config
     from spadscan.pipeline import check_out_dir
     from spadscan.scan import plan_scan
 
-    for flag, value, low in (("--raster-res-deg", args.raster_res_deg, 0.0),
-                             ("--raster-rays", args.raster_rays, 0),
-                             ("--room-w-m2", args.room_w_m2, -1e-300)):
-        if not value > low:
-            raise ConfigError(f"{flag} {value!r} must be > {max(low, 0):g}")
+    for flag, value in (("--raster-res-deg", args.raster_res_deg),
+                        ("--raster-rays", args.raster_rays)):
+        if not value > 0:
+            raise ConfigError(f"{flag} {value!r} must be > 0")
+    if not args.room_w_m2 >= 0.0:
+        raise ConfigError(f"--room-w-m2 {args.room_w_m2!r} must be >= 0")
     sets = [f"scan.res_x_deg={args.raster_res_deg!r}", f"scan.res_y_deg={args.raster_res_deg!r}",
             f"numerics.rays={args.raster_rays}", f"ambient.irradiance_w_m2={args.room_w_m2!r}",
             f"scan.cycles_per_position={args.cycles}"]

@@ -45,7 +45,7 @@ def _fsync(path: Path) -> None:
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike[str], *, durable: bool = True) -> Iterator[Path]:
     """Yield a temporary path to write; on success it replaces ``path`` atomically.
 
     Parameters
@@ -53,6 +53,11 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     path : path-like
         Final file name. Its folder must exist and be writable, otherwise
         :class:`OutputError` is raised before anything is written.
+    durable : bool
+        ``fsync`` before the rename, so the file survives a power loss. A
+        cache that is cheap to remake (the scan's finished columns) skips it:
+        the rename alone keeps a half-written file from its final name, and
+        192 fsyncs cost ~0.2 s of a 3 s frame.
 
     Yields
     ------
@@ -69,7 +74,8 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     tmp = _temporary_sibling(final)
     try:
         yield tmp
-        _fsync(tmp)
+        if durable:
+            _fsync(tmp)
         os.replace(tmp, final)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)

@@ -408,3 +408,19 @@ def test_import_is_light():
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+@pytest.mark.parametrize("durable", [True, False])
+def test_atomic_path_replaces_only_on_success(tmp_path, durable: bool) -> None:
+    from spadscan.outputs import atomic_path
+
+    final = tmp_path / "f.bin"
+    final.write_bytes(b"old")
+    with pytest.raises(RuntimeError), atomic_path(final, durable=durable) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("interrupted")
+    assert final.read_bytes() == b"old"
+    with atomic_path(final, durable=durable) as tmp:
+        tmp.write_bytes(b"new")
+    assert final.read_bytes() == b"new"
+    assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
