@@ -139,8 +139,9 @@ class EmbreeScene:
         if tally is not None:
             tally.add(n)
         n_chunks = min(self.threads, max(1, n // _MIN_RAYS_PER_THREAD))
-        if getattr(_local, "serial", False):
-            n_chunks = 1
+        if n_chunks == 1 or getattr(_local, "serial", False):
+            extra = {} if dists is None else {"dists": np.ascontiguousarray(dists, np.float32)}
+            return [self._scene.run(o, d, **extra, **kwargs)]
         bounds = np.linspace(0, n, n_chunks + 1).astype(np.int64)
 
         def one(i: int) -> object:
@@ -148,8 +149,6 @@ class EmbreeScene:
             extra = {} if dists is None else {"dists": np.ascontiguousarray(dists[s], np.float32)}
             return self._scene.run(o[s], d[s], **extra, **kwargs)
 
-        if n_chunks == 1:
-            return [one(0)]
         return list(executor(n_chunks).map(one, range(n_chunks)))
 
     def intersect(
@@ -185,17 +184,28 @@ class EmbreeScene:
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`intersect` for float32 origins already shifted by ``origin_m``.
 
-        Returns geomID, primID and Embree's float32 distance (``inf`` on a miss).
+        Returns geomID, primID and Embree's float32 distance (undefined on a miss:
+        test ``geom_id < 0``).
         """
         if len(o32) == 0:
             empty = np.zeros(0, np.int32)
             return empty, empty, np.zeros(0, np.float32)
         parts = self._run(o32, d32, output=1, local=True)
-        geom = np.concatenate([p["geomID"] for p in parts])
-        prim = np.concatenate([p["primID"] for p in parts])
-        t = np.concatenate([p["tfar"] for p in parts])
-        t[geom < 0] = np.inf
+        if len(parts) == 1:  # no copies for a batch traced on one thread
+            geom, prim, t = parts[0]["geomID"], parts[0]["primID"], parts[0]["tfar"]
+        else:
+            geom = np.concatenate([p["geomID"] for p in parts])
+            prim = np.concatenate([p["primID"] for p in parts])
+            t = np.concatenate([p["tfar"] for p in parts])
         return geom, prim, t
+
+    def occluded_local(self, o32: np.ndarray, d32: np.ndarray, max_dist32: np.ndarray
+                       ) -> np.ndarray:
+        """:meth:`occluded` for float32 rays already shifted by ``origin_m``."""
+        if len(o32) == 0:
+            return np.zeros(0, bool)
+        parts = self._run(o32, d32, dists=max_dist32, query="OCCLUDED", local=True)
+        return (parts[0] if len(parts) == 1 else np.concatenate(parts)) >= 0
 
     def occluded(
         self, origins: np.ndarray, directions: np.ndarray, max_dist_m: np.ndarray

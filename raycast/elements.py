@@ -87,7 +87,7 @@ class FlatMirror:
     def pack(self) -> tuple[int, np.ndarray]:
         """Type code and parameter row for :mod:`raycast._kernels`."""
         return _kernels.FLAT, np.concatenate([self.centre, self.normal, self.e1, self.e2,
-                                              self.semi_axes_m])
+                                              self.semi_axes_m, 1.0 / np.array(self.semi_axes_m)])
 
     def interact(self, o: np.ndarray, d: np.ndarray, t_hint: np.ndarray) -> Interaction:
         p = _plane_hit(o, d, self.centre, self.normal)

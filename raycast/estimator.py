@@ -113,72 +113,83 @@ def _pupil_start(o: np.ndarray, d: np.ndarray, instrument: Instrument) -> np.nda
     return ((o - b.origin) @ b.direction) / (d @ b.direction)
 
 
-def _sample_pupil_rays(instrument: Instrument, n: int, rng: np.random.Generator
+@dataclass(frozen=True)
+class _PupilSampling:
+    """What :func:`_kernels.pupil_rays` needs, computed once per position."""
+
+    centre: np.ndarray
+    radius_m: float
+    e1: np.ndarray
+    e2: np.ndarray
+    axis: np.ndarray
+    uv0: np.ndarray
+    inv_jacobian: np.ndarray
+    half_m: np.ndarray
+
+    @classmethod
+    def of(cls, instrument: Instrument) -> _PupilSampling:
+        layout = instrument.layout
+        centre, radius = instrument.pupil
+        e1, e2 = instrument.beam.transverse_axes()
+        uv0, jac = instrument.image_jacobian
+        # a defocused sensor spreads a direction over a blur of pupil radius x offset / f
+        f_eff = np.sqrt(abs(np.linalg.det(jac)))
+        margin = (_SENSOR_MARGIN_SPADS * layout.pitch_m
+                  + abs(instrument.focus_offset_m) * radius / f_eff)
+        half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * layout.pitch_m + margin
+        return cls(centre, radius, e1, e2, instrument.beam.direction, uv0, np.linalg.inv(jac),
+                   half)
+
+
+def _sample_pupil_rays(sampling: _PupilSampling, n: int, rng: np.random.Generator
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Receiver rays parameterised on the entrance pupil (module docstring: W_0).
 
     Returns the pupil points, the instrument entry points, unit scene
     directions (all (n, 3)) and the measure of each ray (n,) [m^2 sr].
     """
-    layout = instrument.layout
-    centre, radius = instrument.pupil
-    e1, e2 = instrument.beam.transverse_axes()
-    uv0, jac = instrument.image_jacobian
-    # a defocused sensor spreads a direction over a blur of pupil radius x offset / f
-    f_eff = np.sqrt(abs(np.linalg.det(jac)))
-    margin = _SENSOR_MARGIN_SPADS * layout.pitch_m + abs(instrument.focus_offset_m) * radius / f_eff
-    half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * layout.pitch_m + margin
-    return _kernels.pupil_rays(rng.random((n, 4)), centre, radius, e1, e2,
-                               instrument.beam.direction, uv0, np.linalg.inv(jac), half,
-                               _APPROACH_M)
+    s = sampling
+    return _kernels.pupil_rays(rng.random((n, 4)), s.centre, s.radius_m, s.e1, s.e2, s.axis,
+                               s.uv0, s.inv_jacobian, s.half_m, _APPROACH_M)
 
 
 def _backward(scene: Scene, instrument: Instrument, n: int, max_bounces: int,
-              rng: np.random.Generator, tally: Tally, beam: Beam, pose: Pose | None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              rng: np.random.Generator, tally: Tally, beam_args: tuple, pose: Pose | None,
+              sampling: _PupilSampling) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Receiver paths with next-event estimation.
 
-    ``beam`` is the illumination in the scene frame; ``pose`` places the
-    instrument (whose frame the pupil rays are sampled in) in the scene.
-    Returns the SPAD each ray lands on (-1 if none) and its signal and
-    background-coupling contributions (already divided by ``n``).
+    ``beam_args`` are the illumination's ``kernel_params`` in the scene frame;
+    ``pose`` places the instrument (whose frame the pupil rays are sampled in)
+    in the scene. Returns the SPAD each ray lands on (-1 if none) and its
+    signal and background-coupling contributions (already divided by ``n``).
+    The per-vertex arithmetic is :func:`raycast._kernels.backward_bounce`.
     """
-    q, start, d, measure = _sample_pupil_rays(instrument, n, rng)
+    q, start, d, measure = _sample_pupil_rays(sampling, n, rng)
     spad, res = instrument.land(start, -d)
-    weight = np.where(spad >= 0, measure * res.throughput * instrument.filter_transmission / n,
-                      0.0)
-    per_ray_signal = np.zeros(n)
-    per_ray_bg = np.zeros(n)
-    idx = np.flatnonzero(weight > 0)
-    o, d = q[idx], d[idx]
+    embree = scene.embree
+    shift = embree.origin_m
+    weight, ray, o, d, o32, d32 = _kernels.start_paths(
+        spad, measure, res.throughput, instrument.filter_transmission, n, q, d, shift)
     if pose is not None:
         o, d = pose.points(o), pose.directions(d)
-    path = np.zeros(idx.size)  # from the pupil plane, where q lies
+        o32 = np.ascontiguousarray(o - shift, dtype=np.float32)
+        d32 = np.ascontiguousarray(d, dtype=np.float32)
+    per_ray_signal = np.zeros(n)
+    per_ray_bg = np.zeros(n)
+    path = np.zeros(ray.size)  # from the pupil plane, where q lies
     faces = scene.packed_faces
-    embree = scene.embree
-    beam_args = beam.kernel_params()
     for _ in range(max_bounces):
-        if idx.size == 0:
+        if ray.size == 0:
             break
-        geom, prim, _t = embree.intersect(o, d)
-        pos, seg, x, normal, value, shadow_o, w_in, dist, diffuse, mirror, mirrored = \
-            _kernels.shade_hits(geom, prim, o, d, *faces, *beam_args, _SURFACE_OFFSET_M)
-        idx, path = idx[pos], path[pos] + seg
-        w = weight[idx]
-        per_ray_bg[idx] += w * diffuse / np.pi
-        value *= w
-        lit = np.flatnonzero(value > 0)
-        if lit.size:
-            blocked = embree.occluded(shadow_o[lit], w_in[lit], dist[lit] - 2 * _SURFACE_OFFSET_M)
-            value[lit[blocked]] = 0.0
-            per_ray_signal[idx[lit]] += value[lit]
-            tally.add(spad[idx[lit]], (path[lit] + dist[lit]) / const.c, value[lit])
-        # perfect-mirror parts carry the path on
-        chain = np.flatnonzero(mirror > 0)
-        idx, path = idx[chain], path[chain]
-        weight[idx] *= mirror[chain]
-        d = mirrored[chain]
-        o = x[chain] + _SURFACE_OFFSET_M * normal[chain]
+        geom, prim, _t = embree.intersect_local(o32, d32)
+        (sh_o32, sh_d32, sh_t32, lit_ray, lit_value, lit_len,
+         ray, path, o, d, o32, d32) = _kernels.backward_bounce(
+            geom, prim, o, d, ray, path, weight, per_ray_bg, *faces, *beam_args,
+            _SURFACE_OFFSET_M, shift)
+        if lit_ray.size:
+            blocked = embree.occluded_local(sh_o32, sh_d32, sh_t32)
+            tally.add(*_kernels.add_visible(blocked, lit_ray, lit_value, lit_len, spad,
+                                            per_ray_signal, const.c))
     return spad, per_ray_signal, per_ray_bg
 
 
@@ -231,20 +242,24 @@ def _forward(scene: Scene, instrument: Instrument, n_rays: int, max_bounces: int
     return spad_hit, energy
 
 
+def _variance_from_moments(s1: np.ndarray, s2: np.ndarray, n: int) -> np.ndarray:
+    """Variance of totals of ``n`` i.i.d. per-ray terms Y (already divided by n).
+
+    The total is a sum of n i.i.d. terms whose variance is
+    n Var(Y) = sum(Y^2) - (sum Y)^2 / n, with the unbiased n / (n - 1).
+    """
+    return np.maximum(s2 - s1 * s1 / n, 0.0) * n / max(n - 1, 1)
+
+
 def _macro_variance(layout: SensorLayout, spad: np.ndarray, contribution: np.ndarray
                     ) -> np.ndarray:
     """Variance of the macro-pixel totals of i.i.d. per-ray contributions.
 
-    Each ray's contribution counts towards the macro-pixel of the SPAD it landed
-    on; the total is a sum of n i.i.d. terms whose variance is
-    n Var(Y) = sum(Y^2) - (sum Y)^2 / n for Y already divided by n.
+    Each ray's contribution counts towards the macro-pixel of the SPAD it landed on.
     """
-    n = len(spad)
-    macro = np.where(spad >= 0, layout.macro_of_spad[np.maximum(spad, 0)], 0)
-    y = np.where(spad >= 0, contribution, 0.0)
-    s1 = np.bincount(macro, weights=y, minlength=layout.n_macro)
-    s2 = np.bincount(macro, weights=y * y, minlength=layout.n_macro)
-    return np.maximum(s2 - s1 * s1 / n, 0.0) * n / max(n - 1, 1)
+    s1, s2, _ = _kernels.landed_sums(spad, contribution, contribution, 1.0,
+                                     layout.macro_of_spad, layout.n_macro, layout.n_spad)
+    return _variance_from_moments(s1, s2, len(spad))
 
 
 def centre_rays(instrument: Instrument, pose: Pose | None = None
@@ -276,8 +291,12 @@ def _truth(scene: Scene, instrument: Instrument, pose: Pose | None) -> Truth:
 
 def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces: int,
                       rng: np.random.Generator, tally: Tally, beam: Beam, pose: Pose | None
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_backward` over fixed-size chunks, one chunk per worker thread at a time.
+
+    Returns the variance of each macro-pixel's signal estimate and the
+    background coupling per SPAD [m^2]. Each chunk reduces its rays to sums
+    (:func:`raycast._kernels.landed_sums`), so no per-ray array outlives it.
 
     Chunk sizes and seeds depend only on ``n`` and ``rng``, and results are
     merged in chunk order, so the estimate is identical for any thread count.
@@ -287,18 +306,23 @@ def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces:
     sizes = [min(_CHUNK_RAYS, n - i) for i in range(0, n, _CHUNK_RAYS)]
     seeds = rng.integers(0, 2**63, size=len(sizes))
     tallies = [Tally.empty(tally.n_spad) for _ in sizes]
+    layout = instrument.layout
 
     counted = current_tally()  # the worker threads count their rays into the caller's
+    beam_args = beam.kernel_params()
+    sampling = _PupilSampling.of(instrument)
 
     def one(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         with serial_queries(), (counted.joined() if counted is not None else nullcontext()):
             spad, sig, bg = _backward(scene, instrument, sizes[k], max_bounces,
-                                      np.random.default_rng(seeds[k]), tallies[k], beam, pose)
+                                      np.random.default_rng(seeds[k]), tallies[k], beam_args,
+                                      pose, sampling)
         # each chunk estimated the total with its own n: reweight to the whole
         scale = sizes[k] / n
         for arr in tallies[k].energy:
             arr *= scale
-        return spad, sig * scale, bg * scale
+        return _kernels.landed_sums(spad, sig, bg, scale, layout.macro_of_spad, layout.n_macro,
+                                    layout.n_spad)
 
     threads = instrument.embree.threads
     if threads > 1 and len(sizes) > 1:
@@ -309,7 +333,8 @@ def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces:
         tally.spad += t.spad
         tally.delay += t.delay
         tally.energy += t.energy
-    return tuple(np.concatenate(x) for x in zip(*parts, strict=True))  # type: ignore[return-value]
+    s1, s2, bg_spad = (np.sum(x, axis=0) for x in zip(*parts, strict=True))
+    return _variance_from_moments(s1, s2, n), bg_spad
 
 
 def trace_position(
@@ -359,11 +384,8 @@ def trace_position(
     # counted per call (and its worker threads), so that concurrent traces on shared
     # scenes each report their own rays
     with counting_rays() as counted:
-        spad_b, signal_b, background_b = _backward_chunked(scene, instrument, rays, max_bounces,
-                                                           rng, tally, beam, pose)
-        var_macro = _macro_variance(layout, spad_b, signal_b)
-        bg_coupling = np.bincount(np.maximum(spad_b, 0), weights=np.where(spad_b >= 0,
-                                  background_b, 0.0), minlength=layout.n_spad)
+        var_macro, bg_coupling = _backward_chunked(scene, instrument, rays, max_bounces, rng,
+                                                   tally, beam, pose)
         if forward_rays is None:
             forward_rays = rays if scene.has_mirror else 0
         if forward_rays > 0:

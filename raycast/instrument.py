@@ -55,6 +55,7 @@ class TraceResult:
     direction: np.ndarray  # (n, 3)
     throughput: np.ndarray  # (n,) product of element throughputs [-]
     alive: np.ndarray  # (n,) bool: met every element in order and left
+    spad: np.ndarray  # (n,) SPAD landed on (-1: none, or not landed: ``trace(land=False)``)
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +103,7 @@ class Instrument:
         state = self.__dict__.copy()
         state.pop("embree", None)
         state.pop("_packed", None)
+        state.pop("_packed_sensor", None)
         return state
 
     @cached_property
@@ -117,6 +119,13 @@ class Instrument:
             params[i, : row.size] = row
         return (np.array([c for c, _row in packed], dtype=np.int64), params,
                 np.array([e.throughput for e in self.elements]))
+
+    @cached_property
+    def _packed_sensor(self) -> np.ndarray:
+        """The sensor plane for :func:`raycast._kernels.trace_step`."""
+        s = self.sensor
+        return np.concatenate([s.centre, s.normal, s.u, s.v, [1.0 / s.layout.pitch_m,
+                               s.layout.n_cols, s.layout.n_rows]])
 
     @property
     def layout(self) -> SensorLayout:
@@ -137,34 +146,32 @@ class Instrument:
         assert isinstance(lens, ThinLens)
         return lens
 
-    def trace(self, origins: np.ndarray, directions: np.ndarray, sequence: tuple[int, ...]
-              ) -> TraceResult:
+    def trace(self, origins: np.ndarray, directions: np.ndarray, sequence: tuple[int, ...],
+              *, land: bool = False) -> TraceResult:
         """Trace rays through ``sequence`` of elements (see module docstring).
 
         Every element may be passed beside or through (holes) any number of
         times, so the loop bound is the sequence length plus one pass per element.
+        With ``land``, ``TraceResult.spad`` holds the SPAD each alive ray lands on.
         """
-        n = len(origins)
-        o = np.array(origins, dtype=np.float64)
-        d = np.array(directions, dtype=np.float64)
-        throughput = np.ones(n)
-        stage = np.zeros(n, dtype=np.int64)
-        last = np.full(n, -1, dtype=np.int64)  # element of the last interaction
-        active = np.ones(n, dtype=bool)  # still inside the instrument
-        alive = np.ones(n, dtype=bool)
+        embree = self.embree
+        (res_o, res_d, res_tp, res_alive, res_spad, ids, o, d, tp, stage, last, o32,
+         d32) = _kernels.trace_init(np.asarray(origins, np.float64),
+                                    np.asarray(directions, np.float64), embree.origin_m)
         expected = np.array([*sequence, -1], dtype=np.int64)
         etypes, params, element_throughput = self._packed
-        embree = self.embree
+        sensor = self._packed_sensor if land else np.zeros(0)
+        m = len(ids)
         for _ in range(2 * (len(sequence) + len(self.elements)) + 1):
-            idx, o32, d32 = _kernels.gather_active(active, o, d, embree.origin_m)
-            if idx.size == 0:
+            if m == 0:
                 break
-            geom, _prim, t = embree.intersect_local(o32, d32)
-            _kernels.apply_step(idx, geom, t, o, d, throughput, stage, last, active, alive,
-                                etypes, params, element_throughput, expected, len(sequence),
-                                _CHORD_HIT_M, _RESTART_OFFSET_M)
-        alive &= ~active
-        return TraceResult(o, d, throughput, alive)
+            geom, _prim, t = embree.intersect_local(o32[:m], d32[:m])
+            m = _kernels.trace_step(m, geom, t, ids, o, d, tp, stage, last, o32, d32,
+                                    embree.origin_m, res_o, res_d, res_tp, res_alive, res_spad,
+                                    sensor, etypes, params, element_throughput, expected,
+                                    len(sequence), _CHORD_HIT_M, _RESTART_OFFSET_M)
+        # rays still inside after the bound are lost in the housing (res_alive False)
+        return TraceResult(res_o, res_d, res_tp, res_alive, res_spad)
 
     @cached_property
     def beam(self) -> GaussianBeam:
@@ -204,17 +211,13 @@ class Instrument:
         return max(sizes)
 
     def land(self, origins: np.ndarray, directions: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
+             ) -> tuple[np.ndarray, TraceResult]:
         """Trace rays from the scene through the receive path onto the sensor.
 
         Returns the SPAD index hit (-1 if lost) and the trace (for throughput).
         """
-        res = self.trace(origins, directions, self.receive)
-        spad = np.full(len(origins), -1, dtype=np.int64)
-        if res.alive.any():
-            s, _uv = self.sensor.land(res.origin[res.alive], res.direction[res.alive])
-            spad[res.alive] = s
-        return spad, res
+        res = self.trace(origins, directions, self.receive, land=True)
+        return res.spad, res
 
     def _pupil_grid(self, n_grid: int) -> tuple[np.ndarray, float]:
         """(n, 3) midpoints of a square grid on the pupil plane covering every element."""

@@ -66,3 +66,26 @@ def test_shade_hits_matches_numpy_brdf_and_beam(bare_instrument, kind: str) -> N
     assert value.max() > 0
     if kind == "line":
         assert 0 < np.count_nonzero(value == 0) < k  # the fan's edge cuts the sample
+
+
+def test_landing_in_the_trace_matches_the_numpy_sensor_plane(galvo_instrument) -> None:
+    """``trace(land=True)`` (the kernel's sensor test) == ``SensorPlane.land`` on alive rays."""
+    ins = galvo_instrument
+    rng = np.random.default_rng(5)
+    n = 20_000
+    e1, e2 = ins.beam.transverse_axes()
+    centre, radius = ins.pupil
+    # returns over the pupil from directions spread over (and beyond) the array's field
+    r = radius * np.sqrt(rng.random(n))
+    phi = 2 * np.pi * rng.random(n)
+    pts = centre + (r * np.cos(phi))[:, None] * e1 + (r * np.sin(phi))[:, None] * e2
+    uv0, jac = ins.image_jacobian
+    half = 0.5 * ins.layout.n_cols * ins.layout.pitch_m
+    uv = uv0 + rng.uniform(-1.5 * half, 1.5 * half, (n, 2))
+    d = ins.direction_of((uv - uv0) @ np.linalg.inv(jac).T)
+    res = ins.trace(pts + 0.5 * d, -d, ins.receive, land=True)
+    assert res.alive.sum() > 1000
+    ref, _uv = ins.sensor.land(res.origin[res.alive], res.direction[res.alive])
+    np.testing.assert_array_equal(res.spad[res.alive], ref)
+    assert np.all(res.spad[~res.alive] == -1)
+    assert (ref >= 0).any() and (ref < 0).any()  # rays both on and beside the array
