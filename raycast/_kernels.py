@@ -30,6 +30,7 @@ __all__ = ["FLAT", "LENS", "OAP", "INTERACT", "PASS", "BLOCK", "trace_init", "tr
 FLAT, LENS, OAP = 0, 1, 2
 INTERACT, PASS, BLOCK = 0, 1, 2
 N_PARAMS = 18
+_INV_PI = 1.0 / math.pi
 
 
 # The element helpers take the ray as scalars and return (status, exact point,
@@ -98,14 +99,15 @@ def _oap(p, g, o0, o1, o2, d0, d1, d2, t_hint):
     rho2 = rx * rx + pl1 * pl1
     if rho2 < p[g, 14] * p[g, 14] or rho2 > p[g, 13] * p[g, 13]:
         return PASS, x0, x1, x2, d0, d1, d2
+    # reflect about the unnormalised normal N = (-x / 2 f_p, -y / 2 f_p, 1):
+    # d - 2 (d.N) / (N.N) N, which saves a square root on the critical path
     h = -0.5 / fp
     n0, n1 = pl0 * h, pl1 * h
-    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + 1.0)
-    n0, n1, n2 = n0 * inv, n1 * inv, inv
-    dn = dl0 * n0 + dl1 * n1 + dl2 * n2
+    dn = dl0 * n0 + dl1 * n1 + dl2
     if dn >= 0.0:
         return BLOCK, x0, x1, x2, d0, d1, d2
-    s0, s1, s2 = dl0 - 2 * dn * n0, dl1 - 2 * dn * n1, dl2 - 2 * dn * n2
+    k = 2.0 * dn / (n0 * n0 + n1 * n1 + 1.0)
+    s0, s1, s2 = dl0 - k * n0, dl1 - k * n1, dl2 - k
     return (INTERACT, x0, x1, x2,
             s0 * p[g, 3] + s1 * p[g, 6] + s2 * p[g, 9],
             s0 * p[g, 4] + s1 * p[g, 7] + s2 * p[g, 10],
@@ -147,6 +149,7 @@ def trace_init(origins, directions, shift):
     last, o32, d32): see :func:`trace_step`.
     """
     n = origins.shape[0]
+    # written where a ray leaves alive; left unset (and untouched by the OS) elsewhere
     res_o = np.empty((n, 3))
     res_d = np.empty((n, 3))
     o = np.empty((n, 3))
@@ -155,8 +158,8 @@ def trace_init(origins, directions, shift):
     d32 = np.empty((n, 3), np.float32)
     for i in range(n):
         for k in range(3):
-            res_o[i, k] = o[i, k] = origins[i, k]
-            res_d[i, k] = d[i, k] = directions[i, k]
+            o[i, k] = origins[i, k]
+            d[i, k] = directions[i, k]
             o32[i, k] = origins[i, k] - shift[k]
             d32[i, k] = directions[i, k]
     return (res_o, res_d, np.ones(n), np.zeros(n, np.bool_), np.full(n, -1, np.int64),
@@ -275,8 +278,11 @@ def pupil_rays(u, centre, radius, e1, e2, b, uv0, inv, half, approach_m):
         inv[0, 0] * inv[1, 1] - inv[0, 1] * inv[1, 0])
     for i in range(n):
         rho = radius * math.sqrt(u[i, 0])
-        phi = 2.0 * math.pi * u[i, 1]
-        a1, a2 = rho * math.cos(phi), rho * math.sin(phi)
+        # cos and sin of phi = 2 pi u1 from one libm call (each costs ~13 ns);
+        # (1 - c)(1 + c) keeps sin accurate where c is near +-1
+        c = math.cos(2.0 * math.pi * u[i, 1])
+        s = math.sqrt((1.0 - c) * (1.0 + c))
+        a1, a2 = rho * c, rho * (s if u[i, 1] < 0.5 else -s)
         s0 = (2.0 * u[i, 2] - 1.0) * half[0] - uv0[0]
         s1 = (2.0 * u[i, 3] - 1.0) * half[1] - uv0[1]
         t1 = inv[0, 0] * s0 + inv[0, 1] * s1
@@ -310,7 +316,8 @@ def _shade_one(f, o0, o1, o2, d0, d1, d2, f_normal, f_p0, f_parts, beam_o, beam_
     x0, x1, x2 = o0 + t * d0, o1 + t * d1, o2 + t * d2
     to0, to1, to2 = beam_o[0] - x0, beam_o[1] - x1, beam_o[2] - x2
     r = math.sqrt(to0 * to0 + to1 * to1 + to2 * to2)
-    w0, w1, w2 = to0 / r, to1 / r, to2 / r
+    inv_r = 1.0 / r
+    w0, w1, w2 = to0 * inv_r, to1 * inv_r, to2 * inv_r
     cos_i = n0 * w0 + n1 * w1 + n2 * w2
     cos_o = -(n0 * d0) - n1 * d1 - n2 * d2
     rd, rs, gl, rr = f_parts[f, 0], f_parts[f, 1], f_parts[f, 2], f_parts[f, 3]
@@ -322,7 +329,7 @@ def _shade_one(f, o0, o1, o2, d0, d1, d2, f_normal, f_p0, f_parts, beam_o, beam_
         cos_s = (-((2.0 * cos_i * n0 - w0) * d0) - (2.0 * cos_i * n1 - w1) * d1
                  - (2.0 * cos_i * n2 - w2) * d2)
         cos_r = -(w0 * d0) - w1 * d1 - w2 * d2
-        brdf = rd / math.pi + rs * _phong(cos_s, gl) + rr * _phong(cos_r, gl)
+        brdf = rd * _INV_PI + rs * _phong(cos_s, gl) + rr * _phong(cos_r, gl)
         # axial distance of x from the emitter, then the fluence of the beam kind
         z = -(to0 * beam_b[0] + to1 * beam_b[1] + to2 * beam_b[2])
         if z > 0.0:
@@ -330,16 +337,15 @@ def _shade_one(f, o0, o1, o2, d0, d1, d2, f_normal, f_p0, f_parts, beam_o, beam_
             r2 = ((-to0 - z * beam_b[0]) ** 2 + (-to1 - z * beam_b[1]) ** 2 +
                   (-to2 - z * beam_b[2]) ** 2)
             waist_m, divergence_rad = beam_par[1], beam_par[2]
-            w2_beam = waist_m * waist_m + (divergence_rad * z) ** 2
+            inv_w2 = 1.0 / (waist_m * waist_m + (divergence_rad * z) ** 2)
             if beam_par[0] == 0.0:  # Gaussian spot (raycast.beam.GaussianBeam.fluence)
-                value = (brdf * 2.0 / (math.pi * w2_beam) * math.exp(-2.0 * r2 / w2_beam)
-                         * cos_i)
+                value = brdf * (2.0 * _INV_PI) * inv_w2 * math.exp(-2.0 * r2 * inv_w2) * cos_i
             else:  # line laser (raycast.beam.LineBeam.fluence): Gaussian across, top-hat along
                 u = -(to0 * beam_axes[0, 0] + to1 * beam_axes[0, 1] + to2 * beam_axes[0, 2])
                 v = -(to0 * beam_axes[1, 0] + to1 * beam_axes[1, 1] + to2 * beam_axes[1, 2])
                 fan_tan = beam_par[3]
                 if abs(v) <= z * fan_tan:
-                    f_z = (math.sqrt(2.0 / (math.pi * w2_beam)) * math.exp(-2.0 * u * u / w2_beam)
+                    f_z = (math.sqrt(2.0 * _INV_PI * inv_w2) * math.exp(-2.0 * u * u * inv_w2)
                            / (2.0 * z * fan_tan))
                     value = brdf * f_z * (r / z) * cos_i
     return (t, x0, x1, x2, n0, n1, n2, value, w0, w1, w2, r, rd, mirror, m0, m1, m2)
@@ -410,21 +416,25 @@ def backward_bounce(geom, prim, o, d, ray, path, weight, per_ray_bg, face_offset
     and directions, and their float32 forms minus ``shift``).
     """
     m = 0
+    m_chain = 0  # hits on faces with a perfect-mirror part (none in most scenes)
     for j in range(geom.shape[0]):
         if geom[j] >= 0:
             m += 1
+            f = face_offset[geom[j]] + prim[j]
+            if f_parts[f, 1] > 0.0 and not math.isfinite(f_parts[f, 2]):
+                m_chain += 1
     sh_o32 = np.empty((m, 3), np.float32)
     sh_d32 = np.empty((m, 3), np.float32)
     sh_t32 = np.empty(m, np.float32)
     lit_ray = np.empty(m, np.int64)
     lit_value = np.empty(m)
     lit_len = np.empty(m)
-    c_ray = np.empty(m, np.int64)
-    c_path = np.empty(m)
-    c_o = np.empty((m, 3))
-    c_d = np.empty((m, 3))
-    c_o32 = np.empty((m, 3), np.float32)
-    c_d32 = np.empty((m, 3), np.float32)
+    c_ray = np.empty(m_chain, np.int64)
+    c_path = np.empty(m_chain)
+    c_o = np.empty((m_chain, 3))
+    c_d = np.empty((m_chain, 3))
+    c_o32 = np.empty((m_chain, 3), np.float32)
+    c_d32 = np.empty((m_chain, 3), np.float32)
     nl = 0
     nc = 0
     for j in range(geom.shape[0]):
@@ -437,7 +447,7 @@ def backward_bounce(geom, prim, o, d, ray, path, weight, per_ray_bg, face_offset
         r = ray[j]
         w = weight[r]
         p = path[j] + seg
-        per_ray_bg[r] += w * diffuse / math.pi
+        per_ray_bg[r] += w * diffuse * _INV_PI
         value *= w
         s0, s1, s2 = x0 + offset_m * n0, x1 + offset_m * n1, x2 + offset_m * n2
         if value > 0.0:

@@ -51,8 +51,8 @@ _EMITTER_GAP_M = 5e-3
 class TraceResult:
     """Rays after a sequential trace (only ``alive`` rows are meaningful)."""
 
-    origin: np.ndarray  # (n, 3) last interaction point [m]
-    direction: np.ndarray  # (n, 3)
+    origin: np.ndarray  # (n, 3) last interaction point [m] (unset where not alive)
+    direction: np.ndarray  # (n, 3) (unset where not alive)
     throughput: np.ndarray  # (n,) product of element throughputs [-]
     alive: np.ndarray  # (n,) bool: met every element in order and left
     spad: np.ndarray  # (n,) SPAD landed on (-1: none, or not landed: ``trace(land=False)``)
