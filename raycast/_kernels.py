@@ -356,6 +356,8 @@ def shade_hits(geom, prim, o, d, face_offset, f_normal, f_p0, f_parts, beam_o, b
                beam_axes, beam_par, offset_m):
     """Scene hits of receiver rays: exact point, NEE value before visibility, chains.
 
+    The vectorised form of the per-hit arithmetic that :func:`backward_bounce`
+    fuses with its bookkeeping, returning every intermediate (for tests).
     For every hit ray (``geom >= 0``) the hit is recomputed in float64 on the
     face plane; the normal faces the ray. The next-event value is
     f_r(w_beam, w_sensor) F cos(theta_i) for the beam fluence F

@@ -28,7 +28,7 @@ and across the ray through the point, at distance :math:`r` from the emitter,
 :math:`\cos\alpha = z / r`). The top-hat edge is an idealisation of a
 diffractive or Powell-lens line generator, whose measured profiles are flat
 to a few per cent with edges a few tenths of a degree wide. ``kernel_params``
-packs either beam for :func:`raycast._kernels.shade_hits`.
+packs either beam for the shading kernels (:func:`raycast._kernels.backward_bounce`).
 """
 
 from __future__ import annotations

@@ -89,3 +89,62 @@ def test_landing_in_the_trace_matches_the_numpy_sensor_plane(galvo_instrument) -
     np.testing.assert_array_equal(res.spad[res.alive], ref)
     assert np.all(res.spad[~res.alive] == -1)
     assert (ref >= 0).any() and (ref < 0).any()  # rays both on and beside the array
+
+
+def test_backward_bounce_fuses_shade_hits_with_its_bookkeeping(bare_instrument) -> None:
+    """The fused scene-vertex kernel queues exactly what ``shade_hits`` says, per ray."""
+    from raycast.brdf import Brdf
+    from raycast.scene import Scene
+    from raycast.targets import plane_target
+
+    beam = bare_instrument.beam
+    # half the hits on a partial mirror (a chain continues), half on a diffuse plane
+    mirror = Brdf(diffuse=0.2, specular=0.7, gloss_exponent=np.inf, retro=0.0)
+    diffuse = Brdf(diffuse=0.5, specular=0.0, gloss_exponent=np.inf, retro=0.0)
+    left = plane_target(2.0, mirror, origin=beam.origin, direction=beam.direction,
+                        offset_m=-0.05, size_m=0.1, name="mirror")
+    right = plane_target(2.5, diffuse, origin=beam.origin, direction=beam.direction,
+                         offset_m=0.05, size_m=0.1, name="plane")
+    scene = Scene((left, right))
+    rng = np.random.default_rng(6)
+    n = 4000
+    o = beam.origin + rng.normal(scale=0.002, size=(n, 3))
+    d = beam.direction + rng.normal(scale=0.03, size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = rng.permutation(2 * n)[:n]  # the batch's rays among a chunk of 2n
+    path = rng.uniform(0.0, 0.1, n)
+    weight = rng.uniform(0.5, 1.5, 2 * n)
+    bg = np.zeros(2 * n)
+    shift = scene.embree.origin_m
+    geom, prim, _t = scene.embree.intersect(o, d)
+    offset = 1e-6
+    pos, seg, x, normal, value, sh_o, w_in, dist, diff, mir, new_d = _kernels.shade_hits(
+        geom, prim, o, d, *scene.packed_faces, *beam.kernel_params(), offset)
+    w_before = weight.copy()
+    (sh_o32, sh_d32, sh_t32, lit_ray, lit_value, lit_len, c_ray, c_path, c_o, c_d, c_o32,
+     c_d32) = _kernels.backward_bounce(geom, prim, o, d, ray, path, weight, bg,
+                                       *scene.packed_faces, *beam.kernel_params(), offset,
+                                       shift)
+    r = ray[pos]
+    lit = value * w_before[r] > 0
+    assert lit.any() and 0 < len(pos) < n  # some rays miss both planes
+    np.testing.assert_array_equal(lit_ray, r[lit])
+    np.testing.assert_array_equal(lit_value, (value * w_before[r])[lit])
+    np.testing.assert_array_equal(lit_len, (path[pos] + seg + dist)[lit])
+    np.testing.assert_array_equal(sh_o32, (sh_o[lit] - shift).astype(np.float32))
+    np.testing.assert_array_equal(sh_d32, w_in[lit].astype(np.float32))
+    np.testing.assert_array_equal(sh_t32, (dist[lit] - 2 * offset).astype(np.float32))
+    expected_bg = np.zeros(2 * n)
+    expected_bg[r] = w_before[r] * diff / np.pi
+    np.testing.assert_allclose(bg, expected_bg, rtol=1e-15, atol=0)
+    chain = mir > 0
+    assert 0 < chain.sum() < len(pos)
+    np.testing.assert_array_equal(c_ray, r[chain])
+    np.testing.assert_array_equal(c_path, (path[pos] + seg)[chain])
+    np.testing.assert_array_equal(c_o, sh_o[chain])
+    np.testing.assert_array_equal(c_d, new_d[chain])
+    np.testing.assert_array_equal(c_o32, (sh_o[chain] - shift).astype(np.float32))
+    np.testing.assert_array_equal(c_d32, new_d[chain].astype(np.float32))
+    np.testing.assert_allclose(weight[r[chain]], w_before[r[chain]] * 0.7, rtol=1e-15)
+    untouched = np.setdiff1d(np.arange(2 * n), r[chain])
+    np.testing.assert_array_equal(weight[untouched], w_before[untouched])
