@@ -169,6 +169,10 @@ def check_histogram_inputs(config: Config, architecture: str | Sequence[str] = "
 def trace_plane_response(config: Config, *, rng: np.random.Generator) -> OpticalResponse:
     """Trace the configured instrument looking at a Lambertian plane at ``target.distance_m``.
 
+    The plane is lit as the scan would light it
+    (:func:`spadscan.power_ratio.illumination_from_config`): by the line laser
+    when ``scan.pattern = "line"`` (automotive), else by the laser's spot.
+
     Parameters
     ----------
     config : Config
@@ -186,7 +190,7 @@ def trace_plane_response(config: Config, *, rng: np.random.Generator) -> Optical
     from raycast.estimator import trace_position
     from raycast.scene import Scene, SceneObject
     from raycast.targets import plane_target
-    from spadscan.power_ratio import instrument_from_config
+    from spadscan.power_ratio import illumination_from_config, instrument_from_config
 
     instrument = instrument_from_config(config)
     beam, tgt = instrument.beam, config.target
@@ -196,7 +200,8 @@ def trace_plane_response(config: Config, *, rng: np.random.Generator) -> Optical
                                       size_m=tgt.size_m)
     scene = Scene((plane,), threads=config.numerics.threads)
     return trace_position(scene, instrument, rays=config.numerics.rays, rng=rng,
-                          max_bounces=config.numerics.max_specular_bounces)
+                          max_bounces=config.numerics.max_specular_bounces,
+                          illumination=illumination_from_config(config, instrument))
 
 
 def detected_background_cps(flux: PhotonFlux, config: Config) -> np.ndarray:

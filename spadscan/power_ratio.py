@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from raycast.beam import GaussianBeam, LineBeam
 from raycast.brdf import Brdf, glossy, lambertian, mirror
 from raycast.estimator import trace_position
 from raycast.instrument import Instrument, build_instrument
@@ -28,7 +29,8 @@ from raycast.targets import corner_cube, load_mesh, plane_target
 from spadscan.config import Config
 from spadscan.errors import ConfigError
 
-__all__ = ["TARGET_KINDS", "PowerRatioResult", "instrument_from_config", "run_power_ratio"]
+__all__ = ["TARGET_KINDS", "PowerRatioResult", "instrument_from_config", "line_beam_from_config",
+           "illumination_from_config", "run_power_ratio"]
 
 TARGET_KINDS = ("lambertian", "specular", "glossy", "corner_cube")
 
@@ -46,6 +48,29 @@ def instrument_from_config(config: Config, scan_optical_rad: tuple[float, float]
         scan_mech_rad=(0.5 * scan_optical_rad[0], 0.5 * scan_optical_rad[1]),
         threads=config.numerics.threads,
     )
+
+
+def line_beam_from_config(config: Config, instrument: Instrument) -> LineBeam:
+    """The line laser of ``scan.pattern = "line"`` in the instrument frame.
+
+    Centred on the outgoing beam, its fan along the column of macro-pixels
+    (the direction in which their centre rays spread), Gaussian across with
+    the laser's waist and divergence, ``laser.fan_angle_rad`` wide.
+    """
+    o, d = instrument.macro_centre_rays
+    axis = d[-1] - d[0]
+    beam = instrument.beam
+    axis = axis - (axis @ beam.direction) * beam.direction
+    return LineBeam(beam.origin, beam.direction, axis / np.linalg.norm(axis),
+                    config.laser.beam_waist_m, config.laser.divergence_rad,
+                    config.laser.fan_angle_rad)
+
+
+def illumination_from_config(config: Config, instrument: Instrument) -> GaussianBeam | LineBeam:
+    """What the laser lights: the line of a line scan, else the instrument's spot beam."""
+    if config.scan.pattern == "line":
+        return line_beam_from_config(config, instrument)
+    return instrument.beam
 
 
 def target_brdf(kind: str, config: Config) -> Brdf:

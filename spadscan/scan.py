@@ -254,14 +254,11 @@ class ScanContext:
 
     @functools.cached_property
     def line_beam(self) -> Any:
-        """The line laser in the instrument frame: fan along the column, centred on the beam."""
-        from raycast.beam import LineBeam
+        """The line laser in the instrument frame (``power_ratio.line_beam_from_config``)."""
+        from spadscan.power_ratio import line_beam_from_config
 
         assert self.instrument is not None
-        beam = self.instrument.beam
-        return LineBeam(beam.origin, beam.direction, _column_axis(self.instrument),
-                        self.config.laser.beam_waist_m, self.config.laser.divergence_rad,
-                        self.config.laser.fan_angle_rad)
+        return line_beam_from_config(self.config, self.instrument)
 
 
 def keep_freed_memory() -> bool:
@@ -292,16 +289,6 @@ def keep_freed_memory() -> bool:
     for param, value in ((-3, 1 << 30), (-1, 1 << 30), (-2, 64 << 20)):
         ok &= bool(mallopt(ctypes.c_int(param), ctypes.c_int(value)))
     return ok
-
-
-def _column_axis(instrument: Instrument) -> np.ndarray:
-    """Unit direction along which the macro-pixels' centre rays spread (the line's fan axis)."""
-    from raycast.estimator import centre_rays
-
-    _o, d = centre_rays(instrument)
-    axis = d[-1] - d[0]
-    axis -= (axis @ instrument.beam.direction) * instrument.beam.direction
-    return axis / np.linalg.norm(axis)
 
 
 def _rows_by_elevation(instrument: Instrument) -> np.ndarray:
