@@ -337,3 +337,28 @@ def test_automotive_plane_is_lit_by_the_line_and_follows_its_range_equation() ->
     z = (got - expected) / resp.signal_std_error
     assert np.all(np.abs(z) < K_SIGMA), z
     assert np.all(resp.signal_std_error < 0.05 * expected)  # resolves a 20 % error per row
+
+
+def test_a_line_scan_reports_the_row_on_the_beam_axis_not_the_noisiest() -> None:
+    """Under the line every row is lit alike: the reported row is the one beside the axis.
+
+    The largest of 30 noisy row estimates would be biased high by tens of per cent.
+    """
+    from spadscan.histogram import reported_macro_pixel
+    from spadscan.power_ratio import instrument_from_config
+
+    cfg = resolve_config(load_config("automotive"))
+    resp = trace_plane_response(cfg, rng=np.random.default_rng(3))
+    k = reported_macro_pixel(cfg, resp)
+    instrument = instrument_from_config(cfg)
+    _o, d = instrument.macro_centre_rays
+    off_axis = np.arccos(np.clip(d @ instrument.beam.direction, -1, 1))
+    row_rad = math.radians(cfg.scan.res_y_deg)
+    assert off_axis[k] == pytest.approx(0.5 * row_rad, rel=0.05)  # one of the middle two
+    assert k == int(np.argmin(np.round(off_axis, 12)))
+    # under a spot (no line) the row receiving most power is reported
+    spot = resolve_config(load_config("automotive", None, ["scan.pattern=raster"]))
+    spot_resp = trace_plane_response(spot, rng=np.random.default_rng(4))
+    ratio = spot_resp.power_ratio_per_macro_pixel()
+    assert reported_macro_pixel(spot, spot_resp) == int(np.argmax(ratio))
+    assert ratio.max() > 5 * np.median(ratio)
