@@ -151,6 +151,8 @@ def test_same_seed_same_numbers_for_any_thread_count(bare_config) -> None:
         _p, _se, resp = _ratio(ins, scene, rays=100_000, seed=11)
         results.append(resp)
     a, b = results
+    np.testing.assert_array_equal(a.signal_spad, b.signal_spad)
+    np.testing.assert_array_equal(a.signal_std_error, b.signal_std_error)
     np.testing.assert_array_equal(a.signal_fraction, b.signal_fraction)
     np.testing.assert_array_equal(a.signal_delay_s, b.signal_delay_s)
     np.testing.assert_array_equal(a.background_coupling_m2, b.background_coupling_m2)
