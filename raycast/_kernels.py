@@ -171,8 +171,8 @@ def trace_init(origins, directions, shift):
 def _sensor_spad(sensor, o0, o1, o2, d0, d1, d2):
     """SPAD index where the ray meets the sensor plane (-1 outside the array or behind).
 
-    ``sensor`` packs centre, normal, u, v, 1 / pitch, n_cols, n_rows
-    (``SensorPlane.land`` is the numpy reference).
+    ``sensor`` packs centre, normal, u, v, pitch, n_cols, n_rows
+    (``SensorPlane.land`` is the numpy reference, with the same divisions).
     """
     dn = d0 * sensor[3] + d1 * sensor[4] + d2 * sensor[5]
     t = ((sensor[0] - o0) * sensor[3] + (sensor[1] - o1) * sensor[4] +
@@ -181,9 +181,9 @@ def _sensor_spad(sensor, o0, o1, o2, d0, d1, d2):
         return -1
     q0, q1, q2 = o0 + t * d0 - sensor[0], o1 + t * d1 - sensor[1], o2 + t * d2 - sensor[2]
     n_cols, n_rows = sensor[13], sensor[14]
-    col = math.floor((q0 * sensor[6] + q1 * sensor[7] + q2 * sensor[8]) * sensor[12]
+    col = math.floor((q0 * sensor[6] + q1 * sensor[7] + q2 * sensor[8]) / sensor[12]
                      + 0.5 * n_cols)
-    row = math.floor((q0 * sensor[9] + q1 * sensor[10] + q2 * sensor[11]) * sensor[12]
+    row = math.floor((q0 * sensor[9] + q1 * sensor[10] + q2 * sensor[11]) / sensor[12]
                      + 0.5 * n_rows)
     if 0 <= col < n_cols and 0 <= row < n_rows:
         return int(row * n_cols + col)
@@ -279,7 +279,8 @@ def pupil_rays(u, centre, radius, e1, e2, b, uv0, inv, half, approach_m):
     for i in range(n):
         rho = radius * math.sqrt(u[i, 0])
         # cos and sin of phi = 2 pi u1 from one libm call (each costs ~13 ns);
-        # (1 - c)(1 + c) keeps sin accurate where c is near +-1
+        # (1 - c)(1 + c) avoids the cancellation of 1 - c^2 (the error left near
+        # c = +-1 is that of c itself, ~1e-16 / |sin phi| of the radius)
         c = math.cos(2.0 * math.pi * u[i, 1])
         s = math.sqrt((1.0 - c) * (1.0 + c))
         a1, a2 = rho * c, rho * (s if u[i, 1] < 0.5 else -s)

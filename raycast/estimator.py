@@ -113,7 +113,7 @@ def _pupil_start(o: np.ndarray, d: np.ndarray, instrument: Instrument) -> np.nda
     return ((o - b.origin) @ b.direction) / (d @ b.direction)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _PupilSampling:
     """What :func:`_kernels.pupil_rays` needs, computed once per position."""
 

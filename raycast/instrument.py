@@ -53,7 +53,7 @@ class TraceResult:
 
     origin: np.ndarray  # (n, 3) last interaction point [m] (unset where not alive)
     direction: np.ndarray  # (n, 3) (unset where not alive)
-    throughput: np.ndarray  # (n,) product of element throughputs [-]
+    throughput: np.ndarray  # (n,) product of element throughputs [-] (1 where not alive)
     alive: np.ndarray  # (n,) bool: met every element in order and left
     spad: np.ndarray  # (n,) SPAD landed on (-1: none, or not landed: ``trace(land=False)``)
 
@@ -124,7 +124,7 @@ class Instrument:
     def _packed_sensor(self) -> np.ndarray:
         """The sensor plane for :func:`raycast._kernels.trace_step`."""
         s = self.sensor
-        return np.concatenate([s.centre, s.normal, s.u, s.v, [1.0 / s.layout.pitch_m,
+        return np.concatenate([s.centre, s.normal, s.u, s.v, [s.layout.pitch_m,
                                s.layout.n_cols, s.layout.n_rows]])
 
     @property

@@ -148,3 +148,86 @@ def test_backward_bounce_fuses_shade_hits_with_its_bookkeeping(bare_instrument) 
     np.testing.assert_allclose(weight[r[chain]], w_before[r[chain]] * 0.7, rtol=1e-15)
     untouched = np.setdiff1d(np.arange(2 * n), r[chain])
     np.testing.assert_array_equal(weight[untouched], w_before[untouched])
+
+
+@pytest.fixture(scope="module")
+def automotive_instrument():
+    from spadscan.config import load_config, resolve_config
+    from spadscan.power_ratio import instrument_from_config
+
+    return instrument_from_config(resolve_config(load_config("automotive")))
+
+
+def test_sensor_kernel_matches_the_numpy_sensor_plane_on_a_long_array(
+        automotive_instrument) -> None:
+    """``_sensor_spad`` == ``SensorPlane.land`` on the 120 x 4 array, rays behind it included."""
+    ins = automotive_instrument
+    s = ins.sensor
+    rng = np.random.default_rng(7)
+    n = 5000
+    half = 0.7 * np.array([s.layout.n_cols, s.layout.n_rows]) * s.layout.pitch_m
+    uv = rng.uniform(-half, half, (n, 2))
+    target = s.points(uv)
+    d = s.normal * -1.0 + rng.normal(scale=0.2, size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = target - 0.01 * d
+    o[: n // 5] = target[: n // 5] + 0.01 * d[: n // 5]  # a fifth already past it: never land
+    ref, _uv = s.land(o, d)
+    got = np.array([_kernels._sensor_spad(ins._packed_sensor, *o[i], *d[i]) for i in range(n)])
+    np.testing.assert_array_equal(got, ref)
+    assert np.all(got[: n // 5] == -1)
+    inside = got[n // 5:] >= 0
+    assert 0 < inside.mean() < 1  # on and beside the array
+    assert len(np.unique(got[got >= 0])) > 100  # rows and columns both resolved
+
+
+def test_landed_sums_equal_bincounts(automotive_instrument) -> None:
+    layout = automotive_instrument.layout
+    rng = np.random.default_rng(8)
+    n = 10_000
+    spad = rng.integers(-1, layout.n_spad, n)
+    sig, bg = rng.random(n), rng.random(n)
+    s1, s2, bg_spad = _kernels.landed_sums(spad, sig, bg, 0.25, layout.macro_of_spad,
+                                           layout.n_macro, layout.n_spad)
+    ok = spad >= 0
+    macro = layout.macro_of_spad[spad[ok]]
+    np.testing.assert_allclose(s1, np.bincount(macro, 0.25 * sig[ok], layout.n_macro),
+                               rtol=1e-12)
+    np.testing.assert_allclose(s2, np.bincount(macro, (0.25 * sig[ok]) ** 2, layout.n_macro),
+                               rtol=1e-12)
+    np.testing.assert_allclose(bg_spad, np.bincount(spad[ok], 0.25 * bg[ok], layout.n_spad),
+                               rtol=1e-12)
+
+
+def test_start_paths_and_add_visible_equal_their_numpy_forms() -> None:
+    rng = np.random.default_rng(9)
+    n = 1000
+    spad = rng.integers(-1, 16, n)
+    measure, tp = rng.random(n), rng.random(n)
+    tp[:50] = 0.0  # landed, but nothing transmitted
+    q, d = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    shift = np.array([0.1, -0.2, 0.3])
+    weight, ray, o, dd, o32, d32 = _kernels.start_paths(spad, measure, tp, 0.9, n, q, d, shift)
+    ref_w = np.where(spad >= 0, measure * tp * 0.9 / n, 0.0)
+    np.testing.assert_array_equal(weight, ref_w)
+    keep = np.flatnonzero(ref_w > 0)
+    np.testing.assert_array_equal(ray, keep)
+    np.testing.assert_array_equal(o, q[keep])
+    np.testing.assert_array_equal(dd, d[keep])
+    np.testing.assert_array_equal(o32, (q[keep] - shift).astype(np.float32))
+    np.testing.assert_array_equal(d32, d[keep].astype(np.float32))
+
+    m = 300
+    blocked = rng.random(m) < 0.3
+    lit_ray = rng.permutation(n)[:m]
+    value, length = rng.random(m), rng.uniform(1, 10, m)
+    per_ray = np.zeros(n)
+    out_spad, delay, out_value = _kernels.add_visible(blocked, lit_ray, value, length, spad,
+                                                      per_ray, 3e8)
+    vis = ~blocked
+    np.testing.assert_array_equal(out_spad, spad[lit_ray[vis]])
+    np.testing.assert_array_equal(delay, length[vis] / 3e8)
+    np.testing.assert_array_equal(out_value, value[vis])
+    expected = np.zeros(n)
+    expected[lit_ray[vis]] = value[vis]
+    np.testing.assert_array_equal(per_ray, expected)
