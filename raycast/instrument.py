@@ -257,9 +257,21 @@ class Instrument:
     def pupil(self) -> tuple[np.ndarray, float]:
         """Centre and radius of a disc on the pupil plane holding the whole entrance aperture.
 
-        Found from the on-axis collimated bundle that reaches the sensor plane,
-        widened for the field of view of the array [m].
+        A bare lens whose plane is the pupil plane (the ``lens`` receiver: the
+        emitter sits beside it) is its own aperture stop for every direction:
+        the disc is its rim. Otherwise it is found from the on-axis collimated
+        bundle that reaches the sensor plane, widened for the field of view of
+        the array [m]. Receiver rays are sampled on this disc, so a tight
+        disc wastes no rays on the housing (the generic disc of a bare lens
+        would lose 39 % of them).
         """
+        b = self.beam
+        if len(self.receive) == 1:
+            lens = self.lens
+            in_plane = abs((lens.centre - b.origin) @ b.direction) < 1e-12
+            if in_plane and abs(abs(lens.axis @ b.direction) - 1.0) < 1e-12:
+                # one part in 10^9 for rounding at the rim
+                return lens.centre.copy(), float(lens.radius_m * (1.0 + 1e-9))
         pts, h = self._pupil_grid(201)
         alive, _spad, _uv = self._land_bundle(pts, self.beam.direction)
         if not alive.any():

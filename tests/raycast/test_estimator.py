@@ -182,3 +182,40 @@ def test_background_coupling_matches_etendue(lab_config) -> None:
     q = (ins.layout.n_cols / (ins.layout.n_cols + 0.5)) ** 2 * (d / 2 / ins.pupil[1]) ** 2
     rel_se = math.sqrt((1 - q) / (q * n))
     assert resp.background_coupling_m2.sum() == pytest.approx(expected, rel=4 * rel_se + 1e-3)
+
+
+def test_the_lens_rim_is_the_whole_sampling_disc() -> None:
+    """A bare lens receiver samples its rays on the lens rim's disc, without bias.
+
+    The estimate with that disc equals the one with a disc 1.4x wider (which
+    wastes half its rays) within 4 combined standard errors, per macro-pixel
+    row summed over the line; a disc 10 % too small loses ~19 % of the light,
+    which the same test resolves.
+    """
+    from raycast.beam import LineBeam
+    from spadscan.config import load_config, resolve_config
+
+    cfg = resolve_config(load_config("automotive"))
+    ins = instrument_from_config(cfg)
+    centre, radius = ins.pupil
+    assert radius == pytest.approx(ins.lens.radius_m, rel=1e-8)
+    np.testing.assert_allclose(centre, ins.lens.centre, atol=1e-15)
+    b = ins.beam
+    line = LineBeam(b.origin, b.direction, np.array([0.0, 1.0, 0.0]), 1e-3, 2e-3,
+                    cfg.laser.fan_angle_rad)
+    scene = _plane(ins, 15.0)
+
+    def total(pupil_radius: float, seed: int) -> tuple[float, float]:
+        fresh = instrument_from_config(cfg)
+        fresh.__dict__["pupil"] = (centre, pupil_radius)
+        resp = trace_position(scene, fresh, rays=200_000, rng=np.random.default_rng(seed),
+                              illumination=line)
+        return (float(resp.power_ratio_per_macro_pixel().sum()),
+                float(np.sqrt((resp.signal_std_error**2).sum())))
+
+    p, e = total(radius, 1)
+    p_wide, e_wide = total(1.4 * radius, 2)
+    p_small, e_small = total(0.9 * radius, 3)
+    assert abs(p - p_wide) < 4 * math.hypot(e, e_wide)
+    assert p - p_small > 4 * math.hypot(e, e_small)
+    assert p_small / p == pytest.approx(0.81, abs=0.03)  # the area lost
