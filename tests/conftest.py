@@ -16,3 +16,34 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def line_range_equation():
+    r"""The far-field power ratio of each macro-pixel row of a Lambertian plane under a line.
+
+    Returns ``per_row(instrument, reflectivity, distance_m, fan_tan) -> (n_macro,)``:
+
+    .. math:: p_k = \frac{\rho T A}{\pi R^2} \frac{1}{2 \tan\phi}
+              \int_{t_k}^{t_{k+1}} \frac{dt}{(1 + t^2)^2}
+
+    The line is uniform in the tangent t along it and each row's field holds
+    the whole Gaussian across it; the plane's radiance reaches the pupil with
+    cos^4 of the off-axis angle (distance^2, foreshortening of the patch and of
+    the aperture), :math:`(1 + t^2)^{-2}`, whose integral is
+    :math:`t / (2 (1 + t^2)) + \arctan(t) / 2`. The rows' edges are their
+    sensor edges over the (ideal, f tan) lens's focal length.
+    """
+    import numpy as np
+
+    def per_row(instrument, reflectivity: float, distance_m: float, fan_tan: float):
+        layout = instrument.layout
+        f_eff = np.sqrt(abs(np.linalg.det(instrument.image_jacobian[1])))
+        side = layout.macro_size * layout.pitch_m
+        edges = (np.arange(layout.n_macro + 1) - layout.n_macro / 2) * side / f_eff
+        primitive = edges / (2 * (1 + edges**2)) + np.arctan(edges) / 2
+        base = (reflectivity * instrument.receive_transmission * instrument.effective_area_m2()
+                / (np.pi * distance_m**2))
+        return base * np.diff(primitive) / (2 * fan_tan)
+
+    return per_row

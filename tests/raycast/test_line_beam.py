@@ -60,18 +60,11 @@ def test_line_samples_follow_the_fluence() -> None:
     assert np.std(tu) == pytest.approx(1e-3, rel=4 / np.sqrt(2 * n))
 
 
-def test_line_on_a_far_plane_gives_each_row_its_share(automotive) -> None:
-    r"""Lambertian plane at R, normal incidence: macro-pixel row k receives
+def test_line_on_a_far_plane_gives_each_row_its_share(automotive, line_range_equation) -> None:
+    """Lambertian plane at R, normal incidence: each macro-pixel row receives its share
 
-    .. math:: p_k = \frac{\rho T A}{\pi R^2} \frac{1}{2 \tan\phi}
-              \int_{t_k}^{t_{k+1}} \frac{dt}{(1 + t^2)^2}
-
-    The line is uniform in the tangent t along it and the row's 0.5 deg field
-    holds the whole Gaussian across it; the radiance of the plane reaches the
-    pupil with cos^4 of the off-axis angle (distance^2, foreshortening of the
-    patch and of the aperture), :math:`\cos^4 = (1 + t^2)^{-2}`, whose
-    integral is :math:`t / (2 (1 + t^2)) + \arctan(t) / 2`. The rows' edges are
-    their sensor edges over the (ideal, f tan) lens's focal length.
+    of the line (``line_range_equation`` in tests/conftest.py: cos^4 over the row's
+    tangent range, over the fan's 2 tan phi).
     """
     config, instrument = automotive
     distance, rho = 100.0, 0.5
@@ -80,19 +73,9 @@ def test_line_on_a_far_plane_gives_each_row_its_share(automotive) -> None:
                                 direction=beam.direction, size_m=60.0),), threads=1)
     resp = trace_position(scene, instrument, rays=120_000, rng=np.random.default_rng(3),
                           illumination=beam)
-    layout = instrument.layout
     ratio = resp.power_ratio_per_macro_pixel()
     err = resp.signal_std_error
-    f_eff = np.sqrt(abs(np.linalg.det(instrument.image_jacobian[1])))
-    side = layout.macro_size * layout.pitch_m
-    edges = (np.arange(layout.n_macro + 1) - layout.n_macro / 2) * side / f_eff
-
-    def primitive(t: np.ndarray) -> np.ndarray:
-        return t / (2 * (1 + t**2)) + np.arctan(t) / 2
-
-    area = instrument.effective_area_m2()
-    base = rho * instrument.receive_transmission * area / (np.pi * distance**2)
-    expected = base * np.diff(primitive(edges)) / (2 * beam.fan_tan)
+    expected = line_range_equation(instrument, rho, distance, beam.fan_tan)
     # 4 sigma per row (30 rows), 3 sigma on their sum (rows are disjoint tallies)
     assert np.all(np.abs(ratio - expected) <= 4 * err)
     assert ratio.sum() == pytest.approx(expected.sum(), abs=3 * np.sqrt(np.sum(err**2)))

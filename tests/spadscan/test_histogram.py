@@ -306,16 +306,13 @@ def test_check_histogram_inputs_warns_when_the_return_is_cut() -> None:
         check_histogram_inputs(_config(), n_cycles=0)
 
 
-def test_automotive_plane_is_lit_by_the_line_and_follows_its_range_equation() -> None:
-    r"""``scan.pattern = "line"``: the traced plane sees the scan's line laser, not a spot.
+def test_automotive_plane_is_lit_by_the_line_and_follows_its_range_equation(
+        line_range_equation) -> None:
+    """``scan.pattern = "line"``: the traced plane sees the scan's line laser, not a spot.
 
-    Per macro-pixel row k the far-field line equation of tests/spadscan/test_scan.py,
-
-    .. math:: p_k = \frac{\rho T A}{\pi R^2} \frac{1}{2\tan\phi}
-              \int_{t_k}^{t_{k+1}} \frac{dt}{(1 + t^2)^2},
-
-    holds within 4 standard errors of each row's own Monte-Carlo error; the
-    spot beam would put the whole return on the middle rows (tens of times more).
+    Each macro-pixel row gets its share of the line (``line_range_equation`` in
+    tests/conftest.py) within 4 standard errors of its own Monte-Carlo error;
+    the spot beam would put the whole return on the middle rows (16x more).
     """
     from spadscan.power_ratio import instrument_from_config
 
@@ -325,14 +322,8 @@ def test_automotive_plane_is_lit_by_the_line_and_follows_its_range_equation() ->
         f"target.reflectivity={rho}"]))
     assert cfg.scan.pattern == "line"
     resp = trace_plane_response(cfg, rng=np.random.default_rng(11))
-    instrument = instrument_from_config(cfg)
-    layout = instrument.layout
-    f_eff = np.sqrt(abs(np.linalg.det(instrument.image_jacobian[1])))
-    edges = (np.arange(layout.n_macro + 1) - layout.n_macro / 2) * (
-        layout.macro_size * layout.pitch_m / f_eff)
-    cos4 = np.diff(edges / (2 * (1 + edges**2)) + np.arctan(edges) / 2)
-    expected = (rho * instrument.receive_transmission * instrument.effective_area_m2()
-                / (np.pi * distance_m**2) * cos4 / (2 * np.tan(cfg.laser.fan_angle_rad / 2)))
+    expected = line_range_equation(instrument_from_config(cfg), rho, distance_m,
+                                   np.tan(cfg.laser.fan_angle_rad / 2))
     got = resp.power_ratio_per_macro_pixel()
     z = (got - expected) / resp.signal_std_error
     assert np.all(np.abs(z) < K_SIGMA), z

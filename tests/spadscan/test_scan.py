@@ -57,30 +57,21 @@ def test_truth_is_the_plane_along_each_centre_ray(plane_scan) -> None:
     np.testing.assert_allclose(az[0], frame.plan.azimuth_rad, atol=1e-12)
 
 
-def test_signal_matches_the_range_equation(plane_scan) -> None:
-    r"""Mean detected signal over the frame against the line laser's range equation,
+def test_signal_matches_the_range_equation(plane_scan, line_range_equation) -> None:
+    """Mean detected signal over the frame against the line laser's range equation,
 
-    .. math:: \mu_k = \eta N \frac{\rho T A}{\pi R^2} \frac{1}{2\tan\phi}
-              \int_{t_k}^{t_{k+1}} \frac{dt}{(1 + t^2)^2}
-
-    per row (tests/raycast/test_line_beam.py); the columns turn by less than
-    1.5 deg, whose cosines stay above 0.9996. The tolerance is 4 standard
-    errors of the mean of the 120 pixels' ratios (independent traces).
+    eta N p_k per row (``line_range_equation`` in tests/conftest.py); the columns
+    turn by less than 1.5 deg, whose cosines stay above 0.9996. The tolerance is
+    4 standard errors of the mean of the 120 pixels' ratios (independent traces).
     """
     from spadscan.power_ratio import instrument_from_config
 
     frame = plane_scan.frame
     config = _config()
     instrument = instrument_from_config(config)
-    layout = instrument.layout
-    f_eff = np.sqrt(abs(np.linalg.det(instrument.image_jacobian[1])))
-    edges = (np.arange(layout.n_macro + 1) - layout.n_macro / 2) * (
-        layout.macro_size * layout.pitch_m / f_eff)
-    cos4 = np.diff(edges / (2 * (1 + edges**2)) + np.arctan(edges) / 2)
     fan_tan = np.tan(config.laser.fan_angle_rad / 2)
-    mu = (config.spad.detection_efficiency * config.laser.photons_per_pulse * 0.5
-          * instrument.receive_transmission * instrument.effective_area_m2()
-          / (np.pi * PLANE_M**2) * cos4 / (2 * fan_tan))
+    mu = (config.spad.detection_efficiency * config.laser.photons_per_pulse
+          * line_range_equation(instrument, 0.5, PLANE_M, fan_tan))
     ratio = frame.signal_photons_per_cycle / mu[:, None]
     sem = ratio.std(ddof=1) / np.sqrt(ratio.size)
     assert ratio.mean() == pytest.approx(1.0, abs=4 * sem)
