@@ -530,12 +530,13 @@ def start_paths(spad, measure, throughput, filter_transmission, n, q, d, shift):
 def landed_sums(spad, signal, background, scale, macro_of_spad, n_macro, n_spad):
     """Sums over the rays that landed (``spad >= 0``) of ``scale`` times their terms.
 
-    Returns per macro-pixel the sums of the signal terms and of their squares
-    (the moments of ``estimator._variance_from_moments``) and per SPAD the
-    sum of the background terms.
+    Returns per macro-pixel, and for the whole array in a last entry, the sums
+    of the signal terms and of their squares (the moments of
+    ``estimator._variance_from_moments``), and per SPAD the sum of the
+    background terms.
     """
-    s1 = np.zeros(n_macro)
-    s2 = np.zeros(n_macro)
+    s1 = np.zeros(n_macro + 1)
+    s2 = np.zeros(n_macro + 1)
     bg = np.zeros(n_spad)
     for i in range(spad.shape[0]):
         if spad[i] >= 0:
@@ -543,5 +544,7 @@ def landed_sums(spad, signal, background, scale, macro_of_spad, n_macro, n_spad)
             m = macro_of_spad[spad[i]]
             s1[m] += y
             s2[m] += y * y
+            s1[n_macro] += y
+            s2[n_macro] += y * y
             bg[spad[i]] += background[i] * scale
     return s1, s2, bg

@@ -253,7 +253,7 @@ def _variance_from_moments(s1: np.ndarray, s2: np.ndarray, n: int) -> np.ndarray
 
 def _macro_variance(layout: SensorLayout, spad: np.ndarray, contribution: np.ndarray
                     ) -> np.ndarray:
-    """Variance of the macro-pixel totals of i.i.d. per-ray contributions.
+    """Variance of the macro-pixel totals of i.i.d. per-ray contributions (and last, the array's).
 
     Each ray's contribution counts towards the macro-pixel of the SPAD it landed on.
     """
@@ -294,9 +294,10 @@ def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces:
                       ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_backward` over fixed-size chunks, one chunk per worker thread at a time.
 
-    Returns the variance of each macro-pixel's signal estimate and the
-    background coupling per SPAD [m^2]. Each chunk reduces its rays to sums
-    (:func:`raycast._kernels.landed_sums`), so no per-ray array outlives it.
+    Returns the variance of each macro-pixel's signal estimate (and last, of
+    the whole array's) and the background coupling per SPAD [m^2]. Each chunk
+    reduces its rays to sums (:func:`raycast._kernels.landed_sums`), so no
+    per-ray array outlives it.
 
     Chunk sizes and seeds depend only on ``n`` and ``rng``, and results are
     merged in chunk order, so the estimate is identical for any thread count.
@@ -399,7 +400,8 @@ def trace_position(
         signal_spad=spad_s,
         signal_delay_s=delay_s,
         signal_fraction=energy_s,
-        signal_std_error=np.sqrt(var_macro),
+        signal_std_error=np.sqrt(var_macro[:-1]),
+        array_std_error=float(np.sqrt(var_macro[-1])),
         background_coupling_m2=bg_coupling,
         truth=truth,
         rays_traced=counted.n,

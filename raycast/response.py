@@ -65,6 +65,10 @@ class OpticalResponse:
         Ground truth along each macro-pixel's centre ray.
     rays_traced : int
         Every ray handed to Embree for this response.
+    array_std_error : float
+        Monte-Carlo standard error of the whole array's power ratio [-] (the
+        macro-pixels' estimates share their rays, so it is not their sum in
+        quadrature); NaN where unknown.
     """
 
     layout: SensorLayout
@@ -75,6 +79,7 @@ class OpticalResponse:
     background_coupling_m2: np.ndarray
     truth: Truth
     rays_traced: int = 0
+    array_std_error: float = float("nan")
 
     def power_ratio_per_spad(self) -> np.ndarray:
         """(n_spad,) float: total energy fraction on each SPAD [-]."""
@@ -85,3 +90,7 @@ class OpticalResponse:
     def power_ratio_per_macro_pixel(self) -> np.ndarray:
         """(n_macro,) float: total energy fraction on each macro-pixel [-]."""
         return self.layout.per_macro(self.power_ratio_per_spad())
+
+    def array_power_ratio(self) -> float:
+        """Energy fraction on the whole array [-]."""
+        return float(self.signal_fraction.sum())

@@ -176,17 +176,24 @@ def run_power_ratio(
                               rng=np.random.default_rng(ss),
                               max_bounces=config.numerics.max_specular_bounces)
         scene_rays += scene.embree.rays_traced
-        p = float(resp.power_ratio_per_macro_pixel()[0])
+        per_macro = resp.power_ratio_per_macro_pixel()
+        if per_macro.size == 1:
+            p, err = float(per_macro[0]), float(resp.signal_std_error[0])
+        else:  # the spot lands wherever alignment and parallax put it: the whole array
+            p, err = resp.array_power_ratio(), resp.array_std_error
         a = rho * transmission * area * cos_t / (math.pi * r**2)
-        rows.append({
+        row = {
             "distance_m": r,
             "power_ratio": p,
-            "std_error": float(resp.signal_std_error[0]),
+            "std_error": err,
             "analytic_far_field": a,
             "overlap": p / a if a > 0 else math.nan,
-            "truth_range_m": float(resp.truth.range_m[0]),
+            "truth_range_m": float(resp.truth.range_m[per_macro.size // 2]),
             "background_coupling_m2": float(resp.background_coupling_m2.sum()),
-        })
+        }
+        if per_macro.size > 1:
+            row["power_ratio_per_macro_pixel"] = per_macro.tolist()
+        rows.append(row)
     layout = instrument.layout
     receiver = {
         "aperture_diameter_m": (config.receiver.mirror_diameter_m if config.receiver.type ==
@@ -195,6 +202,8 @@ def run_power_ratio(
         else 0.0,
         "focal_length_m": config.receiver.effective_focal_length_m,
         "macro_pixel_size_m": layout.macro_pixel_size_m,
+        "macro_pixels": layout.n_macro,
+        "power_on": "macro_pixel" if layout.n_macro == 1 else "array",
         "transmission": transmission,
         "effective_area_m2": area,
         "effective_area_traced_m2": area_traced,

@@ -107,6 +107,9 @@ def _print_table(out: dict) -> None:
           f"macro-pixel {rx['macro_pixel_size_m'] * 1e6:.0f} um, T = {rx['transmission']:.3f}, "
           f"A_eff = {rx['effective_area_m2'] * 1e6:.2f} mm^2, "
           f"full overlap from ~{rx['full_overlap_paraxial_m']:.1f} m (paraxial D f / s)")
+    if rx["power_on"] == "array":
+        print(f"power ratio of the whole array of {rx['macro_pixels']} macro-pixels (the spot "
+              "may straddle them; per macro-pixel in the JSON)")
     print(f"{'distance_m':>10} {'power_ratio':>12} {'std_error':>10} {'far_field':>12} "
           f"{'overlap':>8}")
     for r in out["rows"]:

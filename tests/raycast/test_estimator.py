@@ -219,3 +219,22 @@ def test_the_lens_rim_is_the_whole_sampling_disc() -> None:
     assert abs(p - p_wide) < 4 * math.hypot(e, e_wide)
     assert p - p_small > 4 * math.hypot(e, e_small)
     assert p_small / p == pytest.approx(0.81, abs=0.03)  # the area lost
+
+
+def test_array_std_error_matches_the_spread_over_seeds() -> None:
+    """The whole array's standard error (30 macro-pixels sharing their rays) is the seeds' spread.
+
+    30 independent traces: their sample variance over the mean reported variance
+    is chi^2_29 / 29, inside [0.43, 1.9] with probability 0.998.
+    """
+    from spadscan.config import load_config, resolve_config
+
+    ins = instrument_from_config(resolve_config(load_config("automotive")))
+    scene = _plane(ins, 30.0)
+    totals, var = [], []
+    for seed in range(30):
+        resp = trace_position(scene, ins, rays=6000, rng=np.random.default_rng(seed))
+        totals.append(resp.array_power_ratio())
+        var.append(resp.array_std_error**2)
+    ratio = np.var(totals, ddof=1) / np.mean(var)
+    assert 0.43 < ratio < 1.9

@@ -191,10 +191,12 @@ def test_landed_sums_equal_bincounts(automotive_instrument) -> None:
                                            layout.n_macro, layout.n_spad)
     ok = spad >= 0
     macro = layout.macro_of_spad[spad[ok]]
-    np.testing.assert_allclose(s1, np.bincount(macro, 0.25 * sig[ok], layout.n_macro),
-                               rtol=1e-12)
-    np.testing.assert_allclose(s2, np.bincount(macro, (0.25 * sig[ok]) ** 2, layout.n_macro),
-                               rtol=1e-12)
+    y = 0.25 * sig[ok]
+    np.testing.assert_allclose(s1[:-1], np.bincount(macro, y, layout.n_macro), rtol=1e-12)
+    np.testing.assert_allclose(s2[:-1], np.bincount(macro, y**2, layout.n_macro), rtol=1e-12)
+    # the last entry: the whole array
+    assert s1[-1] == pytest.approx(y.sum(), rel=1e-12)
+    assert s2[-1] == pytest.approx((y**2).sum(), rel=1e-12)
     np.testing.assert_allclose(bg_spad, np.bincount(spad[ok], 0.25 * bg[ok], layout.n_spad),
                                rtol=1e-12)
 

@@ -87,3 +87,18 @@ def test_console_script_reports_errors_without_traceback() -> None:
                           "spad.pdp=2"], capture_output=True, text=True)
     assert out.returncode == 2
     assert out.stderr.strip() == "spadscan: error: spad.pdp = 2.0 is outside [0, 1]"
+
+
+def test_automotive_power_ratio_is_the_whole_arrays_and_meets_the_far_field(capsys) -> None:
+    """30 macro-pixels: the spot's power on the array against rho T A / (pi R^2), 3 sigma."""
+    assert main(["power-ratio", "--preset", "automotive", "--distances", "20,100",
+                 "--rays", "100000", "--json", "-"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["receiver"]["power_on"] == "array"
+    assert out["receiver"]["macro_pixels"] == 30
+    for row in out["rows"]:
+        assert len(row["power_ratio_per_macro_pixel"]) == 30
+        assert math.fsum(row["power_ratio_per_macro_pixel"]) == pytest.approx(
+            row["power_ratio"], rel=1e-9)
+        assert abs(row["power_ratio"] - row["analytic_far_field"]) < 3 * row["std_error"]
+        assert row["std_error"] < 0.05 * row["analytic_far_field"]  # resolves a 15 % error
