@@ -132,10 +132,13 @@ class _PupilSampling:
         centre, radius = instrument.pupil
         e1, e2 = instrument.beam.transverse_axes()
         uv0, jac = instrument.image_jacobian
-        # a defocused sensor spreads a direction over a blur of pupil radius x offset / f
+        # a defocused sensor spreads a direction over a blur of pupil radius x offset / f,
+        # f the in-focus distance; the image scale measured on the defocused sensor is
+        # about f + offset, so f_eff - |offset| <= f keeps the margin wide enough
         f_eff = np.sqrt(abs(np.linalg.det(jac)))
+        dz = abs(instrument.focus_offset_m)
         margin = (_SENSOR_MARGIN_SPADS * layout.pitch_m
-                  + abs(instrument.focus_offset_m) * radius / f_eff)
+                  + (dz * radius / (f_eff - dz) if dz < f_eff else np.inf))
         half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * layout.pitch_m + margin
         return cls(centre, radius, e1, e2, instrument.beam.direction, uv0, np.linalg.inv(jac),
                    half)

@@ -121,8 +121,9 @@ def check_histogram_inputs(config: Config, architecture: str | Sequence[str] = "
     The sections themselves already rejected unknown keys, wrong types, a window
     that is not a whole number of bins and a skew array of the wrong length
     (:func:`spadscan.config.resolve_config`). Here: the architecture names, the
-    window against the laser period, the target against the window and the
-    number of cycles.
+    window against the laser period, a line laser the instrument can hold
+    (``scan.pattern = "line"``), the target against the window and the number
+    of cycles.
 
     Parameters
     ----------
@@ -147,6 +148,10 @@ def check_histogram_inputs(config: Config, architecture: str | Sequence[str] = "
 
     names = resolve_architectures(architecture)
     check_window_in_period(config.tdc.window_s, config.laser.period_s)
+    if config.scan.pattern == "line":  # the plane is lit by the scan's line laser
+        from spadscan.power_ratio import check_line_illumination
+
+        check_line_illumination(config)
     distance = config.target.distance_m
     max_range = C_M_S * config.tdc.window_s / 2.0
     if distance >= max_range:
@@ -251,10 +256,10 @@ def reported_macro_pixel(config: Config, response: OpticalResponse) -> int:
     Under the laser's spot, the one receiving most power. Under a line
     (``scan.pattern = "line"``) every row receives its share, and the largest
     of those Monte-Carlo estimates is biased high (the maximum of 30 noisy
-    values: +45 +- 2 % at the automotive preset's 3000 rays, measured over 40
-    seeds against a 10^6-ray trace); so the row looking closest to the beam
-    axis is reported instead (the lower index of a tie), whose estimate is
-    unbiased.
+    values: +35 +- 1 % at the automotive preset's 3000 rays, over 40 seeds
+    against the line's range equation); so the row looking closest to the
+    beam axis is reported instead (the lower index of a tie), whose estimate
+    is unbiased (0.975 +- 0.024).
     """
     ratio = response.power_ratio_per_macro_pixel()
     if ratio.size <= 1:

@@ -489,6 +489,7 @@ def simulate_point(config: Config, point: LabPoint, *, n_measurements: int, n_cy
     from spadscan.histogram import (
         STAGES,
         detected_signal_photons_per_cycle,
+        reported_macro_pixel,
         trace_plane_response,
     )
 
@@ -505,7 +506,7 @@ def simulate_point(config: Config, point: LabPoint, *, n_measurements: int, n_cy
     elapsed["optics"] = time.perf_counter() - t0
 
     ratio = response.power_ratio_per_macro_pixel()
-    macro = int(np.argmax(ratio)) if ratio.size else 0
+    macro = reported_macro_pixel(cfg, response)
     t0 = time.perf_counter()
     chunks = detector.iter_events(flux, cfg.spad, n_cycles=n_measurements * n_cycles,
                                   rng=np.random.default_rng(detector_ss),

@@ -29,8 +29,8 @@ from raycast.targets import corner_cube, load_mesh, plane_target
 from spadscan.config import Config
 from spadscan.errors import ConfigError
 
-__all__ = ["TARGET_KINDS", "PowerRatioResult", "instrument_from_config", "line_beam_from_config",
-           "illumination_from_config", "run_power_ratio"]
+__all__ = ["TARGET_KINDS", "PowerRatioResult", "instrument_from_config", "check_line_illumination",
+           "line_beam_from_config", "illumination_from_config", "run_power_ratio"]
 
 TARGET_KINDS = ("lambertian", "specular", "glossy", "corner_cube")
 
@@ -50,13 +50,36 @@ def instrument_from_config(config: Config, scan_optical_rad: tuple[float, float]
     )
 
 
+def check_line_illumination(config: Config) -> None:
+    """Raise ``ConfigError`` unless the instrument can hold the line of ``scan.pattern = "line"``.
+
+    The line turns with the whole head (no galvos) and lights one column of at
+    least two macro-pixels, along which its fan (``laser.fan_angle_rad`` > 0) runs.
+    """
+    receiver = config.receiver
+    if config.galvo.enabled and receiver.type == "oap_lens":
+        raise ConfigError("scan.pattern = 'line' turns the whole head per column: set "
+                          "galvo.enabled = false (or scan.pattern = 'raster')")
+    rows = receiver.sensor_rows // receiver.macro_size
+    cols = receiver.sensor_cols // receiver.macro_size
+    if cols != 1 or rows < 2:
+        raise ConfigError(
+            f"scan.pattern = 'line' lights one column of at least 2 macro-pixels; the receiver "
+            f"has {rows} x {cols} (receiver.sensor_rows / macro_size x sensor_cols / macro_size)")
+    if not config.laser.fan_angle_rad > 0.0:
+        raise ConfigError("laser.fan_angle_rad must be > 0 for scan.pattern = 'line' "
+                          "(the line laser's full fan angle)")
+
+
 def line_beam_from_config(config: Config, instrument: Instrument) -> LineBeam:
     """The line laser of ``scan.pattern = "line"`` in the instrument frame.
 
     Centred on the outgoing beam, its fan along the column of macro-pixels
     (the direction in which their centre rays spread), Gaussian across with
-    the laser's waist and divergence, ``laser.fan_angle_rad`` wide.
+    the laser's waist and divergence, ``laser.fan_angle_rad`` wide. The config
+    passes :func:`check_line_illumination` first.
     """
+    check_line_illumination(config)
     o, d = instrument.macro_centre_rays
     axis = d[-1] - d[0]
     beam = instrument.beam

@@ -121,18 +121,13 @@ def plan_scan(config: Config) -> ScanPlan:
     n_macro = (receiver.sensor_rows // receiver.macro_size) * (receiver.sensor_cols
                                                               // receiver.macro_size)
     if scan.pattern == "line":
-        if config.galvo.enabled and receiver.type == "oap_lens":
-            raise ConfigError("scan.pattern = 'line' turns the whole head per column: set "
-                              "galvo.enabled = false (or scan.pattern = 'raster')")
-        if n_rows != n_macro or receiver.sensor_cols != receiver.macro_size:
+        from spadscan.power_ratio import check_line_illumination
+
+        check_line_illumination(config)
+        if n_rows != n_macro:
             raise ConfigError(
-                f"scan.fov_y_deg / scan.res_y_deg = {n_rows} rows, but a line scan needs one "
-                f"column of macro-pixels with as many: receiver.sensor_rows / macro_size x "
-                f"sensor_cols / macro_size = {receiver.sensor_rows // receiver.macro_size} x "
-                f"{receiver.sensor_cols // receiver.macro_size}")
-        if not laser.fan_angle_rad > 0.0:
-            raise ConfigError("laser.fan_angle_rad must be > 0 for scan.pattern = 'line' "
-                              "(the line laser's full fan angle)")
+                f"scan.fov_y_deg / scan.res_y_deg = {n_rows} rows, but the line lights the "
+                f"receiver's column of {n_macro} macro-pixels (receiver.sensor_rows / macro_size)")
         positions = n_cols
     else:
         if n_macro != 1:

@@ -238,3 +238,41 @@ def test_array_std_error_matches_the_spread_over_seeds() -> None:
         var.append(resp.array_std_error**2)
     ratio = np.var(totals, ddof=1) / np.mean(var)
     assert 0.43 < ratio < 1.9
+
+
+@pytest.mark.parametrize("offset_m", [0.0, 0.5e-3, -0.5e-3])
+def test_no_direction_beyond_the_sampled_field_reaches_the_array(offset_m: float) -> None:
+    """The receiver rays' field (array, margin, defocus blur) holds every direction that lands.
+
+    Collimated bundles over the whole sampling disc, from directions just beyond
+    each edge of the sampled sensor range, land on no SPAD (a bare lens, in
+    focus and defocused by +-0.5 mm).
+    """
+    from raycast.estimator import _PupilSampling
+    from spadscan.config import load_config, resolve_config
+
+    cfg = resolve_config(load_config("automotive", None,
+                                     [f"receiver.focus_offset_m={offset_m!r}"]))
+    ins = instrument_from_config(cfg)
+    s = _PupilSampling.of(ins)
+    uv0, jac = ins.image_jacobian
+    inv = np.linalg.inv(jac)
+    n = 161
+    g = (np.arange(n) + 0.5) / n * 2 - 1
+    gu, gv = np.meshgrid(g, g, indexing="ij")
+    keep = gu**2 + gv**2 <= 1
+    e1, e2 = ins.beam.transverse_axes()
+    pts = s.centre + s.radius_m * (gu[keep][:, None] * e1 + gv[keep][:, None] * e2)
+    beyond = s.half_m + 1e-6
+    edges = [(su * beyond[0], v) for su in (-1, 1) for v in np.linspace(-1, 1, 7) * beyond[1]]
+    edges += [(u, sv * beyond[1]) for sv in (-1, 1) for u in np.linspace(-1, 1, 5) * beyond[0]]
+    landed = 0
+    for x in edges:
+        d = ins.direction_of((inv @ (np.array(x) - uv0))[None])[0]
+        _alive, spad, _uv = ins._land_bundle(pts, d)
+        landed += int(np.count_nonzero(spad >= 0))
+    assert landed == 0
+    # and just inside the edges light does land (the test looks where it matters)
+    inside = s.half_m - 0.5 * ins.layout.pitch_m
+    d = ins.direction_of((inv @ (np.array([0.0, inside[1]]) - uv0))[None])[0]
+    assert np.count_nonzero(ins._land_bundle(pts, d)[1] >= 0) > 0 or offset_m != 0.0

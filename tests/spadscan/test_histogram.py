@@ -291,6 +291,10 @@ def test_run_histogram_is_reproducible_per_seed(response) -> None:
         (("laser.rep_rate_hz=20e6",), "all", ("tdc.window_s", "laser.rep_rate_hz")),
         (("target.distance_m=12.5",), "all", ("target.distance_m", "--distance-m",
                                               "tdc.window_s")),
+        # a line the lab instrument cannot hold: galvos, one macro-pixel, no fan
+        (('scan.pattern="line"',), "all", ("scan.pattern", "galvo.enabled")),
+        (('scan.pattern="line"', "galvo.enabled=false"), "all",
+         ("scan.pattern", "receiver.sensor_rows")),
     ],
 )
 def test_check_histogram_inputs_names_the_key(sets, architecture, needles) -> None:
@@ -353,3 +357,14 @@ def test_a_line_scan_reports_the_row_on_the_beam_axis_not_the_noisiest() -> None
     ratio = spot_resp.power_ratio_per_macro_pixel()
     assert reported_macro_pixel(spot, spot_resp) == int(np.argmax(ratio))
     assert ratio.max() > 5 * np.median(ratio)
+
+
+@pytest.mark.parametrize(("sets", "needle"), [
+    (("laser.fan_angle_rad=0.0",), "laser.fan_angle_rad"),
+    (("receiver.sensor_rows=4",), "receiver.sensor_rows"),
+    (("receiver.sensor_cols=8",), "receiver.sensor_rows"),
+])
+def test_an_automotive_line_the_receiver_cannot_hold_is_refused(sets, needle) -> None:
+    cfg = resolve_config(load_config("automotive", None, list(sets)))
+    with pytest.raises(ConfigError, match=needle):
+        check_histogram_inputs(cfg)
