@@ -34,6 +34,7 @@ packs either beam for the shading kernels (:func:`raycast._kernels.backward_boun
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -66,8 +67,15 @@ class GaussianBeam:
     divergence_rad: float
 
     def transverse_axes(self) -> tuple[np.ndarray, np.ndarray]:
-        """Unit axes across the beam (see :func:`raycast.geometry.orthonormal_basis`)."""
-        return orthonormal_basis(self.direction)
+        """Unit axes across the beam (see :func:`raycast.geometry.orthonormal_basis`). Read-only."""
+        return self._axes
+
+    @cached_property
+    def _axes(self) -> tuple[np.ndarray, np.ndarray]:
+        # made once: np.cross costs ~0.1 ms a call, three per scan column before
+        e1, e2 = orthonormal_basis(self.direction)
+        e1.flags.writeable = e2.flags.writeable = False
+        return e1, e2
 
     def fluence(self, points: np.ndarray) -> np.ndarray:
         """(n,) float: F at ``points`` (n, 3), per unit transmitted energy [1/m^2]."""
@@ -136,10 +144,12 @@ class LineBeam:
         if not 0.0 < self.fan_angle_rad < np.pi:
             raise ValueError(f"fan_angle_rad = {self.fan_angle_rad!r} must lie in (0, pi)")
 
-    @property
+    @cached_property
     def cross_axis(self) -> np.ndarray:
-        """Unit direction across the line, ``fan_axis x direction``."""
-        return np.cross(self.fan_axis, self.direction)
+        """Unit direction across the line, ``fan_axis x direction``. Read-only."""
+        axis = np.cross(self.fan_axis, self.direction)
+        axis.flags.writeable = False
+        return axis
 
     @property
     def fan_tan(self) -> float:
