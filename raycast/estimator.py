@@ -65,6 +65,7 @@ from raycast.instrument import Instrument
 from raycast.response import OpticalResponse, Truth
 from raycast.scene import Scene
 from raycast.sensor import SensorLayout
+from spadscan.errors import ConfigError
 
 __all__ = ["trace_position", "centre_rays", "Tally"]
 
@@ -137,8 +138,11 @@ class _PupilSampling:
         # about f + offset, so f_eff - |offset| <= f keeps the margin wide enough
         f_eff = np.sqrt(abs(np.linalg.det(jac)))
         dz = abs(instrument.focus_offset_m)
-        margin = (_SENSOR_MARGIN_SPADS * layout.pitch_m
-                  + (dz * radius / (f_eff - dz) if dz < f_eff else np.inf))
+        if not dz < 0.5 * f_eff:
+            raise ConfigError(f"receiver.focus_offset_m = {instrument.focus_offset_m:g} m "
+                              f"defocuses the sensor by more than half the focal length "
+                              f"({f_eff:.4g} m): nothing is imaged")
+        margin = _SENSOR_MARGIN_SPADS * layout.pitch_m + dz * radius / (f_eff - dz)
         half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * layout.pitch_m + margin
         return cls(centre, radius, e1, e2, instrument.beam.direction, uv0, np.linalg.inv(jac),
                    half)
