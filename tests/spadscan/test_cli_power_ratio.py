@@ -54,6 +54,7 @@ def test_power_ratio_json_to_stdout_is_pure_json(capsys) -> None:
         (["--mesh", "/nonexistent/target.stl"], "does not exist"),
         (["--scan-deg", "1"], "--scan-deg"),
         (["--preset", "nope"], "--preset"),
+        (["--set", "receiver.focus_offset_m=0.02"], "receiver.focus_offset_m"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, needle, capsys) -> None:
