@@ -256,7 +256,7 @@ def reported_macro_pixel(config: Config, response: OpticalResponse) -> int:
     Under the laser's spot, the one receiving most power. Under a line
     (``scan.pattern = "line"``) every row receives its share, and the largest
     of those Monte-Carlo estimates is biased high (the maximum of 30 noisy
-    values: +35 +- 1 % at the automotive preset's 3000 rays, over 40 seeds
+    values: +35 +- 1 % at 3000 rays on the automotive preset, over 40 seeds
     against the line's range equation); so the row looking closest to the
     beam axis is reported instead (the lower index of a tie), whose estimate
     is unbiased (0.975 +- 0.024).
