@@ -65,7 +65,6 @@ from raycast.instrument import Instrument
 from raycast.response import OpticalResponse, Truth
 from raycast.scene import Scene
 from raycast.sensor import SensorLayout
-from spadscan.errors import ConfigError
 
 __all__ = ["trace_position", "centre_rays", "Tally"]
 
@@ -77,9 +76,12 @@ _SURFACE_OFFSET_M = 1e-6
 _CHUNK_RAYS = 16_384
 # Receiver rays enter the instrument from this far in front of the pupil [m].
 _APPROACH_M = 1.0
-# Directions are sampled over the array widened by this many pitches per side
-# (plus the defocus blur), for light landing on the array from just outside
-# its nominal field through residual aberrations.
+# Directions are sampled over the array widened on each side by the measured
+# blur of the receiver (Instrument.image_blur_m: aberrations and defocus) times
+# this factor (a 41 x 41 pupil grid under-samples the rim, where the blur is
+# largest), and by at least this many pitches, so that light landing on the
+# array from just outside its nominal field is sampled.
+_BLUR_FACTOR = 1.2
 _SENSOR_MARGIN_SPADS = 0.25
 
 
@@ -133,16 +135,8 @@ class _PupilSampling:
         centre, radius = instrument.pupil
         e1, e2 = instrument.beam.transverse_axes()
         uv0, jac = instrument.image_jacobian
-        # a defocused sensor spreads a direction over a blur of pupil radius x offset / f,
-        # f the in-focus distance; the image scale measured on the defocused sensor is
-        # about f + offset, so f_eff - |offset| <= f keeps the margin wide enough
-        f_eff = np.sqrt(abs(np.linalg.det(jac)))
-        dz = abs(instrument.focus_offset_m)
-        if not dz < 0.5 * f_eff:
-            raise ConfigError(f"receiver.focus_offset_m = {instrument.focus_offset_m:g} m "
-                              f"defocuses the sensor by more than half the focal length "
-                              f"({f_eff:.4g} m): nothing is imaged")
-        margin = _SENSOR_MARGIN_SPADS * layout.pitch_m + dz * radius / (f_eff - dz)
+        margin = max(_SENSOR_MARGIN_SPADS * layout.pitch_m,
+                     _BLUR_FACTOR * instrument.image_blur_m)
         half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * layout.pitch_m + margin
         return cls(centre, radius, e1, e2, instrument.beam.direction, uv0, np.linalg.inv(jac),
                    half)
@@ -297,8 +291,8 @@ def _truth(scene: Scene, instrument: Instrument, pose: Pose | None) -> Truth:
 
 
 def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces: int,
-                      rng: np.random.Generator, tally: Tally, beam: Beam, pose: Pose | None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      rng: np.random.Generator, tally: Tally, beam: Beam, pose: Pose | None,
+                      sampling: _PupilSampling) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_backward` over fixed-size chunks, one chunk per worker thread at a time.
 
     Returns the variance of each macro-pixel's signal estimate (and last, of
@@ -318,7 +312,6 @@ def _backward_chunked(scene: Scene, instrument: Instrument, n: int, max_bounces:
 
     counted = current_tally()  # the worker threads count their rays into the caller's
     beam_args = beam.kernel_params()
-    sampling = _PupilSampling.of(instrument)
 
     def one(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         with serial_queries(), (counted.joined() if counted is not None else nullcontext()):
@@ -389,11 +382,16 @@ def trace_position(
     beam = instrument.beam if illumination is None else illumination
     if pose is not None:
         beam = beam.posed(pose)
+    # the instrument's own calibration (pupil, image Jacobian and blur, traced once per
+    # instrument) is not this position's work: made before the count starts, so that
+    # rays_traced does not depend on which position or worker made it first
+    sampling = _PupilSampling.of(instrument)
+    _ = instrument.macro_centre_rays
     # counted per call (and its worker threads), so that concurrent traces on shared
     # scenes each report their own rays
     with counting_rays() as counted:
         var_macro, bg_coupling = _backward_chunked(scene, instrument, rays, max_bounces, rng,
-                                                   tally, beam, pose)
+                                                   tally, beam, pose, sampling)
         if forward_rays is None:
             forward_rays = rays if scene.has_mirror else 0
         if forward_rays > 0:

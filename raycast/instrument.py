@@ -296,6 +296,37 @@ class Instrument:
         return o, d
 
     @cached_property
+    def image_blur_m(self) -> float:
+        """Largest distance on the sensor of a direction's rays from their centroid [m].
+
+        The aberrations and defocus of the receiver: collimated bundles over the
+        whole pupil grid, from the directions imaged on the array's centre and
+        corners, land spread around their centroid; this is the largest such
+        spread. The blur grows with the field, and the sampled field must reach
+        beyond the array by the blur of its own edge, so the corners are
+        measured again that much further out (one fixed-point step).
+        """
+        pts, _h = self._pupil_grid(41)
+        uv0, jac = self.image_jacobian
+        inv = np.linalg.inv(jac)
+        lay = self.layout
+        half = 0.5 * np.array([lay.n_cols, lay.n_rows]) * lay.pitch_m
+
+        def largest_spread(h: np.ndarray, centre: bool) -> float:
+            blur = 0.0
+            corners = [(su * h[0], sv * h[1]) for su in (-1, 1) for sv in (-1, 1)]
+            for x in ([(0.0, 0.0)] if centre else []) + corners:
+                direction = self.direction_of((inv @ (np.array(x) - uv0))[None])[0]
+                alive, _spad, uv = self._land_bundle(pts, direction)
+                if alive.any():
+                    spread = uv[alive] - uv[alive].mean(axis=0)
+                    blur = max(blur, float(np.sqrt((spread**2).sum(axis=1).max())))
+            return blur
+
+        first = largest_spread(half, centre=True)
+        return max(first, largest_spread(half + 1.5 * first, centre=False))
+
+    @cached_property
     def image_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
         """Sensor position of a far-field direction: ``uv = uv0 + J t`` [m, m per unit tan].
 

@@ -87,6 +87,13 @@ class ReceiverParams:
                         low_open=True, high_open=True)
             if self.effective_focal_length_m <= 0:
                 raise ConfigError("receiver: lens and OAP do not form a real focus")
+        bfd = self.back_focal_distance_m
+        if not abs(self.focus_offset_m) < 0.5 * bfd:
+            # the sensor would sit nearer the lens than half its focal distance, or as far
+            # beyond focus: a blur of the whole aperture, not an image
+            raise ConfigError(
+                f"receiver.focus_offset_m = {self.focus_offset_m:g} m must stay within half the "
+                f"lens-to-focus distance ({bfd:.4g} m) of the focus")
 
     @property
     def effective_focal_length_m(self) -> float:

@@ -240,19 +240,22 @@ def test_array_std_error_matches_the_spread_over_seeds() -> None:
     assert 0.43 < ratio < 1.9
 
 
-@pytest.mark.parametrize("offset_m", [0.0, 0.5e-3, -0.5e-3])
-def test_no_direction_beyond_the_sampled_field_reaches_the_array(offset_m: float) -> None:
+@pytest.mark.parametrize(("preset", "sets", "offset_m"), [
+    ("automotive", (), 0.0), ("automotive", (), 0.5e-3), ("automotive", (), -0.5e-3),
+    ("lab", (), 0.0), ("lab", ("galvo.enabled=false",), 0.0),
+    ("lab", ("galvo.enabled=false",), 0.5e-3)])
+def test_no_direction_beyond_the_sampled_field_reaches_the_array(preset, sets, offset_m) -> None:
     """The receiver rays' field (array, margin, defocus blur) holds every direction that lands.
 
     Collimated bundles over the whole sampling disc, from directions just beyond
-    each edge of the sampled sensor range, land on no SPAD (a bare lens, in
-    focus and defocused by +-0.5 mm).
+    each edge of the sampled sensor range, land on no SPAD (a bare lens and the
+    OAP + lens, with and without galvos, in focus and defocused).
     """
     from raycast.estimator import _PupilSampling
     from spadscan.config import load_config, resolve_config
 
-    cfg = resolve_config(load_config("automotive", None,
-                                     [f"receiver.focus_offset_m={offset_m!r}"]))
+    cfg = resolve_config(load_config(preset, None,
+                                     [*sets, f"receiver.focus_offset_m={offset_m!r}"]))
     ins = instrument_from_config(cfg)
     s = _PupilSampling.of(ins)
     uv0, jac = ins.image_jacobian
@@ -272,7 +275,7 @@ def test_no_direction_beyond_the_sampled_field_reaches_the_array(offset_m: float
         _alive, spad, _uv = ins._land_bundle(pts, d)
         landed += int(np.count_nonzero(spad >= 0))
     assert landed == 0
-    # and just inside the edges light does land (the test looks where it matters)
-    inside = s.half_m - 0.5 * ins.layout.pitch_m
-    d = ins.direction_of((inv @ (np.array([0.0, inside[1]]) - uv0))[None])[0]
-    assert np.count_nonzero(ins._land_bundle(pts, d)[1] >= 0) > 0 or offset_m != 0.0
+    # and just inside the array's edge light does land (the test looks where it matters)
+    inside = 0.5 * (ins.layout.n_rows - 1) * ins.layout.pitch_m
+    d = ins.direction_of((inv @ (np.array([0.0, inside]) - uv0))[None])[0]
+    assert np.count_nonzero(ins._land_bundle(pts, d)[1] >= 0) > 0
