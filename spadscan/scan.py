@@ -245,6 +245,7 @@ class ScanContext:
             ctx.instrument = instrument_from_config(single)
             ctx._row_order = _rows_by_elevation(ctx.instrument)
             _ = ctx.line_beam  # made once, before the workers fork
+            _ = ctx.instrument.image_blur_m
         return ctx
 
     @functools.cached_property
