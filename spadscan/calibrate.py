@@ -441,6 +441,9 @@ def deviance(model: RunModel, mu: np.ndarray) -> float:
         :math:`D = 2 \sum [n \ln(n/\mu) - (n - \mu)]` (with the no-conversion cell for
         one conversion per cycle), or :math:`\sum (n-\mu)^2/V` for ``sst``.
     """
+    custom = getattr(model, "statistic_of", None)  # processed values (calibrate_scene)
+    if custom is not None:
+        return float(custom(mu))
     n = model.counts
     if model.run.architecture == "sst":
         var = model.cache.get("sst_var")
@@ -480,27 +483,26 @@ def build_models(
     -------
     list of RunModel
 
-    Raises
-    ------
-    ConfigError
-        A run this step cannot model (scene runs, processed counts, several
-        macro-pixels), naming it.
+    Scene runs, several macro-pixels and processed values are modelled by
+    :func:`spadscan.calibrate_scene.run_models` (one model per macro-pixel).
     """
     from spadscan.histogram import reported_macro_pixel, trace_plane_response
 
     models: list[RunModel] = []
     traced: dict[str, Any] = {}
+    scenes: dict[str, Any] = {}
     for run in measurement.runs:
-        where = f"{measurement.path or 'measurement'}: run {run.name!r}"
-        if run.scene is not None:
-            raise ConfigError(f"{where}: scene runs are not calibrated yet (planes only)")
-        if run.counts_kind != "counts":
-            raise ConfigError(f"{where}: counts_kind = {run.counts_kind!r}: raw counts needed")
-        if run.histogram.ndim != 1:
-            raise ConfigError(f"{where}: one macro-pixel's histogram needed (1-d)")
         config = measurement.run_config(run)
         if rays is not None:
             config = config.replace("numerics", rays=int(rays))
+        if run.scene is not None or run.counts_kind != "counts" or run.histogram.ndim != 1:
+            # scene runs, several macro-pixels, processed values (issue 13)
+            from spadscan.calibrate_scene import run_models
+
+            models += run_models(
+                measurement, run, config, seed=seed, traced=traced, scenes=scenes
+            )
+            continue
         key = _geometry_key(config)
         if key not in traced:
             rng = np.random.default_rng(np.random.SeedSequence([seed, len(traced)]))
@@ -708,6 +710,14 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
         mu = m.expected(f.nuisance, f.effects)
         n = m.counts
         p = mu / m.n_cycles
+        custom = getattr(m, "gof_of", None)  # processed values: indicative (calibrate_scene)
+        if custom is not None:
+            approx = True
+            c2, d, pv = custom(mu)
+            per_run[m.run.name] = {"statistic": c2, "dof": d, "p_value": pv}
+            total += c2
+            dof += d
+            continue
         if m.one_per_cycle:
             r = chi2_test(n, mu, multinomial_covariance(p, m.n_cycles))
         elif m.run.architecture == "sst":
@@ -745,6 +755,8 @@ def _grid(m: RunModel) -> Any:
 def normalised_residuals(m: RunModel, mu: np.ndarray) -> np.ndarray:
     """``(n - mu) / sqrt(V)`` per bin (V = mu for counts, the SST model variance for sst)."""
     var = m.cache.get("sst_var") if m.run.architecture == "sst" else None
+    custom = getattr(m, "variance_of", None)  # processed values (calibrate_scene)
+    var = custom(mu) if custom is not None else var
     var = np.maximum(mu, 1e-3) if var is None else var
     return np.asarray((m.counts - mu) / np.sqrt(var))
 
@@ -1016,13 +1028,18 @@ def holdout_sets(models: Sequence[RunModel], spec: str) -> list[list[int]]:
     if spec == "leave-one-run-out":
         return [[i] for i in range(len(models))] if len(models) > 1 else []
     names = [s.strip() for s in spec.split(",") if s.strip()]
-    index = {m.run.name: i for i, m in enumerate(models)}
+    index: dict[str, list[int]] = {}
+    for i, m in enumerate(models):  # a run of several macro-pixels holds out all of them
+        index.setdefault(m.run.name, []).append(i)
+        if "parent_run" in m.run.attrs:
+            index.setdefault(str(m.run.attrs["parent_run"]), []).append(i)
     for n in names:
         if n not in index:
             raise ConfigError(f"--holdout: no run {n!r} in the file")
-    if len(names) >= len(models):
+    fold = sorted({i for n in names for i in index[n]})
+    if len(fold) >= len(models):
         raise ConfigError("--holdout: every run held out leaves nothing to fit")
-    return [[index[n] for n in names]]
+    return [fold]
 
 
 def _per_run_stats(models: Sequence[RunModel], f: Fit, values: Mapping[str, float]) -> np.ndarray:
@@ -1388,14 +1405,18 @@ def predict(measurement: Measurement, models: Sequence[RunModel]) -> dict[str, A
         )
         total += r["statistic"]
         dof += r["dof"]
-    return {
-        "runs": runs,
-        "total": {
-            "statistic": total,
-            "dof": dof,
-            "p_value": float(stats.chi2.sf(total, max(dof, 1))),
-        },
-    }
+    from spadscan.calibrate_scene import group_predictions
+
+    return group_predictions(  # several macro-pixels: per-macro-pixel lists (issue 12)
+        {
+            "runs": runs,
+            "total": {
+                "statistic": total,
+                "dof": dof,
+                "p_value": float(stats.chi2.sf(total, max(dof, 1))),
+            },
+        }
+    )
 
 
 def with_configs(measurement: Measurement, paths: Sequence[str]) -> Measurement:

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from spadbase.constants import C_M_S
 from spadscan.measurement import Measurement, Run
 
 if TYPE_CHECKING:
@@ -298,11 +299,15 @@ def tcspc_irf_measurement(
     Measurement
         Runs with ``counts_kind = "processed"``, a float ``histogram`` [n] rolled by
         :func:`irf_pre_bins` so the rising edge precedes the peak, ``t0_s`` putting the
-        peak bin's centre at time zero.
+        peak bin's centre at the believed target's return, ``2 target.distance_m / c``
+        (the files' only time origin is their peak; a model of the run expects its
+        return there).
     """
     runs = []
     for irf, name in zip(irfs, names, strict=True):
         pre = irf_pre_bins(irf.values)
+        # the files' time origin is their peak: put it at the believed target's return
+        return_s = 2.0 * float(config.target.distance_m) / C_M_S
         runs.append(
             Run(
                 name=name,
@@ -310,7 +315,7 @@ def tcspc_irf_measurement(
                 n_cycles=int(config.scan.cycles_per_position),
                 bin_s=irf.bin_s,
                 histogram=np.roll(irf.values, pre),
-                t0_s=-(pre + 0.5) * irf.bin_s,
+                t0_s=return_s - (pre + 0.5) * irf.bin_s,
                 ambient_irradiance_w_m2=float(config.ambient.irradiance_w_m2),
                 distance_m=float(config.target.distance_m),
                 reflectivity=float(config.target.reflectivity),
@@ -326,8 +331,9 @@ def tcspc_irf_measurement(
                     "cycles_source": _CYCLES_SOURCE + " (processed values: no count meaning)",
                     "target_source": "[assumed] the preset's target.distance_m and "
                     "target.reflectivity: the files say nothing of the surface",
-                    "t0_source": "the peak bin's centre (upstream rotated the peak to index "
-                    "0; the last roll_bins bins, its rising edge, moved before it)",
+                    "t0_source": "the peak bin's centre at the target's return 2 d / c "
+                    "(upstream rotated the peak to index 0, so the files' only time origin "
+                    "is their peak; the last roll_bins bins, its rising edge, moved before it)",
                 },
             )
         )

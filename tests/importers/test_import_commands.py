@@ -142,9 +142,10 @@ def test_tcspc_irfs_become_processed_runs(tmp_path: Path) -> None:
         assert r.bin_s == 8e-12 and r.architecture == "first_photon"
         pre = r.attrs["roll_bins"]
         np.testing.assert_array_equal(np.roll(r.histogram, -pre), irf.values)
-        # the peak bin's centre is time zero; the wrapped rising edge now precedes it
+        # the peak bin's centre is the target's return; the wrapped rising edge precedes it
         k = int(np.argmax(r.histogram))
-        assert k == pre and (r.bin_edges_s[k] + r.bin_edges_s[k + 1]) / 2 == pytest.approx(0)
+        centre = (r.bin_edges_s[k] + r.bin_edges_s[k + 1]) / 2
+        assert k == pre and centre == pytest.approx(2 * r.distance_m / 299_792_458.0, abs=1e-15)
         assert r.histogram[k - 3] < r.histogram[k - 1] < r.histogram[k]
         assert r.attrs["irf_kind"] in ("irf", "unimodal-irf")
 

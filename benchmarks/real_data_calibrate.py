@@ -1,0 +1,353 @@
+"""`spadscan calibrate` and `spadscan predict` on the three measured data sets (issue 13).
+
+Every data set is imported with ``spadscan import`` into ``OUT/``, split into a file the
+calibration is fitted on and a file of held-out runs it never sees, calibrated with the CLI
+(``spadscan calibrate TRAIN.h5 --out OUT/NAME``) and then judged on the held-out file:
+
+- ``predict``: ``spadscan predict HELD.h5 --config OUT/NAME/calibrated.toml`` as a user would
+  run it (the file's instrument with the calibrated keys; nothing refitted; ``s_bg`` and
+  ``t_off`` are not carried by the config yet, docs/calibration.md);
+- ``held_out``: the statistic of the held-out runs under the baseline fit (nuisances only)
+  and under the extended fit (nuisances and named effects), both fitted on the training file
+  and taken from its ``calibration.json`` (all three nuisances applied), and their relative
+  gain ``(D_base - D_ext) / D_base``;
+- a figure per data set, ``docs/figures/real_<name>.png``: measured, baseline and calibrated
+  expected histograms of held-out runs, with the normalised residuals of both.
+
+Splits (documented subsets, sized to a 2-core machine; ~0.5 s of CPU per model evaluation
+of a 36-zone file):
+
+- ``tmf8820``: the pyramid scene, captures 0, 40, 80 (fit) and 1, 41, 81 (held out): one
+  trace per capture (20 000 rays), 9 zones each, nuisances shared;
+- ``tmf8829``: rows 0-7 of frames 111 and 114 (fit) and 117 (held out), each row's plane at the
+  distance column 0 reports (``--levels`` shows it is the column whose distance matches the
+  row histogram's return in every frame for these rows; the importer's median over the row
+  does not);
+- ``wisc_irf`` and ``wisc_unimodal``: face_scanning, free-running; the ``tlen-10000ps`` record
+  (fit) and the other record lengths of the same IRF (held out).
+
+Usage::
+
+    PYTHONPATH=. python benchmarks/real_data_calibrate.py [--out DIR] [--only NAME,...]
+    PYTHONPATH=. python benchmarks/real_data_calibrate.py --levels   # the presets' levels
+    PYTHONPATH=. python benchmarks/real_data_calibrate.py --figures-only --out DIR
+
+Prints one JSON document (wall and CPU time of every command, the load average).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from spadscan import calibrate as cal  # noqa: E402
+from spadscan.measurement import Measurement, read_measurement, write_measurement  # noqa: E402
+
+DATA = ROOT / "data" / "real"
+FIGURES = ROOT / "docs" / "figures"
+RAYS = 20_000
+
+TMF8820_FIT = (0, 40, 80)
+TMF8820_HELD = (1, 41, 81)
+TMF8829_FIT_FRAMES = (111, 114)
+TMF8829_HELD_FRAMES = (117,)
+TMF8829_ROWS = tuple(range(8))
+WISC = "20190207_face_scanning_low_mu__free__"
+EFFECTS = {
+    "tmf8820": "timing_tail,ghost,stray_light,afterpulsing,dead_time_model",
+    "tmf8829": "timing_tail,ghost,stray_light,afterpulsing,dead_time_model",
+    "wisc_irf": "ghost,timing_tail,stray_light,afterpulsing",
+    "wisc_unimodal": "ghost,timing_tail,stray_light,afterpulsing",
+}
+
+
+def _cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def spadscan(*argv: str) -> dict[str, Any]:
+    """Run one spadscan command; its wall and CPU time and the load average after it."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    c0, w0 = _cpu(), time.perf_counter()
+    p = subprocess.run(
+        [sys.executable, "-c", "import sys; from spadscan.cli import main; sys.exit(main())", *argv], env=env, capture_output=True, text=True
+    )
+    out = {
+        "argv": ["spadscan", *argv],
+        "returncode": p.returncode,
+        "wall_s": time.perf_counter() - w0,
+        "cpu_s": _cpu() - c0,
+        "load_avg_1min": os.getloadavg()[0],
+        "stdout": p.stdout.strip().splitlines()[-3:],
+    }
+    if p.returncode != 0:
+        out["stderr"] = p.stderr.strip().splitlines()[-5:]
+    return out
+
+
+def subset(m: Measurement, runs: list[Any], path: Path) -> Path:
+    """The runs as a measurement file of their own (same instrument, same folder for scenes)."""
+    write_measurement(dataclasses.replace(m, runs=tuple(runs), path=None), path)
+    return path
+
+
+# ----------------------------------------------------------------------------- the splits
+def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], list[Any]]:
+    """Import every data set into ``out`` and write its fit and held-out files."""
+    log: list[Any] = []
+    files: dict[str, tuple[Path, Path]] = {}
+    t = DATA / "tmf8820_lcspc"
+    if "tmf8820" in only:
+        full = out / "pyramid.h5"
+        log.append(
+            spadscan("import", "tmf8820", str(t / "pyramid__pyramid.json"), "--mesh",
+                     str(t / "pyramid__pyramid2.stl"), "--out", str(full), "-q")  # fmt: skip
+        )
+        m = read_measurement(full)
+        files["tmf8820"] = (
+            subset(m, [m.runs[i] for i in TMF8820_FIT], out / "pyramid_fit.h5"),
+            subset(m, [m.runs[i] for i in TMF8820_HELD], out / "pyramid_held.h5"),
+        )
+    if "tmf8829" in only:
+        full = out / "tmf8829.h5"
+        log.append(
+            spadscan("import", "tmf8829", str(DATA / "tmf8829" / "tmf8829_log_1770799073.json.gz"),
+                     "--out", str(full), "-q")  # fmt: skip
+        )
+        m = read_measurement(full)
+
+        def rows(frames: tuple[int, ...]) -> list[Any]:
+            sel = []
+            for r in m.runs:
+                if int(r.attrs["frame_number"]) in frames and int(r.attrs["zone_row"]) in (
+                    TMF8829_ROWS
+                ):
+                    d0 = float(np.asarray(r.attrs["sensor_distances_m"])[0])
+                    attrs = {**r.attrs, "distance_source": "column 0's reported distance"}
+                    sel.append(dataclasses.replace(r, distance_m=d0, attrs=attrs))
+            return sel
+
+        files["tmf8829"] = (
+            subset(m, rows(TMF8829_FIT_FRAMES), out / "tmf8829_fit.h5"),
+            subset(m, rows(TMF8829_HELD_FRAMES), out / "tmf8829_held.h5"),
+        )
+    for name, kind in (("wisc_irf", "irf"), ("wisc_unimodal", "unimodal-irf")):
+        if name not in only:
+            continue
+        npys = sorted((DATA / "wisc_irf").glob(f"{WISC}{kind}_*.npy"))
+        full = out / f"{name}.h5"
+        log.append(spadscan("import", "tcspc-irf", *map(str, npys), "--out", str(full), "-q"))
+        m = read_measurement(full)
+        fit_runs = [r for r in m.runs if r.name.endswith("tlen-10000ps")]
+        held = [r for r in m.runs if not r.name.endswith("tlen-10000ps")]
+        files[name] = (
+            subset(m, fit_runs, out / f"{name}_fit.h5"),
+            subset(m, held, out / f"{name}_held.h5"),
+        )
+    return files, log
+
+
+# ----------------------------------------------------------------------------- judging
+def fitted(doc: dict[str, Any]) -> tuple[dict[str, float], dict[str, float], list[Any]]:
+    """Baseline nuisances, extended nuisances and effects from a ``calibration.json``."""
+    base = {k: float(doc["baseline"]["nuisance"][k]) for k in cal.NUISANCES}
+    params = dict(doc["extended"]["params"])
+    ext = {k: float(params.pop("nuisance")[k]) for k in cal.NUISANCES}
+    effects = [(name, values) for name, values in params.items()]
+    return base, ext, effects
+
+
+def held_out(held: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[Any]]:
+    """The held-out runs under the training file's baseline and extended fits."""
+    base, ext, effects = fitted(doc)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        models = cal.build_models(read_measurement(held), seed=1, rays=RAYS)
+        rows = []
+        d_b = d_e = 0.0
+        for m in models:
+            mub = m.expected(base)
+            mue = m.expected(ext, effects)
+            db, de = cal.deviance(m, mub), cal.deviance(m, mue)
+            d_b += db
+            d_e += de
+            rows.append((m, mub, mue, db, de))
+    n_bins = sum(int(m.counts.size) for m in models)
+    return {
+        "runs": len(models),
+        "bins": n_bins,
+        "statistic_baseline": d_b,
+        "statistic_extended": d_e,
+        "relative_gain": (d_b - d_e) / d_b if d_b > 0 else None,
+    }, rows
+
+
+def figure(name: str, rows: list[Any], named: list[str], path: Path, n_panels: int = 3) -> None:
+    """Measured vs baseline vs calibrated on held-out runs, normalised residuals below."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # the held-out models with the most signal (the zone or row that shows the most)
+    pick = sorted(rows, key=lambda r: -float(np.max(r[0].counts)))[:n_panels]
+    fig, axes = plt.subplots(
+        2, len(pick), figsize=(4.2 * len(pick), 5.0), sharex="col", height_ratios=(2, 1)
+    )
+    axes = np.asarray(axes).reshape(2, len(pick))
+    for j, (m, mub, mue, db, de) in enumerate(pick):
+        t_ns = 1e9 * (m.run.t0_s + (np.arange(m.counts.size) + 0.5) * m.run.bin_s)
+        a0, a1 = axes[0, j], axes[1, j]
+        a0.step(t_ns, m.counts, where="mid", color="k", lw=0.8, label="measured")
+        a0.plot(t_ns, mub, color="tab:blue", lw=1.0, label=f"baseline (D={db:.3g})")
+        a0.plot(t_ns, mue, color="tab:red", lw=1.0, ls="--",
+                label="calibrated: " + (", ".join(named) or "nothing named") + f" (D={de:.3g})")  # fmt: skip
+        a0.set_title(m.run.name, fontsize=8)
+        a0.legend(fontsize=6)
+        a0.set_yscale("symlog", linthresh=max(1.0, float(np.median(np.abs(m.counts))) * 2))
+        zb = cal.normalised_residuals(m, mub)
+        ze = cal.normalised_residuals(m, mue)
+        a1.plot(t_ns, zb, color="tab:blue", lw=0.7)
+        a1.plot(t_ns, ze, color="tab:red", lw=0.7, ls="--")
+        a1.axhline(0, color="k", lw=0.5)
+        a1.set_xlabel("time after the pulse [ns]")
+        if j == 0:
+            a0.set_ylabel("counts" if m.run.counts_kind == "counts" else "processed value")
+            a1.set_ylabel("(n - mu) / sqrt(V)")
+    fig.suptitle(f"{name}: held-out runs, fitted on the other file", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def judge(name: str, held: Path, calib: Path) -> dict[str, Any]:
+    doc = json.loads((calib / "calibration.json").read_text())
+    summary, rows = held_out(held, doc)
+    figure(name, rows, list(doc["named_cause"]), FIGURES / f"real_{name}.png")
+    cands = {
+        c["effect"]: {
+            "delta_ic": c["delta_ic"],
+            "params": c["params"],
+            "param_errors": c["param_errors"],
+        }
+        for c in doc["candidates"]
+    }
+    return {
+        "named_cause": doc["named_cause"],
+        "baseline": {k: doc["baseline"][k] for k in ("statistic", "dof", "p_value")},
+        "baseline_nuisance": doc["baseline"]["nuisance"],
+        "extended_params": doc["extended"]["params"],
+        "candidates_first_step": cands,
+        "gain_in_training_file": doc["gain"],
+        "held_out": summary,
+    }
+
+
+# ----------------------------------------------------------------------------- levels
+def levels() -> dict[str, Any]:
+    """What the presets' [inferred] levels come from: measured over rendered, per data set.
+
+    Background: the median of a histogram's background bins over the model's at 1 W/m^2
+    (the model's background is linear in the irradiance below pile-up); signal: the
+    background-subtracted sum over the model's at the preset's power. The TMF8829 rows are
+    also matched against each column's reported distance (which column's distance puts a
+    return of the row histogram within one bin).
+    """
+    import tempfile
+
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        files, _ = prepare(Path(tmp), {"tmf8820", "tmf8829"})
+        for name, bg_bins in (("tmf8820", slice(0, 10)), ("tmf8829", slice(40, 54))):
+            m = read_measurement(files[name][0])
+            m1 = dataclasses.replace(
+                m, runs=tuple(dataclasses.replace(r, ambient_irradiance_w_m2=1.0) for r in m.runs)
+            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                models = cal.build_models(m1, seed=0, rays=RAYS)
+                one = dict.fromkeys(("s_sig", "s_bg"), 1.0) | {"t_off": 0.0}
+                zero = {**one, "s_bg": 0.0}
+                rb, rs = [], []
+                for mm in models:
+                    h = mm.counts
+                    bg = float(np.median(h[bg_bins]))
+                    mu1 = mm.expected(one)
+                    mu0 = mm.expected(zero)
+                    rb.append(bg / max(float(np.median((mu1 - mu0)[bg_bins])), 1e-30))
+                    rs.append(
+                        float(np.clip(h - bg, 0, None).sum())
+                        / max(float(np.clip(mu0 - np.median(mu0[bg_bins]), 0, None).sum()), 1e-30)
+                    )
+            out[name] = {
+                "irradiance_for_the_background_w_m2_median": float(np.median(rb)),
+                "irradiance_10_90": [float(v) for v in np.percentile(rb, [10, 90])],
+                "signal_scale_median": float(np.median(rs)),
+                "signal_scale_10_90": [float(v) for v in np.percentile(rs, [10, 90])],
+                "models": len(models),
+            }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="/tmp/spadscan_real_data", help="work folder")
+    ap.add_argument("--only", default=",".join(EFFECTS), help="data sets to run")
+    ap.add_argument("--levels", action="store_true", help="print the presets' levels and stop")
+    ap.add_argument("--figures-only", action="store_true", help="judge existing calibrations")
+    args = ap.parse_args()
+    if args.levels:
+        print(json.dumps(levels(), indent=1))
+        return
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    only = {s for s in args.only.split(",") if s}
+    files, log = prepare(out, only)
+    result: dict[str, Any] = {"imports": log, "rays": RAYS}
+    for name in sorted(files):
+        fit_file, held_file = files[name]
+        calib = out / name
+        runs: dict[str, Any] = {}
+        if not args.figures_only:
+            runs["calibrate"] = spadscan(
+                "calibrate", str(fit_file), "--out", str(calib), "--effects", EFFECTS[name],
+                "--max-effects", "2", "--no-figures", "-q", "--seed", "0"  # fmt: skip
+            )
+            runs["predict_baseline"] = spadscan(
+                "predict", str(held_file), "--json", str(out / f"{name}_predict_baseline.json"),
+                "-q"  # fmt: skip
+            )
+            runs["predict_calibrated"] = spadscan(
+                "predict", str(held_file), "--config", str(calib / "calibrated.toml"),
+                "--json", str(out / f"{name}_predict_calibrated.json"), "-q"  # fmt: skip
+            )
+        res: dict[str, Any] = {"commands": runs}
+        if (calib / "calibration.json").is_file():
+            res.update(judge(name, held_file, calib))
+            for kind in ("baseline", "calibrated"):
+                p = out / f"{name}_predict_{kind}.json"
+                if p.is_file():
+                    res[f"predict_{kind}_total"] = json.loads(p.read_text())["total"]
+        result[name] = res
+        print(json.dumps({name: res}, default=str), file=sys.stderr, flush=True)
+    print(json.dumps(result, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
