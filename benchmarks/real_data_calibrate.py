@@ -19,7 +19,7 @@ of a 36-zone file):
 
 - ``tmf8820``: the pyramid scene, captures 0, 40, 80 (fit) and 1, 41, 81 (held out): one
   trace per capture (20 000 rays), 9 zones each, nuisances shared;
-- ``tmf8829``: rows 0-7 of frames 111 and 114 (fit) and 117 (held out), each row's plane at the
+- ``tmf8829``: rows 0-7 of frames 111 and 117 (fit) and 120 (held out), each row's plane at the
   distance column 0 reports (``--levels`` shows it is the column whose distance matches the
   row histogram's return in every frame for these rows; the importer's median over the row
   does not);
@@ -63,8 +63,8 @@ RAYS = 20_000
 
 TMF8820_FIT = (0, 40, 80)
 TMF8820_HELD = (1, 41, 81)
-TMF8829_FIT_FRAMES = (111, 114)
-TMF8829_HELD_FRAMES = (117,)
+TMF8829_FIT_FRAMES = (111, 117)
+TMF8829_HELD_FRAMES = (120,)
 TMF8829_ROWS = tuple(range(8))
 WISC = "20190207_face_scanning_low_mu__free__"
 EFFECTS = {
@@ -73,6 +73,9 @@ EFFECTS = {
     "wisc_irf": "ghost,timing_tail,stray_light,afterpulsing",
     "wisc_unimodal": "ghost,timing_tail,stray_light,afterpulsing",
 }
+
+
+CLI = "import sys; from spadscan.cli import main; sys.exit(main())"
 
 
 def _cpu() -> float:
@@ -84,9 +87,7 @@ def spadscan(*argv: str) -> dict[str, Any]:
     """Run one spadscan command; its wall and CPU time and the load average after it."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     c0, w0 = _cpu(), time.perf_counter()
-    p = subprocess.run(
-        [sys.executable, "-c", "import sys; from spadscan.cli import main; sys.exit(main())", *argv], env=env, capture_output=True, text=True
-    )
+    p = subprocess.run([sys.executable, "-c", CLI, *argv], env=env, capture_output=True, text=True)
     out = {
         "argv": ["spadscan", *argv],
         "returncode": p.returncode,
@@ -115,8 +116,16 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
     if "tmf8820" in only:
         full = out / "pyramid.h5"
         log.append(
-            spadscan("import", "tmf8820", str(t / "pyramid__pyramid.json"), "--mesh",
-                     str(t / "pyramid__pyramid2.stl"), "--out", str(full), "-q")  # fmt: skip
+            spadscan(
+                "import",
+                "tmf8820",
+                str(t / "pyramid__pyramid.json"),
+                "--mesh",
+                str(t / "pyramid__pyramid2.stl"),
+                "--out",
+                str(full),
+                "-q",
+            )  # fmt: skip
         )
         m = read_measurement(full)
         files["tmf8820"] = (
@@ -126,8 +135,14 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
     if "tmf8829" in only:
         full = out / "tmf8829.h5"
         log.append(
-            spadscan("import", "tmf8829", str(DATA / "tmf8829" / "tmf8829_log_1770799073.json.gz"),
-                     "--out", str(full), "-q")  # fmt: skip
+            spadscan(
+                "import",
+                "tmf8829",
+                str(DATA / "tmf8829" / "tmf8829_log_1770799073.json.gz"),
+                "--out",
+                str(full),
+                "-q",
+            )  # fmt: skip
         )
         m = read_measurement(full)
 
@@ -215,8 +230,8 @@ def figure(name: str, rows: list[Any], named: list[str], path: Path, n_panels: i
         a0, a1 = axes[0, j], axes[1, j]
         a0.step(t_ns, m.counts, where="mid", color="k", lw=0.8, label="measured")
         a0.plot(t_ns, mub, color="tab:blue", lw=1.0, label=f"baseline (D={db:.3g})")
-        a0.plot(t_ns, mue, color="tab:red", lw=1.0, ls="--",
-                label="calibrated: " + (", ".join(named) or "nothing named") + f" (D={de:.3g})")  # fmt: skip
+        label = "calibrated: " + (", ".join(named) or "nothing named") + f" (D={de:.3g})"
+        a0.plot(t_ns, mue, color="tab:red", lw=1.0, ls="--", label=label)
         a0.set_title(m.run.name, fontsize=8)
         a0.legend(fontsize=6)
         a0.set_yscale("symlog", linthresh=max(1.0, float(np.median(np.abs(m.counts))) * 2))
@@ -326,16 +341,34 @@ def main() -> None:
         runs: dict[str, Any] = {}
         if not args.figures_only:
             runs["calibrate"] = spadscan(
-                "calibrate", str(fit_file), "--out", str(calib), "--effects", EFFECTS[name],
-                "--max-effects", "2", "--no-figures", "-q", "--seed", "0"  # fmt: skip
+                "calibrate",
+                str(fit_file),
+                "--out",
+                str(calib),
+                "--effects",
+                EFFECTS[name],
+                "--max-effects",
+                "2",
+                "--no-figures",
+                "-q",
+                "--seed",
+                "0",  # fmt: skip
             )
             runs["predict_baseline"] = spadscan(
-                "predict", str(held_file), "--json", str(out / f"{name}_predict_baseline.json"),
-                "-q"  # fmt: skip
+                "predict",
+                str(held_file),
+                "--json",
+                str(out / f"{name}_predict_baseline.json"),
+                "-q",  # fmt: skip
             )
             runs["predict_calibrated"] = spadscan(
-                "predict", str(held_file), "--config", str(calib / "calibrated.toml"),
-                "--json", str(out / f"{name}_predict_calibrated.json"), "-q"  # fmt: skip
+                "predict",
+                str(held_file),
+                "--config",
+                str(calib / "calibrated.toml"),
+                "--json",
+                str(out / f"{name}_predict_calibrated.json"),
+                "-q",  # fmt: skip
             )
         res: dict[str, Any] = {"commands": runs}
         if (calib / "calibration.json").is_file():

@@ -499,9 +499,7 @@ def build_models(
             # scene runs, several macro-pixels, processed values (issue 13)
             from spadscan.calibrate_scene import run_models
 
-            models += run_models(
-                measurement, run, config, seed=seed, traced=traced, scenes=scenes
-            )
+            models += run_models(measurement, run, config, seed=seed, traced=traced, scenes=scenes)
             continue
         key = _geometry_key(config)
         if key not in traced:
@@ -705,14 +703,14 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
 
     total, dof = 0.0, 0
     per_run: dict[str, Any] = {}
-    approx = False
+    approx = processed = False
     for m in models:
         mu = m.expected(f.nuisance, f.effects)
         n = m.counts
         p = mu / m.n_cycles
         custom = getattr(m, "gof_of", None)  # processed values: indicative (calibrate_scene)
         if custom is not None:
-            approx = True
+            processed = True
             c2, d, pv = custom(mu)
             per_run[m.run.name] = {"statistic": c2, "dof": d, "p_value": pv}
             total += c2
@@ -736,6 +734,12 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     method = (
         "chi2 of the architecture's noise model (expected.noise), bins merged to >= 25 variance"
         + ("; approximate for sst (null chi2/dof ~7-11 % high, docs/expected.md)" if approx else "")
+        + (
+            "; indicative only for processed values (Gaussian, variance estimated from the "
+            "data: spadscan.calibrate_scene.processed_variance)"
+            if processed
+            else ""
+        )
     )
     return {
         "statistic": total,

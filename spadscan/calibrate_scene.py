@@ -98,6 +98,8 @@ def trace_scene_response(
 
     where = f"{measurement.label}: run {run.name!r}"
     spec = measurement.scene_path(run)
+    if spec is None:
+        raise ConfigError(f"{where}: not a scene run")
     key = str(spec)
     if key not in scenes:
         try:
