@@ -32,6 +32,13 @@ Usage::
     PYTHONPATH=. python benchmarks/real_data_calibrate.py --levels   # the presets' levels
     PYTHONPATH=. python benchmarks/real_data_calibrate.py --figures-only --out DIR
 
+Candidates (``EFFECTS``, ``MAX_EFFECTS``): the catalogue effects that can answer each data
+set's question (the TMF8820's tails and extra returns: ``timing_tail``, ``ghost``,
+``stray_light``; the TMF8829's near object and crosstalk: ``stray_light``, ``ghost``,
+``timing_tail``; the WISC second peak: ``ghost`` against ``timing_tail``); afterpulsing,
+the dead-time model and the SST phase skew are left out to fit the machine (a phase skew
+does not act on these architectures at all), and the TMF8820 and WISC files name at most one.
+
 Prints one JSON document (wall and CPU time of every command, the load average).
 """
 
@@ -67,12 +74,13 @@ TMF8829_FIT_FRAMES = (111, 117)
 TMF8829_HELD_FRAMES = (120,)
 TMF8829_ROWS = tuple(range(8))
 WISC = "20190207_face_scanning_low_mu__free__"
-EFFECTS = {
-    "tmf8820": "timing_tail,ghost,stray_light,afterpulsing,dead_time_model",
-    "tmf8829": "timing_tail,ghost,stray_light,afterpulsing,dead_time_model",
-    "wisc_irf": "ghost,timing_tail,stray_light,afterpulsing",
-    "wisc_unimodal": "ghost,timing_tail,stray_light,afterpulsing",
+EFFECTS = {  # the candidates that can answer the data set's question (module notes)
+    "tmf8820": "timing_tail,ghost,stray_light",
+    "tmf8829": "stray_light,ghost,timing_tail",
+    "wisc_irf": "ghost,timing_tail",
+    "wisc_unimodal": "ghost,timing_tail",
 }
+MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "2", "wisc_irf": "1", "wisc_unimodal": "1"}
 
 
 CLI = "import sys; from spadscan.cli import main; sys.exit(main())"
@@ -348,7 +356,7 @@ def main() -> None:
                 "--effects",
                 EFFECTS[name],
                 "--max-effects",
-                "2",
+                MAX_EFFECTS[name],
                 "--no-figures",
                 "-q",
                 "--seed",
