@@ -150,17 +150,21 @@ def run_models(
     list of RunModel
         One per macro-pixel (one for a 1-d histogram).
     """
-    from spadscan.calibrate import _geometry_key
+    import json
+
+    from spadscan.build import trace_key
     from spadscan.histogram import reported_macro_pixel, trace_plane_response
+
+    geometry = json.dumps(trace_key(config), sort_keys=True, default=str)  # as build_models
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, len(traced)]))
     if run.scene is not None:
         pose = np.asarray(run.pose if run.pose is not None else [], dtype=np.float64)
-        key = f"scene:{run.scene}:{pose.tobytes().hex()}:{_geometry_key(config)}"
+        key = f"scene:{run.scene}:{pose.tobytes().hex()}:{geometry}"
         if key not in traced:
             traced[key] = trace_scene_response(measurement, run, config, rng=rng, scenes=scenes)
     else:
-        key = _geometry_key(config)
+        key = geometry
         if key not in traced:
             traced[key] = trace_plane_response(config, rng=rng)
     response = traced[key]

@@ -45,7 +45,10 @@ TMF8820_ZONE_OF_MACRO: tuple[int, ...] = tuple(
     int(z) for z in np.rot90(np.arange(9).reshape(3, 3)).reshape(-1)
 )
 
-_CYCLES_SOURCE = "[assumed] the instrument config's scan.cycles_per_position: not in the file"
+_CYCLES_SOURCE = (
+    "the instrument config's scan.cycles_per_position (not in the file; its preset says "
+    "whether it is assumed or inferred)"
+)
 
 
 def subbin_peak(h: np.ndarray, background: float) -> float:

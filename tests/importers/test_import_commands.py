@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from spadscan.cli import main
+from spadscan.config import load_config, resolve_config
 from spadscan.importers.tcspc_irf import read_tcspc_irf
 from spadscan.importers.tmf8820 import read_tmf8820
 from spadscan.importers.tmf8829 import read_tmf8829
@@ -27,6 +28,7 @@ DATA = Path(__file__).resolve().parents[2] / "data" / "real"
 TMF8820 = DATA / "tmf8820_lcspc"
 TMF8829_LOG = DATA / "tmf8829" / "tmf8829_log_1770799073.json.gz"
 WISC = DATA / "wisc_irf"
+PRESET_CYCLES = resolve_config(load_config("tmf8820")).scan.cycles_per_position
 N_CAPTURES = 4  # a slice of each captures file: the import is per capture
 N_FRAMES = 2
 
@@ -85,7 +87,7 @@ def test_tmf8820_captures_become_scene_runs(captures: str, stl: str, tmp_path: P
         np.testing.assert_array_equal(r.histogram, cap.histograms[order])
         np.testing.assert_array_equal(r.reference_histogram, cap.reference_histogram)
         np.testing.assert_array_equal(r.pose, cap.pose_matrix)  # tall_block's row restored
-        assert r.bin_s == pytest.approx(94.4e-12) and r.n_cycles == 100_000
+        assert r.bin_s == pytest.approx(94.4e-12) and r.n_cycles == PRESET_CYCLES
         # time zero at the reference peak (sub-bin 14.30-14.35 in every file): the centre of
         # bin 14.3 is 14.8 bins after bin 0's left edge
         peak_from_t0 = -r.t0_s / r.bin_s - 0.5
