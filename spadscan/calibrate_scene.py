@@ -217,10 +217,10 @@ def processed_variance(h: np.ndarray) -> np.ndarray:
     enters the estimate, so :math:`V` is an upper bound there: the statistic is conservative.
     Exact zeros (clipped) get the floor ``a``.
 
-    >>> h = np.r_[np.zeros(20), 10 + np.sin(np.arange(40)), np.zeros(20)]
-    >>> v = processed_variance(h)
-    >>> v.shape, bool(np.all(v > 0)), bool(v[30] > v[0])
-    ((80,), True, True)
+    >>> h = 0.3 * np.random.default_rng(0).poisson(np.linspace(50.0, 500.0, 2000))
+    >>> v = processed_variance(h)  # the truth: V = 0.3 h
+    >>> v.shape, bool(np.all(v > 0)), round(float((v[-1] - v[0]) / (h[-1] - h[0])), 1)
+    ((2000,), True, 0.3)
     """
     h = np.asarray(h, dtype=np.float64)
     d2 = np.zeros_like(h)
