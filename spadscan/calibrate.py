@@ -35,7 +35,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -564,16 +563,14 @@ def _split(
     return nuis, out
 
 
-_POOL: Any = None
-
-
 def _run_statistics(
     models: Sequence[RunModel],
     nuis: Mapping[str, float],
     eff: Sequence[tuple[str, Mapping[str, Any]]],
 ) -> list[float]:
-    """Each run's statistic; runs on two threads (the expected kernels release the GIL)."""
-    global _POOL
+    """Each run's statistic, in turn (the expected kernels hold the GIL: threads gained
+    nothing, measured in docs/calibration.md; ``spadscan.calibrate_fit`` runs fits in
+    processes instead)."""
 
     def one(m: RunModel) -> float:
         try:
@@ -581,13 +578,7 @@ def _run_statistics(
         except Exception:  # a value the simulator refuses: outside the model's domain
             return math.inf
 
-    if len(models) < 2:
-        return [one(m) for m in models]
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="calibrate")
-    return list(_POOL.map(one, models))
+    return [one(m) for m in models]
 
 
 def fit(
@@ -597,8 +588,9 @@ def fit(
     start: Mapping[str, float] | None = None,
     fix: Sequence[str] = (),
     progress: Callable[[], Any] | None = None,
+    steps: Mapping[str, float] | None = None,
 ) -> Fit:
-    """Migrad + Hesse of the nuisances and the effects' free parameters over ``models``.
+    """Fit the nuisances and the effects' free parameters over ``models`` (least squares).
 
     Parameters
     ----------
@@ -613,13 +605,21 @@ def fit(
         Keys held at their start.
     progress : callable, optional
         Called after each function evaluation.
+    steps : mapping, optional
+        Scales by key (e.g. the errors of an earlier fit): the fit's coordinates
+        and its finite-difference steps (``calibrate_fit.least_squares_fit``).
 
     Returns
     -------
     Fit
-    """
-    from iminuit import Minuit
 
+    Notes
+    -----
+    The statistic is a sum of squared deviance residuals, minimised by scipy's
+    trust-region least squares with Gauss-Newton steps; errors from the inverse
+    Gauss-Newton matrix (``spadscan.calibrate_fit``). It replaced Migrad + Hesse, which
+    took 3-5 times the model evaluations (docs/calibration.md, Speed).
+    """
     init: dict[str, float] = dict(_NUISANCE_START)
     limits: dict[str, tuple[float | None, float | None]] = dict(_NUISANCE_LIMITS)
     for i, (name, vals) in enumerate(effects):
@@ -629,58 +629,23 @@ def fit(
             init[key] = float(vals.get(p, cand.start[p]))
             limits[key] = cand.limits[p]
     init.update({k: float(v) for k, v in (start or {}).items() if k in init})
-    keys = list(init)
-    per_run: dict[str, float] = {}
-    calls = [0]
-
-    def cost(*x: float) -> float:
-        nuis, eff = _split(dict(zip(keys, x, strict=True)), effects)
-        total = 0.0
-        for m, d in zip(models, _run_statistics(models, nuis, eff), strict=True):
-            d = d if math.isfinite(d) else 1e12
-            per_run[m.run.name] = d
-            total += d
-        calls[0] += 1
-        if progress is not None:
-            progress()
-        return total if math.isfinite(total) else 1e12
-
-    m = Minuit(cost, *[init[k] for k in keys], name=keys)
-    m.errordef = Minuit.LEAST_SQUARES  # the statistic is -2 ln L: one unit per sigma^2
-    m.strategy = 0  # the gradient is numerical and each call is a whole model: fewer calls
-    m.tol = 2.0  # EDM < 4e-3: far below one unit of the statistic
-    for k in keys:
-        m.limits[k] = limits[k]
+    scales: dict[str, float] = {}
+    for k in init:
         span = limits[k]
         if k in ("s_sig", "s_bg"):
-            m.errors[k] = 0.05
+            scales[k] = 0.05
         elif k == "t_off":
-            m.errors[k] = 50e-12
+            scales[k] = 50e-12
         elif span[0] is not None and span[1] is not None:
-            m.errors[k] = max(0.05 * abs(init[k]), 0.01 * (span[1] - span[0]), 1e-15)
-    for k in fix:
-        m.fixed[k] = True
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        m.migrad(ncall=2000)
-        m.hesse()
-    values = {k: float(m.values[k]) for k in keys}
-    errors = {k: (0.0 if m.fixed[k] else float(m.errors[k])) for k in keys}
-    best = cost(*[values[k] for k in keys])
-    nuis, eff = _split(values, effects)
-    return Fit(
-        effects=tuple((n, dict(v)) for n, v in eff),
-        nuisance=nuis,
-        values=values,
-        errors=errors,
-        statistic=best,
-        per_run=dict(per_run),
-        n_free=len(keys) - len(fix),
-        valid=bool(m.valid),
-        calls=calls[0],
-        free=tuple(k for k in keys if not m.fixed[k]),
-        limits={k: limits[k] for k in keys},
-    )
+            scales[k] = max(0.05 * abs(init[k]), 0.01 * (span[1] - span[0]), 1e-15)
+        else:
+            scales[k] = max(0.05 * abs(init[k]), 1e-15)
+    for k, e in (steps or {}).items():
+        if k in scales and math.isfinite(e) and e > 0:
+            scales[k] = float(e)
+    from spadscan.calibrate_fit import least_squares_fit
+
+    return least_squares_fit(models, effects, init, limits, scales, fix, progress)
 
 
 # ----------------------------------------------------------------------------- goodness of fit
@@ -935,7 +900,9 @@ def fit_candidate(
                     )
                 )
     else:
-        for s in _starts(name, structure, models):
+        from spadscan.calibrate_fit import scan_starts
+
+        for s in scan_starts(name, models, base, structure, progress):
             tries.append((*base.effects, (name, s)))
     best: Fit | None = None
     for effects in tries:
@@ -966,7 +933,8 @@ def refit_joint(
 ) -> CandidateResult:
     """The candidate with the nuisances freed, from its screened values."""
     n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
-    f = fit(models, c.fit.effects, start=c.fit.values, progress=progress)
+    steps = {k: e for k, e in {**base.errors, **c.fit.errors}.items() if e > 0}
+    f = fit(models, c.fit.effects, start=c.fit.values, progress=progress, steps=steps)
     if f.statistic > c.fit.statistic:  # Migrad stopped worse than its start: keep the screen
         f = dataclasses.replace(
             c.fit, errors={**c.fit.errors, **{k: f.errors[k] for k in f.errors}}
@@ -1226,6 +1194,7 @@ def calibrate(
     threshold: float = DEFAULT_THRESHOLD,
     candidates: Sequence[str] = tuple(CANDIDATES),
     progress: Callable[[int], Any] | None = None,
+    workers: int = 1,
 ) -> CalibrationResult:
     """Baseline, candidates, forward selection and held-out gain (module notes, issue 12).
 
@@ -1243,11 +1212,28 @@ def calibrate(
     progress : callable, optional
         Called with 1 after each stage: the baseline, each candidate of each
         selection step, the gain (at most :func:`stage_count` calls).
+    workers : int
+        Processes for the fits' Jacobians (``calibrate_fit.parallel``): the same
+        numbers for any value.
 
     Returns
     -------
     CalibrationResult
     """
+    from spadscan.calibrate_fit import parallel
+
+    with parallel(models, workers):
+        return _calibrate(models, max_effects, holdout, threshold, candidates, progress)
+
+
+def _calibrate(
+    models: Sequence[RunModel],
+    max_effects: int,
+    holdout: str,
+    threshold: float,
+    candidates: Sequence[str],
+    progress: Callable[[int], Any] | None,
+) -> CalibrationResult:
     folds = holdout_sets(models, holdout) if holdout != "leave-one-run-out" else [[0]]
 
     def tick(n: int) -> None:
@@ -1289,7 +1275,9 @@ def calibrate(
         best = results[0]
         named.append(best.effect)
         current = best.fit
-        remaining.remove(best.effect)
+        # the next step tries only what passed this one: an effect that improves nothing
+        # alone (its screen from the same nuisances) is not tried on top (docs/calibration.md)
+        remaining = [c.effect for c in results if c.delta_ic > threshold and c is not best]
         if len(named) >= max_effects:
             break
     gain = (

@@ -1,0 +1,447 @@
+r"""The fitting engine of ``spadscan calibrate``: Gauss-Newton on deviance residuals, in processes.
+
+Every statistic of :func:`spadscan.calibrate.deviance` is a sum of squares
+:math:`D = \sum_k r_k^2` of per-cell residuals (:func:`residuals`):
+
+- counts (Poisson, or multinomial with the no-conversion cell): the deviance
+  residuals :math:`r_k = \mathrm{sign}(n_k - \mu_k)\sqrt{2[n_k \ln(n_k/\mu_k) - (n_k - \mu_k)]}`
+  (McCullagh & Nelder, *Generalized Linear Models*, 2nd ed. 1989, sec. 2.4.3);
+- ``sst``: :math:`r_k = (n_k - \mu_k)/\sqrt{V_k}`.
+
+So the fit is a bounded non-linear least-squares problem, solved by
+``scipy.optimize.least_squares`` (trust-region reflective, Branch, Coleman & Li,
+SIAM J. Sci. Comput. 21, 1 (1999)). Its Gauss-Newton steps use the Jacobian
+:math:`J = \partial r / \partial \theta`, which for these likelihoods is the
+Fisher scoring step, exact to first order at the minimum: it needs a few
+iterations of :math:`1 + k` evaluations each (forward differences), where
+Migrad's numerical gradients and its variable-metric Hessian needed several
+times more (docs/calibration.md, Speed). The parameter covariance is the inverse
+of the Gauss-Newton matrix,
+:math:`C = (J^T J)^{-1}` (:math:`\tfrac12 \partial^2 D / \partial\theta^2` to first order:
+the Cramér-Rao bound, what Hesse estimates with ``errordef = 1``).
+
+The :math:`k` columns of each Jacobian are independent model evaluations: with
+``workers > 1`` they run in forked processes (:class:`Evaluator`), each a pure
+function of its parameter values, so the numbers are the same for any number of
+workers (tested).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from spadscan.calibrate import Fit, RunModel
+
+__all__ = ["Evaluator", "active_evaluator", "least_squares_fit", "parallel", "residuals"]
+
+_BAD = 1e6
+"""Residual given to every cell of a run the simulator refuses (outside the model's domain)."""
+
+
+def residuals(model: RunModel, mu: np.ndarray) -> np.ndarray:
+    r"""Per-cell residuals whose squares sum to :func:`spadscan.calibrate.deviance`.
+
+    Parameters
+    ----------
+    model : RunModel
+    mu : (n_bins,) ndarray
+        Expected counts (for ``sst``: after :meth:`RunModel.expected`, whose model
+        variance the residual uses).
+
+    Returns
+    -------
+    ndarray
+        ``n_bins`` residuals, plus the no-conversion cell for one conversion per cycle.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> n, mu = np.array([3.0, 0.0, 5.0]), np.array([2.0, 1.0, 5.0])
+    >>> d = 2 * np.sum(np.where(n > 0, n * np.log(np.where(n > 0, n, 1) / mu), 0) - (n - mu))
+    >>> r = _deviance_residuals(n, mu)
+    >>> bool(np.isclose(np.sum(r**2), d)), float(r[2])
+    (True, 0.0)
+    """
+    n = model.counts
+    if model.run.architecture == "sst":
+        var = model.cache.get("sst_var")
+        var = np.maximum(mu, 1.0) if var is None else var
+        return np.asarray((n - mu) / np.sqrt(var), dtype=np.float64)
+    mu = np.maximum(mu, 1e-12)
+    if model.one_per_cycle:
+        n = np.append(n, max(model.n_cycles - n.sum(), 0.0))
+        mu = np.append(mu, max(model.n_cycles - mu.sum(), 1e-12))
+    return _deviance_residuals(n, mu)
+
+
+def _deviance_residuals(n: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(n > 0, n * np.log(np.where(n > 0, n, 1.0) / mu), 0.0)
+    d = np.maximum(2.0 * (t - (n - mu)), 0.0)
+    return np.asarray(np.sign(n - mu) * np.sqrt(d), dtype=np.float64)
+
+
+def _n_cells(model: RunModel) -> int:
+    return int(model.run.histogram.shape[-1]) + (1 if model.one_per_cycle else 0)
+
+
+def evaluate_point(
+    models: Sequence[RunModel],
+    effects: Sequence[tuple[str, Mapping[str, Any]]],
+    values: Mapping[str, float],
+) -> tuple[np.ndarray, list[float]]:
+    """All runs' residuals (concatenated) and each run's statistic at ``values``."""
+    from spadscan.calibrate import _split
+
+    nuis, eff = _split(values, effects)
+    parts, per_run = [], []
+    for m in models:
+        try:
+            r = residuals(m, m.expected(nuis, eff))
+            if not np.all(np.isfinite(r)):
+                raise FloatingPointError
+        except Exception:  # a value the simulator refuses: outside the model's domain
+            r = np.full(_n_cells(m), _BAD)
+        parts.append(r)
+        per_run.append(float(np.sum(r**2)))
+    return np.concatenate(parts), per_run
+
+
+# ----------------------------------------------------------------------------- processes
+_WORKER_MODELS: list[Any] = []
+
+
+def _worker_eval(task: tuple[int, Any, dict[str, float]]) -> tuple[np.ndarray, list[float]]:
+    key, effects, values = task
+    return evaluate_point(_WORKER_MODELS[key], effects, values)
+
+
+class Evaluator:
+    """Evaluates parameter points of one set of runs, in ``workers`` forked processes.
+
+    The processes are forked when the evaluator is made, so they inherit the runs
+    (traces, fluxes, cached chain solutions) without pickling; a task sends only
+    effect names and parameter values. ``workers = 1``: everything in this process.
+    """
+
+    def __init__(self, models: Sequence[RunModel], workers: int = 1) -> None:
+        self.models = list(models)
+        self.workers = max(int(workers), 1)
+        self._pool: Any = None
+        self._key = -1
+        if self.workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            from spadscan.workers import worker_init
+
+            for m in self.models:
+                m.base_flux()  # made once here, inherited by every worker
+            _WORKER_MODELS.append(self.models)
+            self._key = len(_WORKER_MODELS) - 1
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("fork"),
+                initializer=worker_init,
+                initargs=(os.getpid(),),
+            )
+
+    def covers(self, models: Sequence[RunModel]) -> bool:
+        """Whether ``models`` are this evaluator's runs (the same objects, in order)."""
+        return len(models) == len(self.models) and all(
+            a is b for a, b in zip(models, self.models, strict=True)
+        )
+
+    def many(
+        self,
+        effects: Sequence[tuple[str, Mapping[str, Any]]],
+        points: Sequence[Mapping[str, float]],
+    ) -> list[tuple[np.ndarray, list[float]]]:
+        """Residuals and per-run statistics at each point, in order."""
+        if self._pool is None or len(points) < 2:
+            return [evaluate_point(self.models, effects, p) for p in points]
+        eff = tuple((n, dict(v)) for n, v in effects)
+        tasks = [(self._key, eff, dict(p)) for p in points]
+        return list(self._pool.map(_worker_eval, tasks))
+
+    def close(self) -> None:
+        """End the worker processes."""
+        if self._pool is not None:
+            from spadscan.workers import stop_workers
+
+            stop_workers(self._pool)
+            self._pool = None
+            _WORKER_MODELS[self._key] = []
+
+
+_ACTIVE: list[Evaluator] = []
+
+
+def active_evaluator(models: Sequence[RunModel]) -> Evaluator:
+    """The evaluator of :func:`parallel` when it covers ``models``, else a serial one."""
+    for ev in reversed(_ACTIVE):
+        if ev.covers(models):
+            return ev
+    return Evaluator(models, 1)
+
+
+@contextmanager
+def parallel(models: Sequence[RunModel], workers: int) -> Iterator[Evaluator]:
+    """Fits over ``models`` inside the block evaluate their Jacobians in ``workers`` processes."""
+    ev = Evaluator(models, workers)
+    _ACTIVE.append(ev)
+    try:
+        yield ev
+    finally:
+        _ACTIVE.remove(ev)
+        ev.close()
+
+
+def default_workers() -> int:
+    """Two processes where two cores are available (the machine this was measured on)."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(2, int(n or 1)))
+
+
+# ----------------------------------------------------------------------------- the fit
+def least_squares_fit(
+    models: Sequence[RunModel],
+    effects: Sequence[tuple[str, Mapping[str, Any]]],
+    init: Mapping[str, float],
+    limits: Mapping[str, tuple[float | None, float | None]],
+    scales: Mapping[str, float],
+    fix: Sequence[str] = (),
+    progress: Callable[[], Any] | None = None,
+) -> Fit:
+    r"""Minimise :math:`D = \sum r^2` over the free parameters (module notes).
+
+    Parameters
+    ----------
+    models : sequence of RunModel
+    effects : sequence of (name, values)
+        As :func:`spadscan.calibrate.fit`.
+    init : mapping
+        Every parameter's start, by key.
+    limits : mapping
+        key -> (low, high), None for open.
+    scales : mapping
+        key -> typical size of a step (an error estimate): the fit works in
+        :math:`u = (\theta - \theta_0) / s`, so that every coordinate is of order one,
+        and differentiates forwards with a step of :math:`0.01\, s` (first Jacobian),
+        then :math:`0.003\, s`. A positive parameter whose limits span two decades or
+        more is fitted in :math:`u = \ln(\theta/\theta_0) / 0.05` instead.
+    fix : sequence of str
+        Keys held at their start.
+    progress : callable, optional
+        Called after each model evaluation.
+
+    Returns
+    -------
+    Fit
+        ``errors`` from :math:`(J^T J)^{-1}`; ``valid`` when scipy reports convergence.
+    """
+    from scipy.optimize import least_squares
+
+    from spadscan.calibrate import Fit, _split
+
+    ev = active_evaluator(models)
+    keys = list(init)
+    free = [k for k in keys if k not in fix]
+    x0 = np.array([float(init[k]) for k in free])
+    s = np.array([float(scales[k]) for k in free])
+    lo = np.array([(-np.inf if limits[k][0] is None else limits[k][0]) for k in free], dtype=float)
+    hi = np.array([(np.inf if limits[k][1] is None else limits[k][1]) for k in free], dtype=float)
+    x0 = np.clip(x0, lo, hi)
+    # a positive parameter whose limits span two decades or more (a lifetime) is fitted
+    # in its logarithm: u = ln(x / x0) / 0.05, a unit of u a 5 % change
+    log = (lo > 0) & np.isfinite(hi) & (hi >= 100 * np.where(lo > 0, lo, 1.0))
+    s = np.where(log, 0.05, s)
+    base = {k: float(init[k]) for k in keys}
+    calls = [0]
+    memo: dict[bytes, tuple[np.ndarray, list[float]]] = {}
+    h_rel = [0.01]
+
+    def to_x(u: np.ndarray) -> np.ndarray:
+        return np.clip(np.where(log, x0 * np.exp(u * s), x0 + u * s), lo, hi)
+
+    def point(u: np.ndarray) -> dict[str, float]:
+        return {**base, **{k: float(v) for k, v in zip(free, to_x(u), strict=True)}}
+
+    def tick(n: int) -> None:
+        calls[0] += n
+        if progress is not None:
+            for _ in range(n):
+                progress()
+
+    def fun(u: np.ndarray) -> np.ndarray:
+        key = u.tobytes()
+        if key not in memo:
+            memo[key] = ev.many(effects, [point(u)])[0]
+            tick(1)
+        return memo[key][0]
+
+    def jac(u: np.ndarray, *_: Any) -> np.ndarray:
+        r0 = fun(u)
+        steps = []
+        for i in range(len(free)):
+            h = h_rel[0]
+            if u[i] + h > u_hi[i]:  # one-sided away from a limit
+                h = -h
+            steps.append(h)
+        pts = []
+        for i, h in enumerate(steps):
+            du = np.zeros_like(u)
+            du[i] = h
+            pts.append(point(u + du))
+        out = ev.many(effects, pts)
+        tick(len(pts))
+        j = np.empty((r0.size, len(free)))
+        for i, ((r, _), h) in enumerate(zip(out, steps, strict=True)):
+            j[:, i] = (r - r0) / h
+        h_rel[0] = 0.003
+        return j
+
+    with np.errstate(divide="ignore"):
+        u_lo = np.where(log, np.log(np.where(log, lo, 1.0) / x0) / s, (lo - x0) / s)
+        u_hi = np.where(log, np.log(np.where(log, hi, 1.0) / x0) / s, (hi - x0) / s)
+    if free:
+        res = least_squares(
+            fun,
+            np.zeros(len(free)),
+            jac=jac,
+            bounds=(u_lo, u_hi),
+            method="trf",
+            x_scale=1.0,
+            ftol=1e-6,
+            xtol=1e-5,
+            gtol=1e-8,
+            max_nfev=60,
+        )
+        u_best = res.x
+        jac_best = np.asarray(res.jac)
+        valid = bool(res.success)
+    else:
+        u_best, jac_best, valid = np.zeros(0), np.zeros((0, 0)), True
+    fun(u_best)
+    r_best, per = memo[u_best.tobytes()]
+    values = point(u_best)
+    errors = dict.fromkeys(keys, 0.0)
+    if free:
+        cov = np.linalg.pinv(jac_best.T @ jac_best)
+        x_best = to_x(u_best)
+        for i, k in enumerate(free):
+            e = s[i] * math.sqrt(max(cov[i, i], 0.0))
+            errors[k] = float(x_best[i] * e if log[i] else e)  # d x = x d ln x
+    statistic = float(np.sum(r_best**2))
+    nuis, eff = _split(values, effects)
+    return Fit(
+        effects=tuple((n, dict(v)) for n, v in eff),
+        nuisance=nuis,
+        values=values,
+        errors=errors,
+        statistic=statistic,
+        per_run={m.run.name: d for m, d in zip(models, per, strict=True)},
+        n_free=len(free),
+        valid=valid,
+        calls=calls[0],
+        free=tuple(free),
+        limits={k: limits[k] for k in keys},
+    )
+
+
+# ----------------------------------------------------------------------------- starts
+_AMPLITUDE = {
+    "ghost": ("ratio", 0.1),
+    "stray_light": ("photons_per_cycle", 0.05),
+    "timing_tail": ("fraction", 0.15),
+    "afterpulsing": ("prob", 0.02),
+}
+"""Each candidate's amplitude and the probe value of the start scan."""
+
+
+def _shape_grid(name: str, structure: Mapping[str, Any]) -> list[dict[str, float]]:
+    """The shape parameter's scan of a candidate (seconds), with where the residuals point."""
+    if name == "ghost":
+        grid = [0.4e-9, 0.7e-9, 1.1e-9, 1.6e-9, 2.3e-9, 3.2e-9, 4.5e-9, 6.3e-9, 8.8e-9, 12e-9]
+        t = float(structure["relative_to_return"]["peak_time_s"])
+        grid += [t] if 0.2e-9 < t < 15e-9 else []
+        return [{"delay_s": d} for d in grid]
+    if name == "stray_light":
+        grid = [i * 1.5e-9 for i in range(20)]  # 0-28.5 ns: a third of the 4 ns pulse apart
+        t = float(structure["fixed_time"]["peak_time_s"])
+        grid += [t] if 0.0 <= t <= 30e-9 else []
+        return [{"delay_s": d} for d in grid]
+    if name == "timing_tail":
+        return [{"tau_s": t} for t in (0.2e-9, 0.4e-9, 0.8e-9, 1.5e-9, 3e-9, 6e-9, 12e-9)]
+    if name == "afterpulsing":
+        return [{"tau_s": t} for t in (10e-9, 25e-9, 60e-9, 150e-9, 400e-9, 1000e-9)]
+    return [{}]
+
+
+def scan_starts(
+    name: str,
+    models: Sequence[RunModel],
+    base: Fit,
+    structure: Mapping[str, Any],
+    progress: Callable[[], Any] | None = None,
+) -> list[dict[str, Any]]:
+    r"""The start of a candidate's fit: the best point of a scan of its shape parameter.
+
+    For each value of the shape parameter (delay or lifetime) on a grid, plus where the
+    residual stacks peak, one evaluation at a probe amplitude :math:`a` gives the change
+    :math:`\Delta r` of the residuals from the base fit's :math:`r_0`; the amplitude that
+    minimises :math:`|r_0 + (\hat a / a)\,\Delta r|^2` to first order is
+    :math:`\hat a = -a\, (\Delta r \cdot r_0) / (\Delta r \cdot \Delta r)` (clipped to the
+    candidate's limits). The start is the grid point of least linearised statistic at
+    its :math:`\hat a`: one evaluation per grid point (in the workers) instead of a fit
+    from each of several starts (docs/calibration.md, Speed).
+
+    Returns
+    -------
+    list of dict
+        One start (the effect's values); the catalogue's default for effects without a
+        shape scan (``tdc_phase_skew``, ``dead_time_model``).
+    """
+    from spadscan.calibrate import CANDIDATES
+
+    cand = CANDIDATES[name]
+    if name not in _AMPLITUDE:
+        return [dict(cand.start)]
+    amp, probe = _AMPLITUDE[name]
+    grid = _shape_grid(name, structure)
+    ev = active_evaluator(models)
+    idx = len(base.effects)
+    pts, effs = [], []
+    for g in grid:
+        shape = {k: float(np.clip(v, *cand.limits[k])) for k, v in g.items()}
+        start = {**cand.start, **shape, amp: probe}
+        effs.append(start)
+        vals = dict(base.values)
+        vals.update({f"{idx}.{name}.{p}": float(start[p]) for p in cand.params})
+        pts.append(vals)
+    effects = (*base.effects, (name, dict(cand.start)))
+    r0, _ = ev.many(base.effects, [base.values])[0]
+    out = ev.many(effects, pts)
+    if progress is not None:
+        for _ in range(len(pts) + 1):
+            progress()
+    lo, hi = cand.limits[amp]
+    best: tuple[float, dict[str, Any]] | None = None
+    for start, (r, _) in zip(effs, out, strict=True):
+        dr = r - r0
+        dd = float(dr @ dr)
+        a_hat = -probe * float(dr @ r0) / dd if dd > 0 else 0.0
+        a_hat = float(np.clip(a_hat, lo, hi))
+        stat = float(np.sum((r0 + (a_hat / probe) * dr) ** 2))
+        if best is None or stat < best[0]:
+            # a start strictly inside the limits: the fit differentiates from there
+            best = (stat, {**start, amp: max(a_hat, 0.05 * probe)})
+    assert best is not None
+    return [best[1]]
