@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import sys
 import tempfile
 import time
@@ -34,6 +36,11 @@ ambients_w_m2 = { dark = 0.0, room = 1.6 }
 SETS = ["--set", "tdc.window_s=40e-9", "--set", "numerics.rays=50000"]
 
 
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def draw(effect: str, rng: np.random.Generator) -> dict[str, float | str]:
     """A magnitude within the issue's ranges (log-uniform where they span decades)."""
     lu = lambda lo, hi: float(np.exp(rng.uniform(np.log(lo), np.log(hi))))  # noqa: E731
@@ -46,9 +53,9 @@ def draw(effect: str, rng: np.random.Generator) -> dict[str, float | str]:
     if effect == "ghost":
         return {"delay_s": rng.uniform(0.5e-9, 10e-9), "ratio": lu(0.05, 1.0)}
     if effect == "tdc_phase_skew":
-        return {
-            "sigma_s": rng.uniform(20e-12, 50e-12)
-        }  # the simulator's limit: docs/measurement.md
+        # 20-50 ps: the issue's 20-200 ps cannot be expressed, every offset must stay
+        # within +-tdc.bin_s / 2 = 125 ps (docs/measurement.md)
+        return {"sigma_s": rng.uniform(20e-12, 50e-12)}
     if effect == "dead_time_model":
         return {"model": str(rng.choice(["nonparalyzable", "paralyzable"]))}
     raise ValueError(effect)
@@ -65,6 +72,9 @@ def main() -> int:
     ap.add_argument("--effects", default=",".join(cal.CANDIDATES))
     ap.add_argument("--max-effects", type=int, default=1)
     ap.add_argument("--plan", default=None)
+    ap.add_argument("--workers", type=int, default=2, help="processes per calibration [2]")
+    ap.add_argument("--out", default=None, help="also write the JSON here (rows as they come)")
+    ap.add_argument("--seed0", type=int, default=0, help="first seed [0]")
     args = ap.parse_args()
     effects = [e for e in args.effects.split(",") if e]
     rows = []
@@ -73,8 +83,9 @@ def main() -> int:
         if not args.plan:
             plan.write_text(PLAN)
         n_clean = args.seeds if args.clean_seeds is None else args.clean_seeds
-        jobs = [("none", s) for s in range(n_clean)]
-        jobs += [(e, s) for e in effects for s in range(args.seeds)]
+        s0 = args.seed0
+        jobs = [(e, s) for s in range(s0, s0 + args.seeds) for e in effects]
+        jobs += [("none", s) for s in range(s0, s0 + n_clean)]
         for effect, seed in jobs:
             rng = np.random.default_rng([seed, len(effect)])
             params = {} if effect == "none" else draw(effect, rng)
@@ -90,8 +101,9 @@ def main() -> int:
                 rows.append({"truth": effect, "seed": seed, "params": params, "error": "synth"})
                 continue
             t0 = time.perf_counter()
+            c0 = time.process_time() + _children_cpu()
             models = cal.build_models(read_measurement(path), seed=seed)
-            r = cal.calibrate(models, max_effects=args.max_effects)
+            r = cal.calibrate(models, max_effects=args.max_effects, workers=args.workers)
             row = {
                 "truth": effect,
                 "seed": seed,
@@ -100,6 +112,8 @@ def main() -> int:
                 "delta_ic": {c.effect: round(c.delta_ic, 2) for c in r.candidates},
                 "relative_gain": r.gain["relative_gain"],
                 "wall_s": round(time.perf_counter() - t0, 1),
+                "cpu_s": round(time.process_time() + _children_cpu() - c0, 1),
+                "load_1min": round(os.getloadavg()[0], 2),
                 "baseline_p_value": r.baseline_gof["p_value"],
             }
             hit = next((c for c in r.candidates if c.effect == effect), None)
@@ -112,6 +126,8 @@ def main() -> int:
                 row["pulls"] = pulls
             rows.append(row)
             print(json.dumps(row, default=str), file=sys.stderr, flush=True)
+            if args.out:
+                Path(args.out).write_text(json.dumps({"files": rows}, indent=1, default=str))
     labels = ["none", *effects]
     confusion = {t: {} for t in labels}
     for row in rows:

@@ -5,6 +5,15 @@
 - a ghost: an inter-reflection that repeats every return after a fixed extra
   delay at a fraction of its power (cf. the lens inter-reflection ~1.26 ns after
   the main peak in the measured IRFs of data/real/wisc_irf).
+
+And the two nuisances that ``spadscan calibrate`` fits (issue 12), so that a
+calibrated config carries them (identity by default):
+
+- ``background_scale``: the ambient photon rate of every SPAD times this
+  factor (the coupling of ambient light the tracer does not get right: stray
+  paths, filter leakage); the dark count rate is not scaled;
+- ``time_offset_s``: every laser sample (return, stray light, ghost) arrives
+  this much later, relative to the converters' bins (a trigger or cable delay).
 """
 
 from __future__ import annotations
@@ -30,12 +39,18 @@ class InstrumentParams:
         Extra delay of the ghost after each return [s].
     ghost_fraction : float
         Ghost energy as a fraction of the return's [-].
+    background_scale : float
+        Factor on the ambient photon rate of every SPAD [-] (1: as traced).
+    time_offset_s : float
+        Delay added to every laser sample's arrival, either sign [s] (0: none).
     """
 
     stray_delays_s: tuple[float, ...] = ()
     stray_power_ratios: tuple[float, ...] = ()
     ghost_delay_s: float = 0.0
     ghost_fraction: float = 0.0
+    background_scale: float = 1.0
+    time_offset_s: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.stray_delays_s) != len(self.stray_power_ratios):
@@ -47,3 +62,5 @@ class InstrumentParams:
             check_range(f"instrument.stray_power_ratios[{i}]", p, 0.0, 1.0)
         check_range("instrument.ghost_delay_s", self.ghost_delay_s, 0.0)
         check_range("instrument.ghost_fraction", self.ghost_fraction, 0.0, 1.0)
+        check_range("instrument.background_scale", self.background_scale, 0.0)
+        check_range("instrument.time_offset_s", self.time_offset_s, -1.0, 1.0)

@@ -162,6 +162,11 @@ def background_rate_cps(
     return np.asarray(coupling_m2, dtype=np.float64) * (ambient.irradiance_w_m2 / photon_energy_j)
 
 
+def _scaled(rate: np.ndarray, factor: float) -> np.ndarray:
+    """``rate * factor``; the array itself at 1 (the default stays bit-identical)."""
+    return rate if factor == 1.0 else rate * float(factor)
+
+
 def _check_response(response: OpticalResponse) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n_spad = response.layout.n_spad
     spad = np.asarray(response.signal_spad)
@@ -352,9 +357,10 @@ def photon_flux(
     (:func:`instrument_samples`); (ii) a ghost: every sample, stray light
     included, repeated at delay :math:`d_k + \delta_g` with weight
     :math:`g\, w_k` (added energy, one order only: the ghost of a ghost,
-    :math:`g^2`, is neglected). Delays are then reduced modulo the period.
+    :math:`g^2`, is neglected); (iii) ``instrument.time_offset_s`` added to every
+    delay. Delays are then reduced modulo the period.
 
-    The background is :func:`background_rate_cps`.
+    The background is :func:`background_rate_cps` times ``instrument.background_scale``.
     """
     for name, value, cls in (
         ("laser", laser, LaserParams),
@@ -389,6 +395,8 @@ def photon_flux(
         spad = np.concatenate([spad, spad])
         delay_s = np.concatenate([delay_s, delay_s + instrument.ghost_delay_s])
         fraction = np.concatenate([fraction, fraction * instrument.ghost_fraction])
+    if instrument.time_offset_s != 0.0:  # skipped at 0: the default stays bit-identical
+        delay_s = delay_s + instrument.time_offset_s
     keep = fraction > 0.0
     spad, delay_s, fraction = spad[keep], np.mod(delay_s[keep], laser.period_s), fraction[keep]
 
@@ -423,8 +431,9 @@ def photon_flux(
         t0_s=(c_lo[row_cluster] + j_lo) * dt,
         dt_s=dt,
         signal_rate_cps=rate,
-        background_rate_cps=background_rate_cps(
-            response.background_coupling_m2, ambient, band_filter
+        background_rate_cps=_scaled(
+            background_rate_cps(response.background_coupling_m2, ambient, band_filter),
+            instrument.background_scale,
         ),
         period_s=laser.period_s,
         row_spad=row_spad,

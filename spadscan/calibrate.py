@@ -133,7 +133,7 @@ CANDIDATES: dict[str, Candidate] = {
     "tdc_phase_skew": Candidate(
         "tdc_phase_skew",
         _skew_names(),
-        {n: (-100e-12, 100e-12) for n in _skew_names()},
+        {n: (-125e-12, 125e-12) for n in _skew_names()},  # +-tdc.bin_s / 2 of the presets
         dict.fromkeys(_skew_names(), 0.0),
     ),
     "dead_time_model": Candidate(
@@ -1308,31 +1308,39 @@ def _calibrate(
 def calibrated_overrides(
     measurement: Measurement, f: Fit
 ) -> tuple[dict[str, dict[str, Any]], list[str]]:
-    """Config sections of the extended model and the nuisances the config cannot carry.
+    """Config sections of the extended model: the named effects and the three nuisances.
 
     ``s_sig`` -> ``laser.avg_power_w = P s_sig`` (the one key scaling laser light
-    alone); the effects' keys from :func:`effect_overrides` (stray light at the
-    calibrated power, so its photons per cycle stay as fitted). ``s_bg`` and
-    ``t_off`` have no config key yet (docs/calibration.md): returned as notes.
+    alone); ``s_bg`` -> ``instrument.background_scale`` (believed value times ``s_bg``);
+    ``t_off`` -> ``instrument.time_offset_s`` (believed value plus ``t_off``); the
+    effects' keys from :func:`effect_overrides` (stray light at the calibrated power,
+    so its photons per cycle stay as fitted). The second element lists what the config
+    cannot carry (nothing since the two instrument keys exist; kept for the report).
     """
     believed = measurement.instrument_config()
     power = float(believed.laser.avg_power_w) * f.nuisance["s_sig"]
-    out: dict[str, dict[str, Any]] = {"laser": {"avg_power_w": power}}
+    inst = believed.instrument
+    out: dict[str, dict[str, Any]] = {
+        "laser": {"avg_power_w": power},
+        "instrument": {
+            "background_scale": float(inst.background_scale) * f.nuisance["s_bg"],
+            "time_offset_s": float(inst.time_offset_s) + f.nuisance["t_off"],
+        },
+    }
     calibrated = believed.replace("laser", avg_power_w=power)
     for name, values in f.effects:
         for section, keys in effect_overrides(name, values, calibrated, 1.0).items():
             out.setdefault(section, {}).update(keys)
-    notes = [
-        f"s_bg = {f.nuisance['s_bg']:.6g}: no config key scales the ambient coupling alone "
-        "(proposed instrument.ambient_scale); not carried",
-        f"t_off = {f.nuisance['t_off']:.6g} s: no config key delays the laser "
-        "(proposed laser.emission_delay_s); not carried",
-    ]
-    return out, notes
+    return out, []
 
 
 def calibrated_toml(measurement: Measurement, f: Fit) -> str:
-    """``calibrated.toml``: believed sections, then the fitted keys; base preset in a comment."""
+    """``calibrated.toml``: the preset line, the believed sections, then the fitted keys.
+
+    A ``--config`` file whose ``preset = "..."`` line names the base preset
+    (``spadscan.config.load_config``), so ``spadscan scan --config calibrated.toml``
+    runs on the calibrated instrument.
+    """
     import tomllib
 
     from spadscan.measurement import toml_dumps
@@ -1344,13 +1352,13 @@ def calibrated_toml(measurement: Measurement, f: Fit) -> str:
     for section, keys in over.items():
         merged.setdefault(section, {}).update(keys)
     head = [
-        f"# base preset: {preset} (pass --preset {preset})",
-        "# written by spadscan calibrate: the believed instrument, the named effects and the",
-        "# fitted signal-efficiency scale as laser.avg_power_w",
+        "# written by spadscan calibrate: the believed instrument, the named effects, the",
+        "# fitted signal-efficiency scale as laser.avg_power_w, the background scale and the",
+        "# time offset as instrument.background_scale and instrument.time_offset_s",
         *[f"# {n}" for n in notes],
         "",
     ]
-    return "\n".join(head) + toml_dumps(merged)
+    return "\n".join(head) + toml_dumps(merged, top={"preset": preset})
 
 
 def predict(measurement: Measurement, models: Sequence[RunModel]) -> dict[str, Any]:
@@ -1404,6 +1412,11 @@ def with_configs(measurement: Measurement, paths: Sequence[str]) -> Measurement:
             layer = tomllib.loads(Path(p).read_text())
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"--config {p}: {exc}") from None
+        named = layer.pop("preset", None)
+        if named is not None and named != preset:
+            raise ConfigError(
+                f"--config {p}: preset = {named!r}, but the file's instrument is preset {preset!r}"
+            )
         for section, keys in layer.items():
             if not isinstance(keys, dict):
                 raise ConfigError(f"--config {p}: top-level key {section!r}: only [sections]")

@@ -166,9 +166,10 @@ def report_markdown(
         "",
         ("**" + ", ".join(named) + "**" if named else "None: the data agree with the model."),
         "",
-        f"Extended model: `{doc['extended']['config_path']}` (pass the base preset it names). "
-        "The background scale and the time offset have no config key yet: they are in its "
-        "comments, not in its keys.",
+        f"Extended model: `{doc['extended']['config_path']}`, a `--config` file naming its "
+        "base preset (`spadscan scan --config calibrated.toml`); the signal scale is in "
+        "`laser.avg_power_w`, the background scale and the time offset in "
+        "`instrument.background_scale` and `instrument.time_offset_s`.",
         "",
         "## Gain on held-out runs",
         "",

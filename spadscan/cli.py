@@ -47,9 +47,24 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _PresetAction(argparse.Action):
+    """``--preset NAME``, remembering that it was given (a config file's ``preset`` line
+    replaces only the default: ``spadscan.config.load_config``)."""
+
+    def __call__(self, parser: Any, namespace: Any, values: Any, option: Any = None) -> None:
+        setattr(namespace, self.dest, values)
+        namespace.preset_given = True
+
+
 def _add_common(p: argparse.ArgumentParser, default_preset: str) -> None:
     g = p.add_argument_group("configuration")
-    g.add_argument("--preset", default=default_preset, help=f"preset name [{default_preset}]")
+    g.add_argument(
+        "--preset",
+        default=default_preset,
+        action=_PresetAction,
+        help=f"preset name [{default_preset}, or the --config file's preset line]",
+    )
+    p.set_defaults(preset_given=False)
     g.add_argument(
         "--config",
         dest="configs",
@@ -78,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=module.HELP, description=module.__doc__)
         _add_common(p, module.DEFAULT_PRESET)
         module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _default_preset=p.get_default("preset"))
     return parser
 
 
@@ -155,6 +170,14 @@ def _run(args: argparse.Namespace) -> int:
     try:
         # every command's --json / --plot is proven writable before any work
         check_file_outputs(args)
+        if getattr(args, "configs", None):  # a config file may name its preset
+            from spadscan.config import effective_preset
+
+            # given: by the common option, or by a command's own (``import``'s, after the
+            # instrument name), which leaves something other than the default
+            given = args.preset_given or args.preset != getattr(args, "_default_preset", None)
+            args.preset_given = given
+            args.preset = effective_preset(args.preset, args.configs, preset_is_default=not given)
         return int(args._run(args))
     except SpadscanError as exc:
         print(f"spadscan: error: {exc}", file=sys.stderr)

@@ -1,7 +1,10 @@
 """Configuration: presets, ``--config`` files and ``--set`` overrides, validated.
 
 The only module that reads TOML. The order is preset, then ``--config FILE``,
-then each ``--set section.key=value`` in turn (a later one wins). Every section
+then each ``--set section.key=value`` in turn (a later one wins). A config file
+may name its preset in a top-level line ``preset = "NAME"``: it replaces the
+command's default preset; an explicit ``--preset`` naming another one is an
+error (exit 2), as are two files naming different ones. Every section
 maps to one frozen parameter dataclass whose field names are the TOML keys; the
 dataclass checks its own ranges in ``__post_init__``. Here we add what a
 dataclass cannot know: unknown sections and keys, missing keys and wrong types
@@ -43,6 +46,7 @@ __all__ = [
     "SECTIONS",
     "load_config",
     "parse_set",
+    "effective_preset",
     "preset_names",
     "resolve_config",
 ]
@@ -254,10 +258,55 @@ def _read_config_file(path: Path) -> dict[str, Any]:
     return _read_toml(text, str(path))
 
 
+def _paths(config_path: str | Path | Sequence[str | Path] | None) -> list[Path]:
+    if config_path is None:
+        return []
+    if isinstance(config_path, str | Path):
+        return [Path(config_path)]
+    return [Path(p) for p in config_path]
+
+
+def _file_preset(
+    preset: str | None, layers: Sequence[tuple[Path, dict[str, Any]]], preset_is_default: bool
+) -> str | None:
+    """The preset after the config files' ``preset = "..."`` lines (removed from the layers).
+
+    A file's line replaces a default preset (or none); an explicit ``--preset`` must
+    name the same preset; two files must agree.
+    """
+    named: list[tuple[Path, str]] = []
+    for path, layer in layers:
+        if "preset" not in layer:
+            continue
+        value = layer.pop("preset")
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: preset = {value!r} must be a preset name (a string)")
+        if value not in PRESETS:
+            raise ConfigError(
+                f"{path}: preset {value!r} is unknown; valid presets: {', '.join(PRESETS)}"
+            )
+        named.append((path, value))
+    if not named:
+        return preset
+    first_path, first = named[0]
+    for path, value in named[1:]:
+        if value != first:
+            raise ConfigError(
+                f"{path}: preset = {value!r}, but {first_path} names preset = {first!r}"
+            )
+    if preset is not None and not preset_is_default and preset != first:
+        raise ConfigError(
+            f"--preset {preset}: {first_path} names preset = {first!r}; give one, or the same"
+        )
+    return first
+
+
 def load_config(
     preset: str | None = "lab",
     config_path: str | Path | Sequence[str | Path] | None = None,
     sets: Sequence[str] = (),
+    *,
+    preset_is_default: bool = False,
 ) -> dict[str, Any]:
     """Merge preset, config files and ``--set`` overrides into a raw dict (unvalidated).
 
@@ -267,32 +316,48 @@ def load_config(
         Preset name (``lab``, ``automotive``) or None for none.
     config_path : path, sequence of paths or None
         ``--config`` files, layered in order: each key of a later file replaces
-        the same key of an earlier one (as ``--set`` does), other keys stay.
+        the same key of an earlier one (as ``--set`` does), other keys stay. A file
+        may name its preset in a top-level line ``preset = "lab"`` (as
+        ``calibrated.toml`` does): then that preset is the base.
     sets : sequence of str
         ``section.key=value`` overrides, applied last, in order.
+    preset_is_default : bool
+        ``preset`` was not asked for (the command's default): a config file's
+        ``preset`` line replaces it. Otherwise a file naming another preset is an
+        error.
 
     Raises
     ------
     ConfigError
         Naming the file or ``--set`` item: unreadable, not UTF-8, not TOML, or a
-        number that is not finite (``inf``, ``nan``, ``1e400``).
+        number that is not finite (``inf``, ``nan``, ``1e400``); a ``preset`` line
+        that is unknown, differs from another file's, or from an explicit ``--preset``.
     """
-    raw: dict[str, Any] = _load_preset(preset) if preset else {}
-    if config_path is None:
-        paths: list[Path] = []
-    elif isinstance(config_path, str | Path):
-        paths = [Path(config_path)]
-    else:
-        paths = [Path(p) for p in config_path]
-    for path in paths:
+    layers = []
+    for path in _paths(config_path):
         layer = _read_config_file(path)
         _check_finite(layer, f"--config {path}")
+        layers.append((path, layer))
+    preset = _file_preset(preset, layers, preset_is_default)
+    raw: dict[str, Any] = _load_preset(preset) if preset else {}
+    for path, layer in layers:
         _merge(raw, layer, str(path))
     for item in sets:
         section, key, value = parse_set(item)
         _check_finite({section: {key: value}}, "--set")
         raw.setdefault(section, {})[key] = value
     return raw
+
+
+def effective_preset(
+    preset: str | None,
+    config_path: str | Path | Sequence[str | Path] | None,
+    *,
+    preset_is_default: bool = False,
+) -> str | None:
+    """The preset :func:`load_config` would use with these arguments (same errors)."""
+    layers = [(p, _read_config_file(p)) for p in _paths(config_path)]
+    return _file_preset(preset, layers, preset_is_default)
 
 
 def _check_finite(layer: Mapping[str, Any], source: str) -> None:

@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_effects < 0:
         raise ConfigError(f"--max-effects {args.max_effects} must be >= 0")
-    if args.preset != DEFAULT_PRESET or args.configs or args.sets:
+    if getattr(args, "preset_given", False) or args.configs or args.sets:
         raise ConfigError(
             "--preset/--config/--set: calibrate takes the instrument from the file's /instrument"
         )

@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from spadscan import calibrate as cal
     from spadscan.measurement import read_measurement
 
-    if args.preset != DEFAULT_PRESET or args.sets:
+    if getattr(args, "preset_given", False) or args.sets:
         raise ConfigError("--preset/--set: predict takes the instrument from the file and --config")
     if args.seed < 0:
         raise ConfigError(f"--seed {args.seed} must be >= 0")

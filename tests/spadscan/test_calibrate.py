@@ -97,10 +97,19 @@ def test_cli_json_has_exactly_the_issue_keys_and_writes_a_config(files, tmp_path
     assert len(list((out / "figures").glob("*.png"))) == 4
     # calibrated.toml is a config every command takes, and carries the ghost
     text = (out / "calibrated.toml").read_text()
-    assert text.startswith("# base preset: lab")
-    config = resolve_config(load_config("lab", [str(out / "calibrated.toml")], []))
+    assert 'preset = "lab"' in text.splitlines()
+    # its preset line replaces a default preset, and the fitted nuisances are keys
+    config = resolve_config(
+        load_config("automotive", [str(out / "calibrated.toml")], [], preset_is_default=True)
+    )
     assert config.instrument.ghost_fraction == pytest.approx(
         doc["extended"]["params"]["ghost"]["ratio"]
+    )
+    nu = doc["extended"]["params"]["nuisance"]
+    assert config.instrument.background_scale == pytest.approx(nu["s_bg"])
+    assert config.instrument.time_offset_s == pytest.approx(nu["t_off"])
+    assert config.laser.avg_power_w == pytest.approx(
+        resolve_config(load_config("lab")).laser.avg_power_w * nu["s_sig"]
     )
     # predict with it: the issue's JSON
     rc = main(["predict", str(files["ghost"]), "--config", str(out / "calibrated.toml"),
