@@ -1,14 +1,16 @@
 """Issue 12's matrix: hide each catalogue effect (and none) and count what calibrate names.
 
 For every effect and seed, a magnitude is drawn within the issue's ranges, a
-measurement is synthesised (the small plan of tests/spadscan/test_calibrate.py
-unless ``--plan``), and ``spadscan.calibrate.calibrate`` runs on it with every
-candidate. Prints JSON: per file the truth, the named effects, the candidates'
-delta IC and the recovered parameters in units of their reported errors; the
-confusion matrix (truth -> named), the false-alarm rate on clean files (with its
-binomial 95 % upper limit) and the wall time per file.
+measurement is synthesised (the five-run ``PLAN`` below unless ``--plan``), and
+``spadscan.calibrate.calibrate`` runs on it with every candidate. Prints JSON: per
+file the truth, the named effects, the candidates' delta IC, the recovered
+parameters and their pulls (fit - truth) / error; then the confusion matrix
+(truth -> named), the false-alarm rate on clean files with its Clopper-Pearson 95 %
+interval, the pulls of the correctly named files and the wall time per file.
 
-    python benchmarks/bench_calibrate.py --seeds 5 [--effects ghost,stray_light] [--max-effects 1]
+    python benchmarks/bench_calibrate.py --seeds 5 --clean-seeds 20 [--effects ghost,...]
+        [--seed0 S] [--out rows.json]      # run in chunks of ~15 min with --seed0
+    python benchmarks/bench_calibrate.py --summarise rows1.json rows2.json ...
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import resource
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +30,27 @@ from scipy import stats
 
 PLAN = """
 cycles = 10000
-architecture = "first_photon"
-[grid]
-distances_m = [2.0, 4.0]
-targets = { black = 0.10 }
-ambients_w_m2 = { dark = 0.0, room = 1.6 }
+[[runs]]
+name = "black_2m_dark"
+distance_m = 2.0
+reflectivity = 0.10
+architecture = ["first_photon", "multi_event"]
+[[runs]]
+name = "black_4m_room"
+distance_m = 4.0
+reflectivity = 0.10
+ambient_irradiance_w_m2 = 1.6
+architecture = ["first_photon", "multi_event"]
+[[runs]]
+name = "white_2m_dark"
+distance_m = 2.0
+reflectivity = 0.99
+architecture = "multi_event"
 """
+# five runs: first_photon alone cannot see a dead-time model (one conversion a cycle, the
+# SPAD recharged long before the next: the Asimov delta statistic of a swap is 0.00) and
+# saturates on a white target; the multi_event runs see the dead time and the pulse shape
+# (docs/calibration.md, Detection power)
 SETS = ["--set", "tdc.window_s=40e-9", "--set", "numerics.rays=50000"]
 
 
@@ -75,7 +93,15 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes per calibration [2]")
     ap.add_argument("--out", default=None, help="also write the JSON here (rows as they come)")
     ap.add_argument("--seed0", type=int, default=0, help="first seed [0]")
+    ap.add_argument(
+        "--summarise", nargs="+", metavar="JSON", help="only summarise the --out files given"
+    )
     args = ap.parse_args()
+    if args.summarise:
+        rows = [r for f in args.summarise for r in json.loads(Path(f).read_text())["files"]]
+        effects = [e for e in args.effects.split(",") if e]
+        print(json.dumps(summarise(rows, effects, cal.DEFAULT_THRESHOLD), indent=1))
+        return 0
     effects = [e for e in args.effects.split(",") if e]
     rows = []
     with tempfile.TemporaryDirectory() as d:
@@ -84,10 +110,12 @@ def main() -> int:
             plan.write_text(PLAN)
         n_clean = args.seeds if args.clean_seeds is None else args.clean_seeds
         s0 = args.seed0
-        jobs = [(e, s) for s in range(s0, s0 + args.seeds) for e in effects]
-        jobs += [("none", s) for s in range(s0, s0 + n_clean)]
+        jobs = []
+        for s in range(s0, s0 + max(args.seeds, n_clean)):
+            jobs += [("none", s)] if s < s0 + n_clean else []
+            jobs += [(e, s) for e in effects] if s < s0 + args.seeds else []
         for effect, seed in jobs:
-            rng = np.random.default_rng([seed, len(effect)])
+            rng = np.random.default_rng([seed, zlib.crc32(effect.encode())])
             params = {} if effect == "none" else draw(effect, rng)
             inject = []
             if params:
@@ -128,24 +156,52 @@ def main() -> int:
             print(json.dumps(row, default=str), file=sys.stderr, flush=True)
             if args.out:
                 Path(args.out).write_text(json.dumps({"files": rows}, indent=1, default=str))
+    print(json.dumps(summarise(rows, effects, cal.DEFAULT_THRESHOLD), indent=1, default=str))
+    return 0
+
+
+def summarise(rows: list[dict], effects: list[str], threshold: float) -> dict:
+    """Confusion matrix, false-alarm rate with its binomial interval, pulls per parameter."""
     labels = ["none", *effects]
-    confusion = {t: {} for t in labels}
+    confusion: dict[str, dict[str, int]] = {t: {} for t in labels}
     for row in rows:
         named = row.get("named")
         key = "error" if named is None else (named[0] if named else "none")
         confusion[row["truth"]][key] = confusion[row["truth"]].get(key, 0) + 1
     clean = [r for r in rows if r["truth"] == "none" and "named" in r]
     fa = sum(bool(r["named"]) for r in clean)
-    upper = float(stats.beta.ppf(0.95, fa + 1, len(clean) - fa)) if clean else None
-    print(json.dumps({
-        "files": rows,
+    n = len(clean)
+    # Clopper-Pearson 95 % interval (Clopper & Pearson, Biometrika 26, 404 (1934))
+    lo = float(stats.beta.ppf(0.025, fa, n - fa + 1)) if fa > 0 else 0.0
+    hi = float(stats.beta.ppf(0.975, fa + 1, n - fa)) if n and fa < n else 1.0
+    pulls: dict[str, dict[str, list[float]]] = {}
+    for r in rows:
+        if r["truth"] != "none" and r.get("named") and r["named"][0] == r["truth"]:
+            for k, v in r.get("pulls", {}).items():
+                pulls.setdefault(r["truth"], {}).setdefault(k, []).append(v)
+    pull_stats = {
+        e: {
+            k: {
+                "n": len(v),
+                "mean": float(np.mean(v)),
+                "rms": float(np.sqrt(np.mean(np.square(v)))),
+            }  # noqa: E501
+            for k, v in d.items()
+        }
+        for e, d in pulls.items()
+    }
+    return {
         "confusion": confusion,
         "false_alarms": fa,
-        "clean_files": len(clean),
-        "false_alarm_rate_upper_95": upper,
-        "threshold_delta_bic": cal.DEFAULT_THRESHOLD,
-    }, indent=1, default=str))  # fmt: skip
-    return 0
+        "clean_files": n,
+        "false_alarm_rate": fa / n if n else None,
+        "false_alarm_rate_95": [lo, hi],
+        "pulls_of_correctly_named": pull_stats,
+        "threshold_delta_bic": threshold,
+        "wall_s_median": float(np.median([r["wall_s"] for r in rows if "wall_s" in r]))
+        if rows
+        else None,
+    }
 
 
 if __name__ == "__main__":

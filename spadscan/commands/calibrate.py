@@ -51,6 +51,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "tdc_phase_skew, dead_time_model]",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the traces [0]")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes for the fits [2 where two cores are free]; the result does not depend on it",
+    )
     p.add_argument("--no-figures", action="store_true", help="no per-run figures")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -85,6 +92,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--threshold {args.threshold}: must be a finite number")
     if args.seed < 0:
         raise ConfigError(f"--seed {args.seed} must be >= 0")
+    from spadscan.calibrate_fit import default_workers
+
+    workers = default_workers() if args.workers is None else int(args.workers)
+    if workers < 1:
+        raise ConfigError(f"--workers {args.workers} must be >= 1")
     out = check_out_dir(args.out)
     with FolderLock(out):
         measurement = read_measurement(args.file)
@@ -112,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
                     threshold=threshold,
                     candidates=effects,
                     progress=bar.update,
+                    workers=workers,
                 )
                 bar.update(total - bar.n)  # selection may stop early: the bar ends full
         elapsed = time.perf_counter() - t_start

@@ -131,6 +131,7 @@ def test_cli_json_has_exactly_the_issue_keys_and_writes_a_config(files, tmp_path
         (["calibrate", "{clean}", "--out", "{out}", "--holdout", "nope"], "nope"),
         (["calibrate", "{clean}", "--out", "{out}", "--effects", "gremlins"], "gremlins"),
         (["calibrate", "{clean}", "--out", "{out}", "--threshold", "nan"], "--threshold"),
+        (["calibrate", "{clean}", "--out", "{out}", "--workers", "0"], "--workers"),
         (["predict", "{missing}"], "missing.h5"),
         (["predict", "{clean}", "--config", "{missing}"], "missing.h5"),
     ],
@@ -161,3 +162,56 @@ def test_sst_runs_through_and_says_its_p_value_is_approximate(tmp_path) -> None:
     assert "approximate for sst" in r.baseline_gof["p_value_method"]
     assert 0.0 <= r.baseline_gof["p_value"] <= 1.0 and r.baseline_gof["dof"] > 100
     assert len(r.candidates) == 1 and r.candidates[0].param_errors["ratio"] >= 0.0
+
+
+def test_the_fit_is_the_same_with_two_worker_processes(files) -> None:
+    """Determinism: the Jacobian columns evaluated in forked workers give the same numbers."""
+    from spadscan.calibrate_fit import parallel
+
+    models = cal.build_models(read_measurement(files["ghost"]), seed=1)
+    serial = cal.fit(models, [("ghost", dict(GHOST))])
+    with parallel(models, 2) as ev:
+        assert ev.workers == 2
+        forked = cal.fit(models, [("ghost", dict(GHOST))])
+    assert forked.values == serial.values and forked.errors == serial.errors
+    assert forked.statistic == serial.statistic
+
+
+def test_least_squares_minimum_and_errors_agree_with_migrad_and_hesse(files) -> None:
+    """The Gauss-Newton fit against iminuit's Migrad + Hesse on the same deviance:
+    same minimum (to the fits' tolerance, well below one unit of -2 ln L) and errors
+    within 10 % (Hesse's numerical second derivatives vs (J^T J)^-1)."""
+    from iminuit import Minuit
+
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    f = cal.fit(models)
+
+    def cost(s_sig: float, s_bg: float, t_off: float) -> float:
+        nu = {"s_sig": s_sig, "s_bg": s_bg, "t_off": t_off * 1e-12}
+        return sum(cal.deviance(m, m.expected(nu)) for m in models)
+
+    m = Minuit(cost, s_sig=1.0, s_bg=1.0, t_off=0.0)
+    m.errordef = 1.0
+    m.errors["s_sig"], m.errors["s_bg"], m.errors["t_off"] = 0.05, 0.05, 50.0
+    m.limits["s_bg"] = (0.0, 50.0)
+    m.migrad()
+    m.hesse()
+    assert m.valid
+    assert f.statistic == pytest.approx(m.fval, abs=0.05)
+    for k, scale in (("s_sig", 1.0), ("s_bg", 1.0), ("t_off", 1e-12)):
+        assert f.errors[k] == pytest.approx(m.errors[k] * scale, rel=0.1), k
+        assert abs(f.values[k] - m.values[k] * scale) < 0.1 * f.errors[k], k
+
+
+def test_residuals_square_to_the_deviance(files) -> None:
+    """calibrate_fit.residuals is the deviance, cell by cell (multinomial: with the
+    no-conversion cell)."""
+    import numpy as np
+
+    from spadscan.calibrate_fit import residuals
+
+    (m, *_) = cal.build_models(read_measurement(files["clean"]), seed=1)
+    mu = m.expected({"s_sig": 1.1, "s_bg": 0.9, "t_off": 3e-11})
+    r = residuals(m, mu)
+    assert m.one_per_cycle and r.size == m.counts.size + 1
+    assert float(np.sum(r**2)) == pytest.approx(cal.deviance(m, mu), rel=1e-12)
