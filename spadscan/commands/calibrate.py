@@ -56,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="processes for the fits [2 where two cores are free]; the result does not depend on it",
+        help="processes for the fits [2 where two cores exist]; the result does not depend on it",
     )
     p.add_argument("--no-figures", action="store_true", help="no per-run figures")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
