@@ -1234,6 +1234,8 @@ def _calibrate(
     candidates: Sequence[str],
     progress: Callable[[int], Any] | None,
 ) -> CalibrationResult:
+    from spadscan.calibrate_fit import joint_candidate, map_fits, screen_candidate
+
     folds = holdout_sets(models, holdout) if holdout != "leave-one-run-out" else [[0]]
 
     def tick(n: int) -> None:
@@ -1251,19 +1253,18 @@ def _calibrate(
     remaining = list(candidates)
     for step in range(max(max_effects, 1)):
         st = structure if step == 0 else residual_structure(models, current)
-        results = []
-        for n in remaining:
-            results.append(fit_candidate(n, models, current, st))
-            tick(1)
+        # the candidates are independent fits: spread over the worker processes
+        results = map_fits(screen_candidate, [(n, current, st) for n in remaining], models)
+        tick(len(results))
         results.sort(key=lambda c: -c.delta_ic)
         # the joint fit (nuisances free) for the leader, and for any other the screen
         # leaves within reach of it
         if results and results[0].delta_ic > threshold:
             top = results[0].delta_ic
-            results = [
-                refit_joint(c, models, current) if c.delta_ic > min(threshold, top / 2) else c
-                for c in results
-            ]
+            todo = [c for c in results if c.delta_ic > min(threshold, top / 2)]
+            joint = map_fits(joint_candidate, [(c, current) for c in todo], models)
+            refitted = {c.effect: j for c, j in zip(todo, joint, strict=True)}
+            results = [refitted.get(c.effect, c) for c in results]
             results.sort(key=lambda c: -c.delta_ic)
         if step == 0:
             ranked = results

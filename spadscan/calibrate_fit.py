@@ -21,9 +21,10 @@ of the Gauss-Newton matrix,
 the Cramér-Rao bound, what Hesse estimates with ``errordef = 1``).
 
 The :math:`k` columns of each Jacobian are independent model evaluations: with
-``workers > 1`` they run in forked processes (:class:`Evaluator`), each a pure
-function of its parameter values, so the numbers are the same for any number of
-workers (tested).
+``workers > 1`` they run in forked processes (:class:`Evaluator`), and so do whole
+independent fits (the candidates of a selection step: :func:`map_fits`); each is a
+pure function of its parameter values, so the numbers are the same for any number
+of workers (tested).
 """
 
 from __future__ import annotations
@@ -39,7 +40,15 @@ import numpy as np
 if TYPE_CHECKING:
     from spadscan.calibrate import Fit, RunModel
 
-__all__ = ["Evaluator", "active_evaluator", "least_squares_fit", "parallel", "residuals"]
+__all__ = [
+    "Evaluator",
+    "active_evaluator",
+    "least_squares_fit",
+    "map_fits",
+    "parallel",
+    "residuals",
+    "scan_starts",
+]
 
 _BAD = 1e6
 """Residual given to every cell of a run the simulator refuses (outside the model's domain)."""
@@ -182,14 +191,56 @@ class Evaluator:
 
 
 _ACTIVE: list[Evaluator] = []
+_IN_WORKER = [False]
 
 
 def active_evaluator(models: Sequence[RunModel]) -> Evaluator:
-    """The evaluator of :func:`parallel` when it covers ``models``, else a serial one."""
-    for ev in reversed(_ACTIVE):
-        if ev.covers(models):
-            return ev
+    """The evaluator of :func:`parallel` when it covers ``models``, else a serial one
+    (always serial inside a worker: no pool of pools)."""
+    if not _IN_WORKER[0]:
+        for ev in reversed(_ACTIVE):
+            if ev.covers(models):
+                return ev
     return Evaluator(models, 1)
+
+
+def _worker_call(task: tuple[int, Callable[..., Any], tuple[Any, ...]]) -> Any:
+    key, func, items = task
+    _IN_WORKER[0] = True
+    return func(_WORKER_MODELS[key], *items)
+
+
+def map_fits(
+    func: Callable[..., Any], items: Sequence[tuple[Any, ...]], models: Sequence[RunModel]
+) -> list[Any]:
+    """``[func(models, *it) for it in items]``, the items spread over the workers.
+
+    Independent fits (the candidates of one selection step, their joint refits) run
+    whole in the worker processes, each serial inside; every one is a pure function of
+    its arguments, so the list is the same as in one process. ``func`` must be a
+    module-level function (it is pickled by name).
+    """
+    ev = active_evaluator(models)
+    if ev._pool is None or len(items) < 2:
+        return [func(models, *it) for it in items]
+    tasks = [(ev._key, func, tuple(it)) for it in items]
+    return list(ev._pool.map(_worker_call, tasks))
+
+
+def screen_candidate(
+    models: Sequence[RunModel], name: str, base: Fit, structure: Mapping[str, Any]
+) -> Any:
+    """:func:`spadscan.calibrate.fit_candidate` with the models first (for :func:`map_fits`)."""
+    from spadscan.calibrate import fit_candidate
+
+    return fit_candidate(name, models, base, structure)
+
+
+def joint_candidate(models: Sequence[RunModel], c: Any, base: Fit) -> Any:
+    """:func:`spadscan.calibrate.refit_joint` with the models first (for :func:`map_fits`)."""
+    from spadscan.calibrate import refit_joint
+
+    return refit_joint(c, models, base)
 
 
 @contextmanager

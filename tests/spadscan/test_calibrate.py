@@ -44,13 +44,20 @@ def files(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
-def _calibrate(path: Path) -> cal.CalibrationResult:
+def _calibrate(path: Path, workers: int = 1) -> cal.CalibrationResult:
     models = cal.build_models(read_measurement(path), seed=1)
-    return cal.calibrate(models, max_effects=1, candidates=("ghost", "stray_light"))
+    return cal.calibrate(
+        models, max_effects=1, candidates=("ghost", "stray_light"), workers=workers
+    )
 
 
-def test_a_hidden_ghost_is_named_recovered_and_predicts_better(files) -> None:
-    r = _calibrate(files["ghost"])
+@pytest.fixture(scope="module")
+def ghost_result(files) -> cal.CalibrationResult:
+    return _calibrate(files["ghost"])
+
+
+def test_a_hidden_ghost_is_named_recovered_and_predicts_better(ghost_result) -> None:
+    r = ghost_result
     assert r.named == ("ghost",)
     ghost = next(c for c in r.candidates if c.effect == "ghost")
     assert ghost.delta_ic > r.threshold and ghost.joint
@@ -60,6 +67,12 @@ def test_a_hidden_ghost_is_named_recovered_and_predicts_better(files) -> None:
         assert err > 0 and abs(ghost.params[key] - truth) < 4 * err, (key, ghost.params, err)
     assert r.gain["relative_gain"] > 0
     assert r.gain["held_out_extended"] < r.gain["held_out_baseline"]
+
+
+def test_calibrate_gives_the_same_numbers_in_two_worker_processes(files, ghost_result) -> None:
+    """Determinism: candidates fitted whole in forked workers, Jacobians in workers."""
+    r = _calibrate(files["ghost"], workers=2)
+    assert r.to_dict(None) == ghost_result.to_dict(None)
 
 
 def test_a_clean_file_names_nothing(files) -> None:
