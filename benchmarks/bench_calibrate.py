@@ -47,6 +47,24 @@ distance_m = 2.0
 reflectivity = 0.99
 architecture = "multi_event"
 """
+PLAN_BRIGHT = (
+    PLAN
+    + """
+[[runs]]
+name = "white_3m_room"
+distance_m = 3.0
+reflectivity = 0.99
+ambient_irradiance_w_m2 = 1.6
+architecture = "multi_event"
+[[runs]]
+name = "white_1.5m_dark"
+distance_m = 1.5
+reflectivity = 0.99
+architecture = "multi_event"
+"""
+)
+# ``--plan bright``: two more bright multi_event runs; the Asimov delta statistic of a
+# dead-time swap to paralyzable grows from 18 (needed 17) to 176 (calibrate_asimov.py)
 # five runs: first_photon alone cannot see a dead-time model (one conversion a cycle, the
 # SPAD recharged long before the next: the Asimov delta statistic of a swap is 0.00) and
 # saturates on a white target; the multi_event runs see the dead time and the pulse shape
@@ -89,7 +107,7 @@ def main() -> int:
     ap.add_argument("--clean-seeds", type=int, default=None)
     ap.add_argument("--effects", default=",".join(cal.CANDIDATES))
     ap.add_argument("--max-effects", type=int, default=1)
-    ap.add_argument("--plan", default=None)
+    ap.add_argument("--plan", default=None, help="a plan file, or 'bright' [PLAN]")
     ap.add_argument("--workers", type=int, default=2, help="processes per calibration [2]")
     ap.add_argument("--out", default=None, help="also write the JSON here (rows as they come)")
     ap.add_argument("--seed0", type=int, default=0, help="first seed [0]")
@@ -105,9 +123,10 @@ def main() -> int:
     effects = [e for e in args.effects.split(",") if e]
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        plan = Path(args.plan) if args.plan else Path(d) / "plan.toml"
-        if not args.plan:
-            plan.write_text(PLAN)
+        named_plan = {None: PLAN, "bright": PLAN_BRIGHT}
+        plan = Path(d) / "plan.toml" if args.plan in named_plan else Path(args.plan)
+        if args.plan in named_plan:
+            plan.write_text(named_plan[args.plan])
         n_clean = args.seeds if args.clean_seeds is None else args.clean_seeds
         s0 = args.seed0
         jobs = []
