@@ -354,8 +354,8 @@ def least_squares_fit(
         out = ev.many(effects, pts)
         tick(len(pts))
         j = np.empty((r0.size, len(free)))
-        for i, ((r, _), h) in enumerate(zip(out, steps, strict=True)):
-            j[:, i] = (r - r0) / h
+        for i, (res_i, h) in enumerate(zip(out, steps, strict=True)):
+            j[:, i] = (res_i[0] - r0) / h
         h_rel[0] = 0.003
         return j
 
