@@ -563,6 +563,14 @@ def _split(
     return nuis, out
 
 
+def split_values(
+    values: Mapping[str, float], effects: Sequence[tuple[str, Mapping[str, Any]]]
+) -> tuple[dict[str, float], list[tuple[str, dict[str, Any]]]]:
+    """The nuisances and each effect's values from a fit's flat parameter dict
+    (keys ``s_sig``, ..., ``"{i}.{name}.{param}"``), for ``spadscan.calibrate_fit``."""
+    return _split(values, effects)
+
+
 def _run_statistics(
     models: Sequence[RunModel],
     nuis: Mapping[str, float],

@@ -107,9 +107,9 @@ def evaluate_point(
     values: Mapping[str, float],
 ) -> tuple[np.ndarray, list[float]]:
     """All runs' residuals (concatenated) and each run's statistic at ``values``."""
-    from spadscan.calibrate import _split
+    from spadscan.calibrate import split_values
 
-    nuis, eff = _split(values, effects)
+    nuis, eff = split_values(values, effects)
     parts, per_run = [], []
     for m in models:
         try:
@@ -300,7 +300,7 @@ def least_squares_fit(
     """
     from scipy.optimize import least_squares
 
-    from spadscan.calibrate import Fit, _split
+    from spadscan.calibrate import Fit, split_values
 
     ev = active_evaluator(models)
     keys = list(init)
@@ -391,7 +391,7 @@ def least_squares_fit(
             e = s[i] * math.sqrt(max(cov[i, i], 0.0))
             errors[k] = float(x_best[i] * e if log[i] else e)  # d x = x d ln x
     statistic = float(np.sum(r_best**2))
-    nuis, eff = _split(values, effects)
+    nuis, eff = split_values(values, effects)
     return Fit(
         effects=tuple((n, dict(v)) for n, v in eff),
         nuisance=nuis,
