@@ -35,13 +35,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import linalg, stats
 
+from expected import _kernels, _sst_cov
 from expected.architectures import BinGrid, _sample_times, sst_moments
 from expected.macro_pixel import MacroPixelSolution, periodic_cumulative
 from tdc.params import SstParams, TdcParams
+
+if TYPE_CHECKING:
+    from detector.params import SpadParams
 
 __all__ = [
     "GofResult",
@@ -53,6 +58,8 @@ __all__ = [
     "sst_covariance",
     "sst_difference",
     "sst_difference_covariance",
+    "sst_level_covariance",
+    "whitening",
 ]
 
 
@@ -152,6 +159,192 @@ def sst_difference_covariance(
                     c[st, en] -= fixed * v
                     c[en, st] -= fixed * v
     return n_cycles * c
+
+
+def _jitter_nodes(sol_spad: SpadParams | None, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Quadrature of the jitter ``G + B E`` (docs/detector.md 3.7) as shifts [steps] and
+    weights: 7-point Gauss-Hermite for ``G``, times 8-point Gauss-Laguerre for ``E``."""
+    if sol_spad is None:
+        return np.zeros(1), np.ones(1)
+    sigma = sol_spad.jitter_sigma_s
+    f, tau = sol_spad.jitter_tail_fraction, sol_spad.jitter_tail_tau_s
+    if sigma > 0.0:
+        x, w = np.polynomial.hermite_e.hermegauss(7)
+        g_x, g_w = sigma * x, w / w.sum()
+    else:
+        g_x, g_w = np.zeros(1), np.ones(1)
+    shifts, weights = [g_x], [(1.0 - f) * g_w]
+    if f > 0.0 and tau > 0.0:
+        y, v = np.polynomial.laguerre.laggauss(8)
+        shifts.append((g_x[:, None] + tau * y[None, :]).ravel())
+        weights.append(f * (g_w[:, None] * (v / v.sum())[None, :]).ravel())
+    return np.concatenate(shifts) / dt_s, np.concatenate(weights)
+
+
+def sst_level_covariance(
+    sol: MacroPixelSolution,
+    p: SstParams | TdcParams,
+    grid: BinGrid,
+    n_cycles: int,
+    *,
+    spad: SpadParams | None = None,
+    n_lag: int = 1,
+    tol: float = 1e-6,
+) -> np.ndarray:
+    r"""Covariance of the SST level histogram over ``n_cycles`` free-running cycles, from the
+    two-time joint probabilities of each SPAD's output (``expected._sst_cov``).
+
+    Each SPAD's indicator :math:`X_i(s)` (output high at sample :math:`s`) has the
+    per-cycle covariance :math:`c_i(s, t) = P(X_i(s) X_i(t)) - p_i(s) p_i(t)`, the joint
+    probability from the same chain as the mean: term 1 (the same pulse covers both
+    samples: its last avalanche in :math:`(t-h, s]` and none in :math:`(s, t]`), term 2
+    (a later avalanche, propagated through the chain: successive pulses, re-triggers,
+    restarts, afterpulses, the dead time's sub-Poisson train). The SPADs are independent
+    and the cycles a stationary sequence, so
+
+    .. math:: C = N\,C_0 + \sum_{c=1}^{n_{lag}} (N - c)\,(C_c + C_c^T),
+              \qquad C_c = \sum_i c_i(s \in \text{cycle } 0,\ t \in \text{cycle } c),
+
+    (e.g. Brockwell and Davis, *Time Series*, 1991, eq. 7.1.1 for the variance of a sum
+    of a stationary sequence). Saturation at :math:`L = 2^B - 1`: for every pair that
+    involves a sample with :math:`P(S > L) > 10^{-12}` the covariance of
+    :math:`\min(S, L)` is the exact one of the bivariate Poisson-binomial of the
+    SPADs' 2 x 2 joint tables (``_sst_cov.saturated_pair_cov``). Jitter: a common shift
+    of both samples in term 1 (exact for one pulse), none in term 2 (first order).
+
+    Parameters
+    ----------
+    sol : MacroPixelSolution
+        Solved with its origin at ``grid.t0_s``.
+    p : SstParams or TdcParams
+    grid : BinGrid
+    n_cycles : int
+    spad : SpadParams, optional
+        For the jitter (none without it).
+    n_lag : int
+        Cycles after a sample whose samples it is correlated with (1: the next cycle;
+        measured: lag 2 changes chi2/dof by < 1e-4 in the lab timing, docs/expected.md).
+    tol : float
+        A column's state is taken as relaxed when it is within ``tol`` (relative) of its
+        mass times the unconditional state.
+
+    Returns
+    -------
+    (n_bins, n_bins) ndarray
+    """
+    p = p if isinstance(p, SstParams) else SstParams.from_tdc(p)
+    if p.mode != "level":
+        raise ValueError("sst_level_covariance: the level mode only (edge mode is Poisson-like)")
+    dt = sol.dt_s
+    n = sol.n_steps
+    s_abs = _sample_times(grid, p) / dt
+    order = np.argsort(s_abs, kind="stable")
+    s = np.ascontiguousarray(s_abs[order])
+    ns = s.size
+    t = sol.tables
+    hc = t.high_s / dt
+    shifts, weights = _jitter_nodes(spad, dt)
+    depth = int(np.ceil(hc + np.max(np.abs(shifts)))) + 4
+    c_lag = np.zeros((n_lag + 1, ns, ns))
+    later = s[None, :] > s[:, None]
+    # per-SPAD joint tables are kept only if some sample can saturate
+    prob_mean = np.clip(periodic_interp_levels(sol, s * dt), 0.0, 1.0)  # (n_spad, ns)
+    sat = _saturation_probability(prob_mean, p.max_level) > 1e-12
+    keep = bool(np.any(sat))
+    p11_rows: list[np.ndarray] = []
+    marg: list[np.ndarray] = []
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    for i in range(sol.n_spad):
+        rk = np.ascontiguousarray(sol.carriers[i], dtype=np.float64)
+        key = rk.tobytes()
+        if key not in cache:
+            u0, tail0 = sol.solutions[i].state
+            t2, p_c, _ = _sst_cov.term2(
+                rk, t.cl, t.ea, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
+                t.tail_cin, np.ascontiguousarray(u0), np.ascontiguousarray(tail0), s, hc,
+                n_lag, tol,
+            )  # fmt: skip
+            aval = np.ascontiguousarray(sol.solutions[i].avalanche)
+            log_s = _sst_cov.diag_log_survival(rk, t.cl, t.ea, depth)
+            joint = np.empty_like(t2)
+            for c in range(n_lag + 1):
+                t1 = _sst_cov.term1(s, s, c, n, aval, log_s, rk, t.cl, t.ea, hc, shifts, weights)
+                joint[c] = t1 + t2[c]
+            cache[key] = (joint, p_c)
+        joint, p_c = cache[key]
+        pp = np.outer(p_c, p_c)
+        c0 = np.where(later, joint[0] - pp, 0.0)
+        c_lag[0] += c0 + c0.T + np.diag(np.diag(joint[0]) - p_c * p_c)
+        for c in range(1, n_lag + 1):
+            c_lag[c] += joint[c] - pp
+        if keep:
+            # P11 for every (sample, sample, lag), symmetric within the cycle
+            j0 = np.where(later, joint[0], 0.0)
+            j0 = j0 + j0.T + np.diag(np.diag(joint[0]))
+            p11_rows.append(np.concatenate([j0[None], joint[1:]], axis=0))
+            marg.append(np.diag(joint[0]).copy())
+    if keep:
+        _saturate(c_lag, np.stack(p11_rows), np.stack(marg), sat, p.max_level)
+    total = n_cycles * c_lag[0]
+    for c in range(1, n_lag + 1):
+        total += max(n_cycles - c, 0) * (c_lag[c] + c_lag[c].T)
+    inv = np.empty_like(order)
+    inv[order] = np.arange(ns)
+    return total[np.ix_(inv, inv)]
+
+
+def periodic_interp_levels(sol: MacroPixelSolution, times_s: np.ndarray) -> np.ndarray:
+    """(n_spad, n_times): each SPAD's probability of being high (the mean model's level)."""
+    from expected.macro_pixel import periodic_interp
+
+    return periodic_interp(sol.high, sol.dt_s, times_s)
+
+
+def _saturation_probability(prob: np.ndarray, max_level: int) -> np.ndarray:
+    """(n_samples,) P(S > max_level), S Poisson-binomial in ``prob[:, k]``."""
+    n = prob.shape[0]
+    if max_level >= n:
+        return np.zeros(prob.shape[1])
+    out = np.empty(prob.shape[1])
+    dist = np.empty(n + 1)
+    for k in range(prob.shape[1]):
+        _kernels.poisson_binomial(np.ascontiguousarray(prob[:, k]), dist)
+        out[k] = dist[max_level + 1 :].sum()
+    return out
+
+
+def _saturate(
+    c_lag: np.ndarray, p11: np.ndarray, marg: np.ndarray, sat: np.ndarray, max_level: int
+) -> None:
+    """Replace, in place, the covariances of the pairs that involve a saturating sample by
+    those of ``min(S, L)`` (bivariate Poisson-binomial; ``p11`` (n_spad, n_lag+1, ns, ns))."""
+    n_lag1, ns = c_lag.shape[0], c_lag.shape[1]
+    rows = np.flatnonzero(sat)
+    for c in range(n_lag1):
+        for a in rows:
+            for b in range(ns):
+                for x, y in ((a, b), (b, a)):
+                    if c == 0 and x > y and sat[y]:
+                        continue
+                    v = _sst_cov.saturated_pair_cov(
+                        np.ascontiguousarray(marg[:, x]),
+                        np.ascontiguousarray(marg[:, y]),
+                        np.ascontiguousarray(p11[:, c, x, y]),
+                        max_level,
+                    )
+                    c_lag[c, x, y] = v
+                    if c == 0:
+                        c_lag[c, y, x] = v
+
+
+def whitening(cov: np.ndarray) -> np.ndarray:
+    r"""``W`` with :math:`W C W^T = I` (the inverse of the Cholesky factor of ``cov``): ``W r``
+    turns residuals with covariance ``cov`` into independent unit-variance ones, so a fit
+    can minimise :math:`|W (x - \mu)|^2` as a least-squares problem."""
+    c = np.asarray(cov, dtype=np.float64)
+    lo = linalg.cholesky(c + 1e-12 * np.trace(c) / max(c.shape[0], 1) * np.eye(c.shape[0]),
+                         lower=True)  # fmt: skip
+    return linalg.solve_triangular(lo, np.eye(c.shape[0]), lower=True)
 
 
 @dataclass(frozen=True)

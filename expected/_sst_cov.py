@@ -1,0 +1,342 @@
+r"""numba kernels of the SST level covariance from the per-SPAD chain (private; ``expected.noise``).
+
+One SPAD's output indicator :math:`X(t)` (high or low). For two samples
+:math:`s < t` the joint probability splits by whether the SPAD avalanches in
+:math:`(s, t]`:
+
+- **term 1**, no avalanche in :math:`(s, t]`: the output is high at both iff
+  the last avalanche :math:`\lambda` before :math:`s` is in :math:`(t-h, s]`,
+  so :math:`T_1(s,t) = \sum_i \nu_i\,S_i(t)\,|\mathrm{step}_i \cap (t-h, s]| / \Delta`
+  with :math:`\nu_i` the avalanche probability of step :math:`i` (taken
+  uniform within the step) and :math:`S_i(t)` the chain's probability of no
+  avalanche from step :math:`i` to :math:`t` (1 in a non-paralyzable dead
+  time). The intervals are intersected exactly at the sample times, so the
+  structure "a pulse starts between two samples and ends a pulse width later"
+  is exact however the samples sit on the chain's grid (:func:`term1`).
+- **term 2**, an avalanche in :math:`(s, t]` (successive pulses, re-triggers,
+  restarts): the chain's state at :math:`s` restricted to "high" is injected
+  as a sub-probability state and propagated; its avalanches after :math:`s`
+  restart the age and are read out at every later sample, across the cycle
+  boundary into the next ``n_lag`` cycles (:func:`term2`). Within a step the
+  avalanche probability is split linearly and a cell's ages are uniform:
+  errors of first order in the step in a term that is itself second order in
+  the pulse probabilities.
+
+The per-SPAD covariance is :math:`T_1 + T_2 - p_c(s) p_c(t)` with
+:math:`p_c` the chain's own read-out of the high probability at the samples,
+so that the covariance of far-apart samples goes to zero exactly (a column
+whose state has relaxed to :math:`p_c(s)` times the unconditional state is
+stopped there).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["diag_log_survival", "read_high", "term1", "term2"]
+
+
+@njit(cache=True, nogil=True)
+def _survival(r, cl, ea, out):  # pragma: no cover - numba
+    for j in range(cl.shape[0]):
+        out[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
+
+
+@njit(cache=True, nogil=True)
+def _tail_hazard(r, tail, col, tail_kappa, ap_rate):  # pragma: no cover - numba
+    g_t = 1.0 - tail[1, col] * tail_kappa
+    h_t = r * g_t
+    for c in range(ap_rate.shape[0]):
+        h_t += g_t * ap_rate[c] * tail[2 + c, col]
+    return -math.expm1(-h_t)
+
+
+@njit(cache=True, nogil=True)
+def diag_log_survival(rk, cl, ea, depth):  # pragma: no cover - numba
+    """(n, depth + 1): ``L[i, d]`` = log of the probability of no avalanche over the ``d``
+    steps after an avalanche in step ``i`` (step ``i + 1 + e`` seen in cell ``e``)."""
+    n = rk.shape[0]
+    n_c = cl.shape[0]
+    out = np.zeros((n, depth + 1))
+    for i in range(n):
+        acc = 0.0
+        for e in range(depth):
+            k = (i + 1 + e) % n
+            j = min(e, n_c - 1)
+            acc += -rk[k] * (1.0 - cl[j]) + math.log(max(ea[j], 1e-300))
+            out[i, e + 1] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _s_hat(log_s, rk, cl, ea, i, t):  # pragma: no cover - numba
+    """No avalanche from step ``i`` (absolute) to the time ``t`` (absolute, in steps)."""
+    n = rk.shape[0]
+    n_c = cl.shape[0]
+    m = int(math.floor(t))
+    if m <= i:
+        return 1.0
+    d = m - i - 1
+    f = t - m
+    if d >= log_s.shape[1]:
+        return 0.0
+    j = min(d, n_c - 1)
+    sig = math.exp(-rk[m % n] * (1.0 - cl[j])) * ea[j]
+    return math.exp(log_s[i % n, d]) * (1.0 - f * (1.0 - sig))
+
+
+@njit(cache=True, nogil=True)
+def term1(s, t_rel, cyc, n, aval, log_s, rk, cl, ea, hc, shifts, weights):  # pragma: no cover
+    """Term 1 for the sample pairs ``(a, b)`` with ``t_rel[a] <= t_rel[b] + cyc n`` (module
+    notes), jitter as a common shift of both samples (``shifts`` [steps], ``weights``).
+
+    ``s`` (n_s,) sample times [steps]; returns (n_s, n_s) with entry ``[a, b]`` for sample
+    ``a`` in cycle 0 and ``b`` in cycle ``cyc`` (0 where ``b`` is not later than ``a``).
+    """
+    ns = s.shape[0]
+    out = np.zeros((ns, ns))
+    for a in range(ns):
+        for b in range(ns):
+            tb = s[b] + cyc * n
+            if tb < s[a] or (cyc == 0 and tb == s[a] and b != a):
+                continue
+            if tb - s[a] >= hc + 1e-12:
+                continue
+            acc = 0.0
+            for q in range(shifts.shape[0]):
+                sa = s[a] - shifts[q]
+                sb = tb - shifts[q]
+                lo = sb - hc
+                i0 = int(math.floor(lo))
+                i1 = int(math.floor(sa))
+                v = 0.0
+                for i in range(i0, i1 + 1):
+                    ov = min(sa, i + 1.0) - max(lo, float(i))
+                    if ov <= 0.0:
+                        continue
+                    v += aval[i % n] * ov * _s_hat(log_s, rk, cl, ea, i, sb)
+                acc += weights[q] * v
+            out[a, b] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def read_high(u, tail, col, surv, q_t, f, hc):  # pragma: no cover - numba
+    """P(high at the time ``f`` steps after the instant) from a column's state at the instant."""
+    n_c = u.shape[0]
+    v = tail[0, col] * f * q_t
+    for j in range(n_c):
+        x = u[j, col]
+        if x == 0.0:
+            continue
+        a = f * (1.0 - surv[j])
+        hs = min(max(hc - j - f, 0.0), 1.0)
+        v += x * ((1.0 - a) * hs + a)
+    return v
+
+
+@njit(cache=True, nogil=True)
+def _advance(r, u, tail, col, surv, q_t, tail_cin, tail_rho, ap_cin, ap_rho, to_u):  # pragma: no cover
+    """One step of a column (cells oldest first, as ``_kernels.advance_cycle``); returns the
+    avalanches of the step. They go to cell 0 of ``to_u[:, col]`` (the same array: restart)."""
+    n_c = u.shape[0]
+    n_tr = ap_rho.shape[0]
+    a_t = tail[0, col] * q_t
+    av = a_t
+    t0 = tail[0, col] - a_t
+    m = u[n_c - 1, col]
+    a = m * (1.0 - surv[n_c - 1])
+    av += a
+    in_t = m - a
+    for j in range(n_c - 2, -1, -1):
+        m = u[j, col]
+        a = m * (1.0 - surv[j])
+        av += a
+        u[j + 1, col] = m - a
+    tot = t0 + in_t
+    if tot > 0.0:
+        tail[1, col] = (t0 * tail[1, col] + in_t * tail_cin) / tot
+        for c in range(n_tr):
+            tail[2 + c, col] = (t0 * tail[2 + c, col] + in_t * ap_cin[c]) / tot
+    tail[0, col] = tot
+    tail[1, col] *= tail_rho
+    for c in range(n_tr):
+        tail[2 + c, col] *= ap_rho[c]
+    u[0, col] = 0.0
+    to_u[0, col] += av
+    return av
+
+
+@njit(cache=True, nogil=True)
+def term2(
+    rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0,
+    s, hc, n_lag, tol,
+):  # pragma: no cover - numba  # fmt: skip
+    """Term 2 and the chain's read-out ``p_c`` (module notes).
+
+    ``rk`` (n,) carriers per step; ``u0``, ``tail0`` the periodic steady state at the
+    cycle's start; ``s`` (n_s,) sample times in steps, sorted, in ``[0, n)``; ``hc`` the
+    output-high time in steps. Returns ``(t2, p_c, steps)``: ``t2`` (n_lag + 1, n_s, n_s),
+    ``t2[c, a, b]`` for sample ``a`` in cycle 0 and ``b`` in cycle ``c`` (later than
+    ``a``); ``steps`` the column-steps run (cost).
+    """
+    n = rk.shape[0]
+    n_c = u0.shape[0]
+    n_tl = tail0.shape[0]
+    ns = s.shape[0]
+    # the unconditional state at every instant of the cycle (periodic steady state)
+    us = np.empty((n + 1, n_c))
+    ts = np.empty((n + 1, n_tl))
+    cu = np.empty((n_c, 1))
+    ct = np.empty((n_tl, 1))
+    cu[:, 0] = u0
+    ct[:, 0] = tail0
+    surv_all = np.empty((n, n_c))
+    q_all = np.empty(n)
+    for k in range(n):
+        us[k] = cu[:, 0]
+        ts[k] = ct[:, 0]
+        _survival(rk[k], cl, ea, surv_all[k])
+        q_all[k] = _tail_hazard(rk[k], ct, 0, tail_kappa, ap_rate)
+        _advance(rk[k], cu, ct, 0, surv_all[k], q_all[k], tail_cin, tail_rho, ap_cin, ap_rho, cu)
+    # samples per step
+    first = np.full(n + 1, ns, np.int64)
+    for b in range(ns - 1, -1, -1):
+        first[int(math.floor(s[b]))] = b
+    for k in range(n - 1, -1, -1):
+        first[k] = min(first[k], first[k + 1])
+    p_c = np.empty(ns)
+    for b in range(ns):
+        m = int(math.floor(s[b]))
+        cu[:, 0] = us[m]
+        ct[:, 0] = ts[m]
+        p_c[b] = read_high(cu, ct, 0, surv_all[m], q_all[m], s[b] - m, hc)
+    t2 = np.zeros((n_lag + 1, ns, ns))
+    au = np.zeros((n_c, 1))
+    at = np.zeros((n_tl, 1))
+    bu = np.zeros((n_c, 1))
+    bt = np.zeros((n_tl, 1))
+    merge_after = int(math.ceil(hc)) + 2
+    steps = 0
+    for a in range(ns):
+        m = int(math.floor(s[a]))
+        f = s[a] - m
+        sv = surv_all[m]
+        # inject: the state at the instant m, restricted to "high at s[a]"
+        au[:, 0] = 0.0
+        at[:, 0] = 0.0
+        bu[:, 0] = 0.0
+        bt[:, 0] = 0.0
+        at[1:, 0] = ts[m, 1:]
+        bt[1:, 0] = ts[m, 1:]
+        aval = ts[m, 0] * q_all[m]
+        bsum = 0.0
+        for j in range(n_c):
+            x = us[m, j]
+            if x == 0.0:
+                continue
+            aval += x * (1.0 - sv[j])
+            hs = min(max(hc - j - f, 0.0), 1.0)
+            if hs > 0.0:
+                if j + 1 < n_c:
+                    au[j + 1, 0] = x * sv[j] * hs
+                bsum += x * (1.0 - sv[j]) * hs
+        au[0, 0] = f * aval
+        bu[0, 0] = (1.0 - f) * bsum
+        mass = p_c[a]
+        merged = False
+        g = m + 1
+        while g < (n_lag + 1) * n:
+            k = g % n
+            cyc = g // n
+            # read the samples of this step that are later than s[a]
+            for b in range(first[k], first[k + 1]):
+                tb = s[b] + cyc * n
+                if tb <= s[a]:
+                    continue
+                fb = s[b] - k
+                v = read_high(bu, bt, 0, surv_all[k], _tail_hazard(rk[k], bt, 0, tail_kappa,
+                                                                   ap_rate), fb, hc)  # fmt: skip
+                if not merged:
+                    # A's avalanches before the sample are new pulses: high at it
+                    v += fb * (at[0, 0] * _tail_hazard(rk[k], at, 0, tail_kappa, ap_rate))
+                    for j in range(n_c):
+                        v += fb * au[j, 0] * (1.0 - surv_all[k, j])
+                t2[cyc, a, b] = v
+            # relaxed to p_c(s) x the unconditional state: the rest of the covariance is 0
+            if merged and (g - m) % 4 == 0:
+                d = abs(bt[0, 0] - mass * ts[k, 0]) + abs(
+                    bt[0, 0] * bt[1, 0] - mass * ts[k, 0] * ts[k, 1]
+                )
+                for j in range(n_c):
+                    d += abs(bu[j, 0] - mass * us[k, j])
+                if d <= tol * mass:
+                    for gg in range(g, (n_lag + 1) * n):
+                        kk = gg % n
+                        cc = gg // n
+                        for b in range(first[kk], first[kk + 1]):
+                            if s[b] + cc * n > s[a]:
+                                t2[cc, a, b] = mass * p_c[b]
+                    break
+            surv = surv_all[k]
+            qb = _tail_hazard(rk[k], bt, 0, tail_kappa, ap_rate)
+            _advance(rk[k], bu, bt, 0, surv, qb, tail_cin, tail_rho, ap_cin, ap_rho, bu)
+            steps += 1
+            if not merged:
+                qa = _tail_hazard(rk[k], at, 0, tail_kappa, ap_rate)
+                _advance(rk[k], au, at, 0, surv, qa, tail_cin, tail_rho, ap_cin, ap_rho, bu)
+                steps += 1
+                if g - m >= merge_after:
+                    ma, mb = at[0, 0], bt[0, 0]
+                    tot = ma + mb
+                    if tot > 0.0:
+                        for c in range(1, n_tl):
+                            bt[c, 0] = (ma * at[c, 0] + mb * bt[c, 0]) / tot
+                    bt[0, 0] = tot
+                    for j in range(n_c):
+                        bu[j, 0] += au[j, 0]
+                    merged = True
+            g += 1
+    return t2, p_c, steps
+
+
+@njit(cache=True, nogil=True)
+def saturated_pair_cov(pa, pb, p11, max_level):  # pragma: no cover - numba
+    """Covariance of ``min(S_a, L)`` and ``min(S_b, L)``, ``S = sum_i X_i``, independent SPADs
+    with marginals ``pa``, ``pb`` and joint ``p11 = P(X_ia = X_ib = 1)`` (bivariate
+    Poisson-binomial by direct convolution, as ``_kernels.poisson_binomial``)."""
+    n = pa.shape[0]
+    d = np.zeros((n + 1, n + 1))
+    nxt = np.zeros((n + 1, n + 1))
+    d[0, 0] = 1.0
+    for i in range(n):
+        q11 = min(max(p11[i], max(pa[i] + pb[i] - 1.0, 0.0)), min(pa[i], pb[i]))
+        q10 = pa[i] - q11
+        q01 = pb[i] - q11
+        q00 = 1.0 - q11 - q10 - q01
+        nxt[: i + 2, : i + 2] = 0.0
+        for x in range(i + 1):
+            for y in range(i + 1):
+                v = d[x, y]
+                if v == 0.0:
+                    continue
+                nxt[x, y] += v * q00
+                nxt[x + 1, y] += v * q10
+                nxt[x, y + 1] += v * q01
+                nxt[x + 1, y + 1] += v * q11
+        d[: i + 2, : i + 2] = nxt[: i + 2, : i + 2]
+    ea = 0.0
+    eb = 0.0
+    eab = 0.0
+    for x in range(n + 1):
+        for y in range(n + 1):
+            v = d[x, y]
+            mx = min(x, max_level)
+            my = min(y, max_level)
+            ea += v * mx
+            eb += v * my
+            eab += v * mx * my
+    return eab - ea * eb
