@@ -72,24 +72,22 @@ def diag_log_survival(rk, cl, ea, depth):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def _s_hat(log_s, rk, cl, ea, i, t):  # pragma: no cover - numba
+def _s_hat(s_tab, surv_tab, i, t):  # pragma: no cover - numba
     """No avalanche from step ``i`` (absolute) to the time ``t`` (absolute, in steps)."""
-    n = rk.shape[0]
-    n_c = cl.shape[0]
+    n = surv_tab.shape[0]
+    n_c = surv_tab.shape[1]
     m = int(math.floor(t))
     if m <= i:
         return 1.0
     d = m - i - 1
-    f = t - m
-    if d >= log_s.shape[1]:
+    if d >= s_tab.shape[1]:
         return 0.0
-    j = min(d, n_c - 1)
-    sig = math.exp(-rk[m % n] * (1.0 - cl[j])) * ea[j]
-    return math.exp(log_s[i % n, d]) * (1.0 - f * (1.0 - sig))
+    sig = surv_tab[m % n, min(d, n_c - 1)]
+    return s_tab[i % n, d] * (1.0 - (t - m) * (1.0 - sig))
 
 
 @njit(cache=True, nogil=True)
-def term1(s, t_rel, cyc, n, aval, log_s, rk, cl, ea, hc, shifts, weights):  # pragma: no cover
+def term1(s, cyc, aval, log_s, rk, cl, ea, hc, shifts, weights):  # pragma: no cover
     """Term 1 for the sample pairs ``(a, b)`` with ``t_rel[a] <= t_rel[b] + cyc n`` (module
     notes), jitter as a common shift of both samples (``shifts`` [steps], ``weights``).
 
@@ -97,6 +95,12 @@ def term1(s, t_rel, cyc, n, aval, log_s, rk, cl, ea, hc, shifts, weights):  # pr
     ``a`` in cycle 0 and ``b`` in cycle ``cyc`` (0 where ``b`` is not later than ``a``).
     """
     ns = s.shape[0]
+    n = rk.shape[0]
+    n_c = cl.shape[0]
+    s_tab = np.exp(log_s)
+    surv_tab = np.empty((n, n_c))
+    for k in range(n):
+        _survival(rk[k], cl, ea, surv_tab[k])
     out = np.zeros((ns, ns))
     for a in range(ns):
         for b in range(ns):
@@ -117,7 +121,7 @@ def term1(s, t_rel, cyc, n, aval, log_s, rk, cl, ea, hc, shifts, weights):  # pr
                     ov = min(sa, i + 1.0) - max(lo, float(i))
                     if ov <= 0.0:
                         continue
-                    v += aval[i % n] * ov * _s_hat(log_s, rk, cl, ea, i, sb)
+                    v += aval[i % n] * ov * _s_hat(s_tab, surv_tab, i, sb)
                 acc += weights[q] * v
             out[a, b] = acc
     return out
@@ -245,7 +249,12 @@ def term2(
                     au[j + 1, 0] = x * sv[j] * hs
                 bsum += x * (1.0 - sv[j]) * hs
         au[0, 0] = f * aval
-        bu[0, 0] = (1.0 - f) * bsum
+        # the avalanches in (s, m+1] of a SPAD high at s: their age is known to within
+        # (s, m+1], not a whole step; their pulse is read exactly (like term 1) until they
+        # avalanche again, as one mass ``cm`` in cell ``cj``
+        cm = (1.0 - f) * bsum
+        cj = 0
+        span = m + 1.0 - s[a]
         mass = p_c[a]
         merged = False
         g = m + 1
@@ -265,6 +274,10 @@ def term2(
                     v += fb * (at[0, 0] * _tail_hazard(rk[k], at, 0, tail_kappa, ap_rate))
                     for j in range(n_c):
                         v += fb * au[j, 0] * (1.0 - surv_all[k, j])
+                    if cm > 0.0:
+                        ac = fb * (1.0 - surv_all[k, min(cj, n_c - 1)])
+                        hi = min(max((m + 1.0 - (tb - hc)) / span, 0.0), 1.0) if span > 0 else 0.0
+                        v += cm * ((1.0 - ac) * hi + ac)
                 t2[cyc, a, b] = v
             # relaxed to p_c(s) x the unconditional state: the rest of the covariance is 0
             if merged and (g - m) % 4 == 0:
@@ -289,7 +302,21 @@ def term2(
                 qa = _tail_hazard(rk[k], at, 0, tail_kappa, ap_rate)
                 _advance(rk[k], au, at, 0, surv, qa, tail_cin, tail_rho, ap_cin, ap_rho, bu)
                 steps += 1
+                if cm > 0.0:
+                    ac = cm * (1.0 - surv[min(cj, n_c - 1)])
+                    bu[0, 0] += ac
+                    cm -= ac
+                cj += 1
                 if g - m >= merge_after:
+                    if cj < n_c:
+                        bu[cj, 0] += cm
+                    elif cm > 0.0:  # past the cells: into the tail, with its entry means
+                        tot = bt[0, 0] + cm
+                        bt[1, 0] = (bt[0, 0] * bt[1, 0] + cm * tail_cin) / tot
+                        for c in range(ap_cin.shape[0]):
+                            bt[2 + c, 0] = (bt[0, 0] * bt[2 + c, 0] + cm * ap_cin[c]) / tot
+                        bt[0, 0] = tot
+                    cm = 0.0
                     ma, mb = at[0, 0], bt[0, 0]
                     tot = ma + mb
                     if tot > 0.0:

@@ -163,6 +163,8 @@ class MacroPixelSolution:
         Carrier counts the chain was solved with (crosstalk included) [-].
     tables : ChainTables
     solutions : tuple of SpadSolution
+    spad : SpadParams, optional
+        The parameters it was solved with (the noise model reads the jitter from it).
     jitter : (shift, weight)
         Edge jitter weights on the step grid.
     edge_or, or_carriers, or_solutions
@@ -187,6 +189,7 @@ class MacroPixelSolution:
     or_carriers: np.ndarray
     or_solutions: tuple[SpadSolution, ...]
     crosstalk_delay_s: float = 0.0
+    spad: SpadParams | None = None
     _survival: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
@@ -362,6 +365,7 @@ def solve_macro_pixel(
         or_solutions=tuple(or_solutions),
         crosstalk_delay_s=spad.crosstalk_delay_s,
         jitter=(shift, weight),
+        spad=spad,
     )
 
 

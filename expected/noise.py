@@ -103,9 +103,20 @@ def sst_difference(h: np.ndarray) -> np.ndarray:
 
 
 def sst_difference_covariance(
-    sol: MacroPixelSolution, p: SstParams | TdcParams, grid: BinGrid, n_cycles: int
+    sol: MacroPixelSolution,
+    p: SstParams | TdcParams,
+    grid: BinGrid,
+    n_cycles: int,
+    *,
+    method: str = "chain",
 ) -> np.ndarray:
-    r"""Covariance of :func:`sst_difference` of the SST level histogram (saturation neglected).
+    r"""Covariance of :func:`sst_difference` of the SST level histogram.
+
+    ``method="chain"`` (default): :math:`A C A^T` with :math:`C` =
+    :func:`sst_level_covariance` and :math:`A` the differencing matrix (exact for
+    independent SPADs, saturation included; null p-values uniform, docs/expected.md).
+    ``method="pulses"``: the older closed form below (saturation neglected, the O(a^2)
+    covariances of one SPAD's pulses left out: null chi2/dof 6-11 % high).
 
     Each pulse adds +1 to :math:`D` between the two samples where it starts
     and -1 a pulse width :math:`h` later, where it ends. With the starts of
@@ -124,6 +135,16 @@ def sst_difference_covariance(
     the mean re-triggers per pulse (avalanches minus rising edges, per edge),
     their ends kept as uncorrelated variance (first order).
     """
+    if method == "chain":
+        c = sst_level_covariance(sol, p, grid, n_cycles)
+        # D = A H, A = I - (subdiagonal): A C A^T without forming A
+        d = c.copy()
+        d[1:, :] -= c[:-1, :]
+        e = d.copy()
+        e[:, 1:] -= d[:, :-1]
+        return e
+    if method != "pulses":
+        raise ValueError(f"method {method!r}: 'chain' or 'pulses'")
     p = p if isinstance(p, SstParams) else SstParams.from_tdc(p)
     s = _sample_times(grid, p)
     n = s.size
@@ -220,7 +241,7 @@ def sst_level_covariance(
     grid : BinGrid
     n_cycles : int
     spad : SpadParams, optional
-        For the jitter (none without it).
+        For the jitter; default the solution's own (``sol.spad``).
     n_lag : int
         Cycles after a sample whose samples it is correlated with (1: the next cycle;
         measured: lag 2 changes chi2/dof by < 1e-4 in the lab timing, docs/expected.md).
@@ -236,14 +257,13 @@ def sst_level_covariance(
     if p.mode != "level":
         raise ValueError("sst_level_covariance: the level mode only (edge mode is Poisson-like)")
     dt = sol.dt_s
-    n = sol.n_steps
     s_abs = _sample_times(grid, p) / dt
     order = np.argsort(s_abs, kind="stable")
     s = np.ascontiguousarray(s_abs[order])
     ns = s.size
     t = sol.tables
     hc = t.high_s / dt
-    shifts, weights = _jitter_nodes(spad, dt)
+    shifts, weights = _jitter_nodes(spad if spad is not None else sol.spad, dt)
     depth = int(np.ceil(hc + np.max(np.abs(shifts)))) + 4
     c_lag = np.zeros((n_lag + 1, ns, ns))
     later = s[None, :] > s[:, None]
@@ -268,7 +288,7 @@ def sst_level_covariance(
             log_s = _sst_cov.diag_log_survival(rk, t.cl, t.ea, depth)
             joint = np.empty_like(t2)
             for c in range(n_lag + 1):
-                t1 = _sst_cov.term1(s, s, c, n, aval, log_s, rk, t.cl, t.ea, hc, shifts, weights)
+                t1 = _sst_cov.term1(s, c, aval, log_s, rk, t.cl, t.ea, hc, shifts, weights)
                 joint[c] = t1 + t2[c]
             cache[key] = (joint, p_c)
         joint, p_c = cache[key]
