@@ -38,8 +38,12 @@ CASES = {
         "passive",
         1.8e6,
         5.0,
-        {"afterpulse_prob": 0.002, "crosstalk_h": 0.03021, "crosstalk_v": 0.01087,
-         "crosstalk_d": 0.00725},
+        {
+            "afterpulse_prob": 0.002,
+            "crosstalk_h": 0.03021,
+            "crosstalk_v": 0.01087,
+            "crosstalk_d": 0.00725,
+        },
     ),  # fmt: skip
 }
 

@@ -44,7 +44,7 @@ __all__ = [
 _SMALL = 0.05
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def advance_cycle(
     rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
     absorb, u, tail, out_av, out_edge, out_high, out_mass,
@@ -63,6 +63,7 @@ def advance_cycle(
     n_c = u.shape[0]
     n_tr = ap_rate.shape[0]
     surv = np.empty(n_c)
+    nxt = np.empty(n_c)
     for k in range(rk.shape[0]):
         r = rk[k]
         # survival of each cell over the step (light, dark and trap releases)
@@ -76,36 +77,30 @@ def advance_cycle(
         else:
             for j in range(n_c):
                 surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
-        av = 0.0
-        edge = 0.0
-        high = 0.0
-        mass = tail[0]
         # the tail: armed, triggering with 1 - c (passive recovery) on light and releases
         g_t = 1.0 - tail[1] * tail_kappa
         h_t = r * g_t
         for c in range(n_tr):
             h_t += g_t * ap_rate[c] * tail[2 + c]
-        a = tail[0] * -math.expm1(-h_t)
-        av += a
-        edge += a
-        tail[0] -= a
-        # the cells, oldest first, each shifting into the next in place; the
-        # observables are those at the start of the step
-        m = u[n_c - 1]
-        high += m * hf[n_c - 1]
-        mass += m
-        a = m * (1.0 - surv[n_c - 1])
-        av += a
-        edge += a * ef[n_c - 1]
-        in_t = m - a
-        for j in range(n_c - 2, -1, -1):
+        a_t = tail[0] * -math.expm1(-h_t)
+        # the cells: observables at the start of the step, then every cell moves one
+        # age on (into the other buffer: no loop-carried dependence, the loops vectorise)
+        high = 0.0
+        mass = tail[0]
+        av = a_t
+        edge = a_t
+        for j in range(n_c):
             m = u[j]
+            a = m * (1.0 - surv[j])
             high += m * hf[j]
             mass += m
-            a = m * (1.0 - surv[j])
             av += a
             edge += a * ef[j]
-            u[j + 1] = m - a
+            nxt[j] = m - a
+        in_t = nxt[n_c - 1]
+        for j in range(n_c - 1, 0, -1):
+            u[j] = nxt[j - 1]
+        tail[0] -= a_t
         out_high[k] = high
         out_mass[k] = mass
         tot = tail[0] + in_t

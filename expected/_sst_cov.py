@@ -143,7 +143,9 @@ def read_high(u, tail, col, surv, q_t, f, hc):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def _advance(r, u, tail, col, surv, q_t, tail_cin, tail_rho, ap_cin, ap_rho, to_u):  # pragma: no cover
+def _advance(
+    r, u, tail, col, surv, q_t, tail_cin, tail_rho, ap_cin, ap_rho, to_u
+):  # pragma: no cover  # noqa: E501
     """One step of a column (cells oldest first, as ``_kernels.advance_cycle``); returns the
     avalanches of the step. They go to cell 0 of ``to_u[:, col]`` (the same array: restart)."""
     n_c = u.shape[0]

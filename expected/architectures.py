@@ -17,10 +17,11 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   survives to :math:`t` with :math:`\prod_i S_i(t)`, :math:`S_i` each SPAD's
   first-passage survival from its steady state (``first_edge_survival``):
   exact in true time (Coates 1968, J. Phys. E 1, 878, for Poisson inputs, here
-  with each SPAD's dead-time renewal process). Jitter is applied to the first
-  edge's density (first order: exact when edges are further apart than the
-  jitter). An OR pulse width :math:`w > 0` removes, to first order, first
-  edges that merge into an OR pulse started before :math:`t_0`.
+  with each SPAD's dead-time renewal process). Jitter moves each SPAD's edges:
+  :math:`S_i^J(t) = S_i(t)\,e^{-(\Lambda_i^J(t) - \Lambda_i(t))}`, the change of
+  the expected edges in :math:`[t_0, t)` (exact for Poisson edges, first order
+  in the jitter over the dead time otherwise). An OR pulse width :math:`w > 0`
+  removes, to first order, first edges that merge into an OR pulse started before :math:`t_0`.
 - ``multi_event``: an edge of SPAD :math:`i` is an OR rising edge when no
   other SPAD had an edge in the OR width before it (exact for independent
   SPADs whose dead time exceeds the width); the non-paralyzable converter,
@@ -53,7 +54,6 @@ from scipy.interpolate import PchipInterpolator
 from expected import _kernels
 from expected.macro_pixel import (
     MacroPixelSolution,
-    _convolve,
     periodic_cumulative,
     periodic_interp,
 )
@@ -159,11 +159,20 @@ def expected_first_photon(
     """Expected first-photon counts per cycle, (n_bins,) [-] (module notes)."""
     p = p if isinstance(p, FirstPhotonParams) else FirstPhotonParams.from_tdc(p)
     _check_origin(sol, grid)
-    surv = np.prod(sol.first_edge_survival(), axis=0)  # (n_steps + 1,) true time
+    # each SPAD's survival to its first *jittered* edge: the true-time first passage times
+    # exp(-(Lambda_J - Lambda)), the jitter's change of the expected edges in [0, t) (exact
+    # for Poisson edges; first order in the jitter over the dead time otherwise). Jitter
+    # moves edges, not the first-edge density: in steady light the first jittered edge of
+    # the window has the law of the first true one (no loss at the window's start).
+    s_true = sol.first_edge_survival()
+    lam_t = np.concatenate(
+        [np.zeros((sol.n_spad, 1)), np.cumsum([s.edge for s in sol.or_solutions], axis=1)], 1
+    )
+    lam_j = np.concatenate([np.zeros((sol.n_spad, 1)), np.cumsum(sol.edge_or, axis=1)], 1)
+    surv = np.prod(s_true * np.exp(-(lam_j - lam_t)), axis=0)  # (n_steps + 1,)
     dens = surv[:-1] - surv[1:]
     if p.or_width_s > 0.0:
         dens = dens * _or_open_at_start(sol, p.or_width_s)
-    dens = _convolve(dens, *sol.jitter)
     # the first edge of [0, window): no wrap of the density into the next cycle
     edges = _tdc_bin_edges(grid, tuple(p.dnl_lsb))
     cum = _plain_cumulative(dens, sol.dt_s, edges)
