@@ -338,3 +338,49 @@ def stationary_state(
         u[j] /= norm
     tail[0] /= norm
     return u, tail
+
+
+@njit(cache=True, nogil=True)
+def solve_rows(
+    rows, cl, ea, ef, hf, gl, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
+    paralyzable, tol, max_cycles, use_start, u_start, t_start, last_start,
+    u, tail, out_av, out_edge, out_high, out_mass, cycles,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`steady_state` of every row of ``rows`` (m, n) in one call (``macro_pixel``).
+
+    Start: the stationary state under the row's last carriers, or (``use_start``) the
+    given state shifted by the change of the stationary state between ``last_start[r]``
+    and the row's last carriers (``macro_pixel._solve_rows``). Writes the final states
+    ``u`` (m, n_c), ``tail`` (m, n_t), the outputs (m, n) and the cycles run (m,).
+    """
+    m = rows.shape[0]
+    n_c = gl.shape[0]
+    for r in range(m):
+        rk = rows[r]
+        new_u, new_t = stationary_state(
+            gl, ea, rk[-1], tail_kappa, tail_rho, tail_cin, ap_rho, ap_cin
+        )
+        if rk[-1] <= 0.0:
+            new_u[:] = 0.0
+            new_t[:] = 0.0
+            new_t[0] = 1.0
+        if use_start:
+            old_u, old_t = stationary_state(
+                gl, ea, last_start[r], tail_kappa, tail_rho, tail_cin, ap_rho, ap_cin
+            )
+            if last_start[r] <= 0.0:
+                old_u[:] = 0.0
+                old_t[:] = 0.0
+                old_t[0] = 1.0
+            for j in range(n_c):
+                u[r, j] = max(u_start[r, j] + new_u[j] - old_u[j], 0.0)
+            for j in range(tail.shape[1]):
+                tail[r, j] = max(t_start[r, j] + new_t[j] - old_t[j], 0.0)
+        else:
+            u[r] = new_u
+            tail[r] = new_t
+        cycles[r] = steady_state(
+            rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
+            paralyzable, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
+            out_mass[r],
+        )  # fmt: skip

@@ -28,7 +28,9 @@ separate step:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -36,14 +38,13 @@ from scipy.interpolate import CubicSpline
 
 from detector.crosstalk import neighbour_indices, neighbour_probabilities
 from detector.jitter import jitter_cdf
+from expected import _kernels
 from expected.rates import carrier_counts
 from expected.spad_chain import (
     ChainTables,
     SpadSolution,
     chain_tables,
     first_edge_survival,
-    initial_state,
-    solve_spad,
 )
 
 if TYPE_CHECKING:
@@ -61,6 +62,17 @@ def steps_per_period(period_s: float, max_step_s: float) -> int:
 def jitter_weights(
     dt_s: float, n_steps: int, spad: SpadParams, *, instants: bool
 ) -> tuple[np.ndarray, np.ndarray]:
+    """See :func:`_jitter_weights` (cached on the jitter's three parameters)."""
+    return _jitter_weights(
+        dt_s, n_steps, spad.jitter_sigma_s, spad.jitter_tail_fraction,
+        spad.jitter_tail_tau_s, instants,
+    )  # fmt: skip
+
+
+@lru_cache(maxsize=64)
+def _jitter_weights(
+    dt_s: float, n_steps: int, sigma: float, f: float, tau: float, instants: bool
+) -> tuple[np.ndarray, np.ndarray]:
     r"""Periodic convolution weights of the jitter on the step grid.
 
     Returns ``(shift, weight)``: a quantity at step ``k`` moves to step
@@ -70,8 +82,6 @@ def jitter_weights(
     the step instants, :math:`w_m = F((m+\tfrac12)\Delta) - F((m-\tfrac12)\Delta)`,
     with :math:`F` the jitter CDF (``detector.jitter.jitter_cdf``).
     """
-    sigma = spad.jitter_sigma_s
-    f, tau = spad.jitter_tail_fraction, spad.jitter_tail_tau_s
     if sigma <= 0.0 and f <= 0.0:
         return np.zeros(1, np.int64), np.ones(1)
     lo = -int(math.ceil(8.0 * sigma / dt_s)) - 1
@@ -147,6 +157,11 @@ def periodic_interp(at_instants: np.ndarray, dt_s: float, times_s: np.ndarray) -
 class MacroPixelSolution:
     """The SPADs of one macro-pixel over one cycle, on the chain grid from ``origin_s``.
 
+    The chains are solved on first use of what needs them (``sst`` and
+    ``coincidence`` the SPADs with all crosstalk, ``first_photon`` and
+    ``multi_event`` those without the macro-pixel's own), so that one
+    architecture pays for its own solution only.
+
     Attributes
     ----------
     period_s, dt_s, origin_s : float
@@ -165,8 +180,8 @@ class MacroPixelSolution:
     solutions : tuple of SpadSolution
     spad : SpadParams, optional
         The parameters it was solved with (the noise model reads the jitter from it).
-    jitter : (shift, weight)
-        Edge jitter weights on the step grid.
+    jitter, jitter_level : (shift, weight)
+        Jitter weights on the step grid for edges (densities) and levels (instants).
     edge_or, or_carriers, or_solutions
         The same without the crosstalk of the macro-pixel's own SPADs (only that
         from outside it), for the OR-combining architectures: a prompt crosstalk
@@ -178,39 +193,85 @@ class MacroPixelSolution:
     dt_s: float
     origin_s: float
     spads: np.ndarray
-    edge: np.ndarray
-    high: np.ndarray
-    avalanche: np.ndarray
-    carriers: np.ndarray
     tables: ChainTables
-    solutions: tuple[SpadSolution, ...]
     jitter: tuple[np.ndarray, np.ndarray]
-    edge_or: np.ndarray
-    or_carriers: np.ndarray
-    or_solutions: tuple[SpadSolution, ...]
+    jitter_level: tuple[np.ndarray, np.ndarray]
+    _main: Callable[[], tuple[np.ndarray, tuple[SpadSolution, ...]]] = field(repr=False)
+    _or: Callable[[], tuple[np.ndarray, tuple[SpadSolution, ...]]] | None = field(repr=False)
     crosstalk_delay_s: float = 0.0
     spad: SpadParams | None = None
-    _survival: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    _cache: dict[str, object] = field(default_factory=dict, repr=False)
+
+    def _get(self, key: str) -> object:
+        c = self._cache
+        if key not in c:
+            if key in ("carriers", "solutions", "edge", "high", "avalanche"):
+                rows, sols = self._main()
+                c["carriers"], c["solutions"] = rows, sols
+                c["edge"] = _convolve(np.stack([s.edge for s in sols]), *self.jitter)
+                # the level at an instant: pulses moved by the jitter of their edge
+                c["high"] = _convolve(np.stack([s.high for s in sols]), *self.jitter_level)
+                c["avalanche"] = np.stack([s.avalanche for s in sols])
+            elif self._or is None:
+                c["or_carriers"], c["or_solutions"] = self.carriers, self.solutions
+                c["edge_or"] = self.edge
+            else:
+                rows, sols = self._or()
+                c["or_carriers"], c["or_solutions"] = rows, sols
+                c["edge_or"] = _convolve(np.stack([s.edge for s in sols]), *self.jitter)
+        return c[key]
+
+    @property
+    def carriers(self) -> np.ndarray:
+        return self._get("carriers")  # type: ignore[return-value]
+
+    @property
+    def solutions(self) -> tuple[SpadSolution, ...]:
+        return self._get("solutions")  # type: ignore[return-value]
+
+    @property
+    def edge(self) -> np.ndarray:
+        return self._get("edge")  # type: ignore[return-value]
+
+    @property
+    def high(self) -> np.ndarray:
+        return self._get("high")  # type: ignore[return-value]
+
+    @property
+    def avalanche(self) -> np.ndarray:
+        return self._get("avalanche")  # type: ignore[return-value]
+
+    @property
+    def or_carriers(self) -> np.ndarray:
+        return self._get("or_carriers")  # type: ignore[return-value]
+
+    @property
+    def or_solutions(self) -> tuple[SpadSolution, ...]:
+        return self._get("or_solutions")  # type: ignore[return-value]
+
+    @property
+    def edge_or(self) -> np.ndarray:
+        return self._get("edge_or")  # type: ignore[return-value]
 
     @property
     def n_steps(self) -> int:
-        return int(self.edge.shape[1])
+        return int(round(self.period_s / self.dt_s))
 
     @property
     def n_spad(self) -> int:
-        return int(self.edge.shape[0])
+        return int(self.spads.shape[0])
 
     def first_edge_survival(self) -> np.ndarray:
         """(n, n_steps + 1): probability of no rising edge of each SPAD from the origin to each
         step boundary (true time; crosstalk from outside the macro-pixel only) [-]."""
-        if "s" not in self._survival:
-            self._survival["s"] = np.stack(
+        if "survival" not in self._cache:
+            self._cache["survival"] = np.stack(
                 [
                     first_edge_survival(self.or_carriers[i], self.tables, self.or_solutions[i])
                     for i in range(self.n_spad)
                 ]
             )
-        return self._survival["s"]
+        return self._cache["survival"]  # type: ignore[return-value]
 
 
 def _solve_rows(
@@ -227,21 +288,43 @@ def _solve_rows(
     between ``starts[i]``'s carriers and this row's (at the cycle's last step):
     what a change of the background level (crosstalk of background avalanches)
     does to the state at the cycle start, while the rest of that state (the
-    tail of the return) is kept from the solved cycle."""
-    cache: dict[bytes, SpadSolution] = {}
-    out: list[SpadSolution] = []
+    tail of the return) is kept from the solved cycle. All rows in one numba call
+    (``_kernels.solve_rows``)."""
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    first: dict[bytes, int] = {}
+    which = np.empty(rows.shape[0], np.int64)
+    heads: list[int] = []
     for i, row in enumerate(rows):
         key = row.tobytes()
-        if key not in cache:
-            start = None
-            if starts is not None:
-                u0, t0 = starts[i].state
-                old_u, old_t = initial_state(tables, float(starts[i].carriers_last))
-                new_u, new_t = initial_state(tables, float(row[-1]))
-                start = (np.maximum(u0 + new_u - old_u, 0.0), np.maximum(t0 + new_t - old_t, 0.0))
-            cache[key] = solve_spad(row, tables, tol=tol, start=start, max_cycles=max_cycles)
-        out.append(cache[key])
-    return out
+        if key not in first:
+            first[key] = len(heads)
+            heads.append(i)
+        which[i] = first[key]
+    uniq = np.array(heads, np.int64)
+    m, n = uniq.size, rows.shape[1]
+    t = tables
+    n_t = 2 + t.ap_rate.shape[0]
+    u = np.empty((m, t.n_cells))
+    tail = np.empty((m, n_t))
+    if starts is not None:
+        u_s = np.stack([starts[i].state[0] for i in uniq])
+        t_s = np.stack([starts[i].state[1] for i in uniq])
+        last = np.array([starts[i].carriers_last for i in uniq])
+    else:
+        u_s, t_s, last = u, tail, np.zeros(m)
+    av, edge, high, mass = (np.empty((m, n)) for _ in range(4))
+    cycles = np.empty(m, np.int64)
+    _kernels.solve_rows(
+        rows[uniq], t.cl, t.ea, t.ef, t.hf, t.gl, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa,
+        t.tail_rho, t.tail_cin, t.paralyzable, tol, max_cycles, starts is not None, u_s, t_s,
+        last, u, tail, av, edge, high, mass, cycles,
+    )  # fmt: skip
+    sols = [
+        SpadSolution(av[g], edge[g], high[g], (u[g], tail[g]), int(cycles[g]),
+                     float(rows[uniq[g], -1]))  # fmt: skip
+        for g in range(m)
+    ]
+    return [sols[g] for g in which]
 
 
 def macro_spads(layout: object, macro: int) -> np.ndarray:
@@ -286,7 +369,9 @@ def solve_macro_pixel(
         Re-solutions with the crosstalk carriers of the previous one (1: first
         order in the crosstalk probabilities; each more adds one cascade generation).
     crosstalk_cycles : int
-        Cycles of each crosstalk re-solution, started from the previous fixed point.
+        Cycles of the chain without crosstalk, from the stationary background state, that
+        give the crosstalk source (2: measured, the histograms within 1e-7 of their maximum
+        of those with a converged source, Table II, dark to 100 klux; 1 cycle: 3.5e-4).
     max_cycles : int
         Bound of each SPAD's fixed-point iteration.
     """
@@ -298,75 +383,91 @@ def solve_macro_pixel(
     spads = macro_spads(layout, macro)
     base = carrier_counts(flux, spad, n_steps, origin_s)
     xt_total = spad.crosstalk_total
-    xt_cycles = crosstalk_cycles
+    shift, weight = jitter_weights(dt, n_steps, spad, instants=False)
+    shift_h, weight_h = jitter_weights(dt, n_steps, spad, instants=True)
     if xt_total > 0.0 and crosstalk_iterations > 0:
-        nb = neighbour_indices(layout.n_rows, layout.n_cols)
-        prob = neighbour_probabilities(nb, spad.crosstalk_h, spad.crosstalk_v, spad.crosstalk_d)
-        # the macro-pixel and its neighbours: they inject into it
-        involved = np.unique(np.concatenate([spads, nb[spads].ravel()]))
-        involved = involved[involved >= 0]
+        involved, inside, p_mat = _crosstalk_matrix(
+            layout.n_rows, layout.n_cols, tuple(int(x) for x in spads), spad.crosstalk_h,
+            spad.crosstalk_v, spad.crosstalk_d,
+        )  # fmt: skip
         pos = {int(s): k for k, s in enumerate(involved)}
+        idx = [pos[int(s)] for s in spads]
         delay_steps = spad.crosstalk_delay_s / dt
-        rows = base[involved]
-        sols = _solve_rows(rows, tables, tol, max_cycles=max_cycles)
-        first = sols
-        inside = np.isin(involved, spads)
-        # p_mat[a, b]: probability that an avalanche of involved SPAD a fires b
-        p_mat = np.zeros((involved.size, involved.size))
-        for a, s in enumerate(involved):
-            for slot in range(nb.shape[1]):
-                t = int(nb[s, slot])
-                if t >= 0 and t in pos:
-                    p_mat[a, pos[t]] += prob[s, slot]
+        # the crosstalk source from ``crosstalk_cycles`` cycles of the chain without
+        # crosstalk, started in the stationary background state (its error enters the
+        # carriers times the crosstalk probability); the main and the OR solutions are
+        # then converged from there, each only when an architecture asks for it
+        first = _solve_rows(base[involved], tables, tol, max_cycles=crosstalk_cycles)
+        sols = first
         p_ext = np.where(inside[:, None], 0.0, p_mat)
-        for _ in range(crosstalk_iterations):
+        for it in range(crosstalk_iterations):
             src = np.stack([_crosstalk_source(s, tables) for s in sols])
             src = _delay(src, delay_steps)
             extra = p_mat.T @ src
-            ext_extra = p_ext.T @ src
+            if it == 0:
+                ext_extra = p_ext.T @ src
             rows = base[involved] + extra
-            # two cycles from the fixed point without this crosstalk: the first moves the
-            # start state (by O(p)), the second records; measured: the histograms within
-            # 2e-7 of their maximum of the converged ones (Table II, dark to 100 klux)
-            sols = _solve_rows(rows, tables, tol, sols, max_cycles=xt_cycles)
-        idx = [pos[int(s)] for s in spads]
-        solutions = [sols[i] for i in idx]
+            if it + 1 < crosstalk_iterations:  # a further generation needs this one solved
+                sols = _solve_rows(rows, tables, tol, sols, max_cycles=max_cycles)
+        main_rows = rows[idx]
         first_idx = [first[i] for i in idx]
-        carriers = rows[idx]
-        # the OR architectures: crosstalk from the macro-pixel's own SPADs only
-        if np.any(ext_extra[idx]):
-            or_rows = base[spads] + ext_extra[idx]
-            or_solutions = _solve_rows(or_rows, tables, tol, first_idx, max_cycles=xt_cycles)
-        else:
-            or_rows, or_solutions = base[spads], [first[i] for i in idx]
+
+        def main() -> tuple[np.ndarray, tuple[SpadSolution, ...]]:
+            # converged from the one-cycle state shifted to the new background
+            st = [sols[i] for i in idx]
+            return main_rows, tuple(_solve_rows(main_rows, tables, tol, st, max_cycles))
+
+        # the OR architectures: crosstalk from outside the macro-pixel only
+        or_rows = base[spads] + ext_extra[idx]
+
+        def orr() -> tuple[np.ndarray, tuple[SpadSolution, ...]]:
+            return or_rows, tuple(_solve_rows(or_rows, tables, tol, first_idx, max_cycles))
+
+        or_builder = orr
     else:
         carriers = base[spads]
-        solutions = _solve_rows(carriers, tables, tol, max_cycles=max_cycles)
-        or_rows, or_solutions = carriers, solutions
-    shift, weight = jitter_weights(dt, n_steps, spad, instants=False)
-    shift_h, weight_h = jitter_weights(dt, n_steps, spad, instants=True)
-    edge = _convolve(np.stack([s.edge for s in solutions]), shift, weight)
-    edge_or = _convolve(np.stack([s.edge for s in or_solutions]), shift, weight)
-    # the level at an instant: pulses moved by the jitter of the edge that started them
-    high = _convolve(np.stack([s.high for s in solutions]), shift_h, weight_h)
+
+        def main() -> tuple[np.ndarray, tuple[SpadSolution, ...]]:
+            return carriers, tuple(_solve_rows(carriers, tables, tol, max_cycles=max_cycles))
+
+        or_builder = None  # the same as the main solution
     return MacroPixelSolution(
         period_s=period,
         dt_s=dt,
         origin_s=origin_s,
         spads=spads,
-        edge=edge,
-        high=high,
-        avalanche=np.stack([s.avalanche for s in solutions]),
-        carriers=carriers,
         tables=tables,
-        solutions=tuple(solutions),
-        edge_or=edge_or,
-        or_carriers=or_rows,
-        or_solutions=tuple(or_solutions),
         crosstalk_delay_s=spad.crosstalk_delay_s,
         jitter=(shift, weight),
+        jitter_level=(shift_h, weight_h),
         spad=spad,
+        _main=main,
+        _or=or_builder,
     )
+
+
+@lru_cache(maxsize=64)
+def _crosstalk_matrix(
+    n_rows: int, n_cols: int, spads: tuple[int, ...], p_h: float, p_v: float, p_d: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The macro-pixel's SPADs and their neighbours (``involved``), which of them are in
+    the macro-pixel, and ``p_mat[a, b]``, the probability that an avalanche of involved
+    SPAD ``a`` fires ``b`` (``detector.crosstalk``, Table II on the real layout)."""
+    nb = neighbour_indices(n_rows, n_cols)
+    prob = neighbour_probabilities(nb, p_h, p_v, p_d)
+    sp = np.asarray(spads, np.int64)
+    involved = np.unique(np.concatenate([sp, nb[sp].ravel()]))
+    involved = involved[involved >= 0]
+    pos = {int(s): k for k, s in enumerate(involved)}
+    p_mat = np.zeros((involved.size, involved.size))
+    for a, s in enumerate(involved):
+        for slot in range(nb.shape[1]):
+            t = int(nb[s, slot])
+            if t >= 0 and t in pos:
+                p_mat[a, pos[t]] += prob[s, slot]
+    for arr in (involved, p_mat):
+        arr.setflags(write=False)
+    return involved, np.isin(involved, sp), p_mat
 
 
 def _crosstalk_source(sol: SpadSolution, tables: ChainTables) -> np.ndarray:

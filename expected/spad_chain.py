@@ -69,7 +69,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -132,10 +132,10 @@ class ChainTables:
     def n_cells(self) -> int:
         return int(self.gl.shape[0])
 
-    @property
+    @cached_property
     def cl(self) -> np.ndarray:
         """1 - gl [-]."""
-        return 1.0 - self.gl
+        return np.ascontiguousarray(1.0 - self.gl)
 
 
 def output_high_s(spad: SpadParams) -> float:
