@@ -384,3 +384,65 @@ def solve_rows(
             paralyzable, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
             out_mass[r],
         )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _remove_one(dist, length, qi, out):  # pragma: no cover - numba
+    """Poisson-binomial ``dist[:length]`` without one Bernoulli(qi) member, into
+    ``out[:length - 1]`` (forward for qi <= 0.5, from the top otherwise: stable)."""
+    top = length - 1
+    if qi <= 0.5:
+        prev = 0.0
+        for m in range(top):
+            prev = (dist[m] - qi * prev) / (1.0 - qi)
+            out[m] = prev
+    else:
+        nxt = 0.0
+        for m in range(top, 0, -1):
+            nxt = (dist[m] - (1.0 - qi) * nxt) / qi
+            out[m - 1] = nxt
+
+
+@njit(cache=True, nogil=True)
+def coincidence_crosstalk(pa, pb, y, z, open_prob, edge, k_need):  # pragma: no cover - numba
+    r"""First-order crosstalk corrections to :func:`coincidence_rate` (rising edges, low).
+
+    A pair (source ``a`` opens a window, its crosstalk fires ``b`` ``d`` later) is
+    correlated: when ``b``'s edge comes, ``a``'s window is open for sure, where the
+    independent model gave it its marginal :math:`q_a`. Per pair edge (``y``, per step)
+    the rising-edge rate changes by :math:`(1-q_a)(P_{-ab}(k-2) - P_{-ab}(k-1))`, and
+    the probability of fewer than ``k`` open windows by :math:`z\,(P_{-ab}(k-1) -
+    P_{-ab}(k-2))`, with ``z`` the probability that both windows are open from one pair
+    and :math:`P_{-ab}` the Poisson-binomial of the other SPADs' open windows. The
+    edges of the other SPADs ``c`` meet the pair's two open windows more often, and one
+    of them less often, than independent windows would give: their rate changes by
+    :math:`e_c z\,(P(k-3) - 2P(k-2) + P(k-1))` (``P`` without ``a`` and ``b``; leaving
+    ``c`` in it is of order its own open probability).
+    """
+    n, ns = open_prob.shape
+    n_p = pa.shape[0]
+    d_rate = np.zeros(ns)
+    d_low = np.zeros(ns)
+    dist = np.empty(n + 1)
+    s1 = np.empty(n + 1)
+    s2 = np.empty(n + 1)
+    for k in range(ns):
+        poisson_binomial(np.ascontiguousarray(open_prob[:, k]), dist)
+        e_tot = 0.0
+        for j in range(n):
+            e_tot += edge[j, k]
+        for m in range(n_p):
+            if y[m, k] <= 0.0 and z[m, k] <= 0.0:
+                continue
+            a = pa[m]
+            b = pb[m]
+            _remove_one(dist, n + 1, open_prob[a, k], s1)
+            _remove_one(s1, n, open_prob[b, k], s2)
+            p_k1 = max(s2[k_need - 1], 0.0) if k_need - 1 <= n - 2 else 0.0
+            p_k2 = max(s2[k_need - 2], 0.0) if k_need >= 2 else 0.0
+            p_k3 = max(s2[k_need - 3], 0.0) if k_need >= 3 else 0.0
+            others = e_tot - edge[a, k] - edge[b, k]
+            d_rate[k] += y[m, k] * (1.0 - open_prob[a, k]) * (p_k2 - p_k1)
+            d_rate[k] += z[m, k] * others * (p_k3 - 2.0 * p_k2 + p_k1)
+            d_low[k] += z[m, k] * (p_k1 - p_k2)
+    return d_rate, d_low

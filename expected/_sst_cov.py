@@ -369,3 +369,40 @@ def saturated_pair_cov(pa, pb, p11, max_level):  # pragma: no cover - numba
             eb += v * my
             eab += v * mx * my
     return eab - ea * eb
+
+
+@njit(cache=True, nogil=True)
+def crosstalk_pairs_cov(s, cyc, x_tot, hc, d):  # pragma: no cover - numba
+    r"""Covariance of two SPADs' outputs from crosstalk pairs (first order).
+
+    A pair (source avalanche at :math:`\tau`, its target's at :math:`\tau + d`) puts a
+    pulse of width :math:`h` on both; the samples :math:`s` (cycle 0) and :math:`t`
+    (cycle ``cyc``) share it when one pulse covers :math:`s` and the other :math:`t`:
+    :math:`\sum_\tau x(\tau)\,(|(s-h, s] \cap (t-d-h, t-d]| + |(t-h, t] \cap
+    (s-d-h, s-d]|)`, :math:`x` (per step, uniform within it) the pairs' probability
+    summed over the macro-pixel. ``s`` in steps, ``d`` the delay in steps.
+    """
+    ns = s.shape[0]
+    n = x_tot.shape[0]
+    out = np.zeros((ns, ns))
+    for a in range(ns):
+        for b in range(ns):
+            ta = s[a]
+            tb = s[b] + cyc * n
+            if cyc == 0 and tb < ta:
+                continue
+            if abs(tb - ta) >= hc + d:
+                continue
+            v = 0.0
+            for lo1, hi1, lo2, hi2 in ((ta - hc, ta, tb - d - hc, tb - d),
+                                       (tb - hc, tb, ta - d - hc, ta - d)):  # fmt: skip
+                lo = max(lo1, lo2)
+                hi = min(hi1, hi2)
+                if hi <= lo:
+                    continue
+                for i in range(int(math.floor(lo)), int(math.floor(hi)) + 1):
+                    ov = min(hi, i + 1.0) - max(lo, float(i))
+                    if ov > 0.0:
+                        v += x_tot[i % n] * ov
+            out[a, b] = v
+    return out

@@ -35,7 +35,11 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   per cycle the first rising edge of the window comes from a two-state
   (low/high) chain of the comparator (:func:`_first_crossing`), with several
   the rising edges are taken as Poisson (both first order in the clustering
-  of coincidences).
+  of coincidences). Crosstalk: a source's edge and the edge it fires in a
+  neighbour ``d`` later are a coincidence by themselves when ``d`` is shorter
+  than the window; first order in the crosstalk probabilities, the pair's
+  edges replace the independent model's chance of an open window by 1
+  (``_kernels.coincidence_crosstalk``).
 
 Bins with DNL (``tdc._timing.converter_edges``) take the integral of the
 conversion density over their real edges; the labels stay nominal, as in the
@@ -54,6 +58,7 @@ from scipy.interpolate import PchipInterpolator
 from expected import _kernels
 from expected.macro_pixel import (
     MacroPixelSolution,
+    _convolve,
     periodic_cumulative,
     periodic_interp,
 )
@@ -275,6 +280,18 @@ def expected_coincidence(
     rate, low = _kernels.coincidence_rate(
         np.ascontiguousarray(sol.edge), np.ascontiguousarray(open_prob), p.k
     )
+    pa, pb, x = sol.crosstalk_pairs("edge")
+    width = p.coincidence_window_s - sol.crosstalk_delay_s
+    if x.shape[0] and width > 0.0:
+        # pairs of a source and its own crosstalk: a coincidence by themselves
+        y = _convolve(x, *sol.jitter)  # the target's edges, jittered
+        z = _edges_before_mid(sol, width, y)
+        d_rate, d_low = _kernels.coincidence_crosstalk(
+            pa, pb, np.ascontiguousarray(y), np.ascontiguousarray(z),
+            np.ascontiguousarray(open_prob), np.ascontiguousarray(sol.edge), p.k,
+        )  # fmt: skip
+        rate = np.maximum(rate + d_rate, 0.0)
+        low = np.clip(low + d_low, 0.0, 1.0)
     ws, _ = _window_steps(sol, grid.window_s)
     inside = np.arange(sol.n_steps) < ws
     if p.conversions == 1:

@@ -180,6 +180,9 @@ class MacroPixelSolution:
     solutions : tuple of SpadSolution
     spad : SpadParams, optional
         The parameters it was solved with (the noise model reads the jitter from it).
+    crosstalk_in : (n, n) float, optional
+        ``[a, b]``: probability that an avalanche of SPAD ``a`` fires SPAD ``b`` of the
+        macro-pixel (None without crosstalk).
     jitter, jitter_level : (shift, weight)
         Jitter weights on the step grid for edges (densities) and levels (instants).
     edge_or, or_carriers, or_solutions
@@ -200,6 +203,7 @@ class MacroPixelSolution:
     _or: Callable[[], tuple[np.ndarray, tuple[SpadSolution, ...]]] | None = field(repr=False)
     crosstalk_delay_s: float = 0.0
     spad: SpadParams | None = None
+    crosstalk_in: np.ndarray | None = None
     _cache: dict[str, object] = field(default_factory=dict, repr=False)
 
     def _get(self, key: str) -> object:
@@ -261,6 +265,38 @@ class MacroPixelSolution:
     def n_spad(self) -> int:
         return int(self.spads.shape[0])
 
+    def crosstalk_pairs(self, kind: str = "avalanche") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r"""Avalanches of one macro-pixel SPAD fired by another's, per step (true time).
+
+        Returns ``(a, b, x)``: for each pair with :math:`p_{ab} > 0`, source ``a[m]``,
+        target ``b[m]`` and ``x[m, k]`` the probability per cycle that an avalanche of
+        ``a`` in step ``k - d`` fires ``b`` in step ``k``:
+        :math:`x_{ab}(k) = p_{ab}\,\nu_a(k - d)\,\nu_b(k)/R_b(k)`, the target's
+        avalanches per carrier (its mean relative trigger probability, dead time and
+        recharge included) times the crosstalk carriers from ``a`` (first order, as the
+        mean model). ``kind="edge"``: rising edges of both (the pairs that open two
+        coincidence windows) instead of avalanches.
+        """
+        key = "pairs_" + kind
+        if key not in self._cache:
+            if self.crosstalk_in is None:
+                self._cache[key] = (np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                    np.zeros((0, self.n_steps)))  # fmt: skip
+            else:
+                a, b = np.nonzero(self.crosstalk_in)
+                if kind == "edge":
+                    src = np.stack([s.edge for s in self.solutions])
+                    tgt = src
+                else:
+                    src = np.stack([_crosstalk_source(s, self.tables) for s in self.solutions])
+                    tgt = self.avalanche
+                src = _delay(src, self.crosstalk_delay_s / self.dt_s)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    trig = np.where(self.carriers > 0.0, tgt / self.carriers, 0.0)
+                x = self.crosstalk_in[a, b][:, None] * src[a] * np.clip(trig[b], 0.0, 1.0)
+                self._cache[key] = (a, b, x)
+        return self._cache[key]  # type: ignore[return-value]
+
     def first_edge_survival(self) -> np.ndarray:
         """(n, n_steps + 1): probability of no rising edge of each SPAD from the origin to each
         step boundary (true time; crosstalk from outside the macro-pixel only) [-]."""
@@ -320,8 +356,9 @@ def _solve_rows(
         last, u, tail, av, edge, high, mass, cycles,
     )  # fmt: skip
     sols = [
-        SpadSolution(av[g], edge[g], high[g], (u[g], tail[g]), int(cycles[g]),
-                     float(rows[uniq[g], -1]))  # fmt: skip
+        SpadSolution(
+            av[g], edge[g], high[g], (u[g], tail[g]), int(cycles[g]), float(rows[uniq[g], -1])
+        )  # fmt: skip
         for g in range(m)
     ]
     return [sols[g] for g in which]
@@ -411,6 +448,7 @@ def solve_macro_pixel(
                 sols = _solve_rows(rows, tables, tol, sols, max_cycles=max_cycles)
         main_rows = rows[idx]
         first_idx = [first[i] for i in idx]
+        p_in = p_mat[np.ix_(idx, idx)]
 
         def main() -> tuple[np.ndarray, tuple[SpadSolution, ...]]:
             # converged from the one-cycle state shifted to the new background
@@ -431,6 +469,7 @@ def solve_macro_pixel(
             return carriers, tuple(_solve_rows(carriers, tables, tol, max_cycles=max_cycles))
 
         or_builder = None  # the same as the main solution
+        p_in = None
     return MacroPixelSolution(
         period_s=period,
         dt_s=dt,
@@ -441,6 +480,7 @@ def solve_macro_pixel(
         jitter=(shift, weight),
         jitter_level=(shift_h, weight_h),
         spad=spad,
+        crosstalk_in=p_in,
         _main=main,
         _or=or_builder,
     )

@@ -232,6 +232,10 @@ def sst_level_covariance(
     :math:`\min(S, L)` is the exact one of the bivariate Poisson-binomial of the
     SPADs' 2 x 2 joint tables (``_sst_cov.saturated_pair_cov``). Jitter: a common shift
     of both samples in term 1 (exact for one pulse), none in term 2 (first order).
+    Crosstalk (first order, SPADs otherwise independent): the pulses of a source and
+    of the neighbour it fires ``d`` later are added as a covariance between the two
+    (``_sst_cov.crosstalk_pairs_cov``, pairs from ``sol.crosstalk_pairs``); left out:
+    their joint saturation and the target's deadness after it.
 
     Parameters
     ----------
@@ -305,6 +309,19 @@ def sst_level_covariance(
             marg.append(np.diag(joint[0]).copy())
     if keep:
         _saturate(c_lag, np.stack(p11_rows), np.stack(marg), sat, p.max_level)
+    # crosstalk: a source's pulse and its target's, ~simultaneous (first order, unsaturated)
+    _, _, x = sol.crosstalk_pairs()
+    if x.shape[0]:
+        x_tot = np.ascontiguousarray(x.sum(axis=0))
+        d = sol.crosstalk_delay_s / dt
+        for c in range(n_lag + 1):
+            cx = _sst_cov.crosstalk_pairs_cov(s, c, x_tot, hc, d)
+            if c == 0:
+                cx = np.where(later, cx, 0.0)
+                c_lag[0] += cx + cx.T + np.diag(_sst_cov.crosstalk_pairs_cov(s, 0, x_tot, hc, d)
+                                                .diagonal())  # fmt: skip
+            else:
+                c_lag[c] += cx
     total = n_cycles * c_lag[0]
     for c in range(1, n_lag + 1):
         total += max(n_cycles - c, 0) * (c_lag[c] + c_lag[c].T)
