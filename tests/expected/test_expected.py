@@ -132,13 +132,11 @@ APPROXIMATE = {
     ("passive_dark_bright", "coincidence"),
     ("passive_dark_bright", "multi_event"),
 }
-# crosstalk pairs (a source and its prompt crosstalk) are not modelled for coincidence
-PAIRS = [
-    (label, name)
-    for label in sorted(CASES)
-    for name in NAMES
-    if not (name == "coincidence" and label == "passive_10klux_table_ii")
-]
+# crosstalk pairs (a source and its prompt crosstalk) are modelled to first order for
+# coincidence: measured chi2/dof 1.6 at 10 klux, 5 photons (20 x 3000 cycles), the
+# steady rate 3 % high (docs/expected.md)
+FIRST_ORDER_XT = {("passive_10klux_table_ii", "coincidence")}
+PAIRS = [(label, name) for label in sorted(CASES) for name in NAMES]
 
 
 @pytest.mark.parametrize(("label", "name"), PAIRS)
@@ -148,6 +146,9 @@ def test_expected_matches_monte_carlo(label: str, name: str) -> None:
     if (label, name) in APPROXIMATE:
         # 30 photons on 16 SPADs: measured ~1 % low and < 35 ps off in docs/expected.md
         assert abs(c.total_rel) < 0.03 and abs(c.centroid_diff_s) < 50e-12, c
+    elif (label, name) in FIRST_ORDER_XT:
+        # without the pairs: chi2/dof 6.3 and the total 4 % low
+        assert c.chi2_dof < 2.5 and abs(c.total_rel) < 0.01, c
     else:
         assert c.chi2_dof < 1.6, c
         assert abs(c.centroid_sigma) < 4.0, c
@@ -194,6 +195,68 @@ def test_first_photon_null_p_values_are_uniform() -> None:
     assert stats.kstest([r.p_value for r in res], "uniform").pvalue > 0.01
     mean = np.mean([r.chi2 / r.dof for r in res])
     assert abs(mean - 1.0) < 4.0 * np.sqrt(2.0 / (res[0].dof * len(res)))
+
+
+SST_NULL = {
+    "passive_10klux": (_spad("passive", jitter_fwhm_s=150e-12), 1.8e6, 5.0, 4),
+    "passive_dark_saturating_2bit": (_spad("passive", jitter_fwhm_s=150e-12), 0.0, 20.0, 2),
+}
+
+
+@pytest.mark.parametrize("label", sorted(SST_NULL))
+def test_sst_null_p_values_are_uniform(label: str) -> None:
+    """The SST level covariance from the chain (``sst_level_covariance``, differenced):
+    the p-values of 16 Monte-Carlo runs of the model's own case look uniform (KS) and
+    their mean chi2/dof is 1 within 4 standard errors; the older pulse model, which
+    leaves out the correlation of one SPAD's successive pulses (and saturation), is
+    measured 6-11 % (2-bit saturating: ~90 %) high and must fail the same bound, so the
+    test can tell the two apart."""
+    from scipy import stats
+
+    import detector
+    import tdc as tdc_mod
+    from expected.noise import chi2_test, sst_difference, sst_difference_covariance
+
+    spad, bg, mu, bits = SST_NULL[label]
+    tdc = dataclasses.replace(TDC, sst_bits=bits)
+    grid = BinGrid.from_tdc(tdc)
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=mu, delay_s=20e-9,
+                         background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    n = 1000
+    sol = solve_macro_pixel(flux, spad)
+    mean = sst_difference(n * expected_sst(sol, tdc, grid))
+    cov = sst_difference_covariance(sol, tdc, grid, n)
+    cov_old = sst_difference_covariance(sol, tdc, grid, n, method="pulses")
+    res, old = [], []
+    for child in np.random.SeedSequence(23).spawn(16):
+        ev = detector.simulate(flux, spad, n_cycles=n, rng=np.random.default_rng(child), threads=1)
+        d = sst_difference(tdc_mod.run_architectures(ev, tdc, ["sst"])["sst"].counts[0])
+        res.append(chi2_test(d, mean, cov))
+        old.append(chi2_test(d, mean, cov_old))
+    assert stats.kstest([r.p_value for r in res], "uniform").pvalue > 0.01
+    bound = 4.0 * np.sqrt(2.0 / (res[0].dof * len(res)))
+    assert abs(np.mean([r.chi2 / r.dof for r in res]) - 1.0) < bound
+    assert np.mean([r.chi2 / r.dof for r in old]) - 1.0 > bound
+
+
+def test_sst_level_covariance_is_symmetric_psd_and_its_diagonal_the_variance() -> None:
+    """Without saturation the diagonal is N sum_i p_i (1 - p_i) (exact Bernoulli variances
+    of the chain's own read-out), within 5e-3 of the mean model's Poisson-binomial one
+    (measured 3e-3 at the return's edges: read-out at the samples against the mean's
+    cubic spline of the step instants)."""
+    from expected.architectures import sst_moments
+    from expected.noise import sst_level_covariance
+
+    spad = _spad("nonparalyzable", jitter_fwhm_s=150e-12)
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9,
+                         background_cps=1.8e6, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    sol = solve_macro_pixel(flux, spad)
+    grid = BinGrid.from_tdc(TDC)
+    c = sst_level_covariance(sol, TDC, grid, 1000)
+    np.testing.assert_allclose(c, c.T, rtol=0, atol=1e-12 * np.abs(c).max())
+    assert np.linalg.eigvalsh(c).min() > 0.0
+    var = 1000 * sst_moments(sol, TDC, grid)[1]
+    np.testing.assert_allclose(np.diag(c), var, rtol=5e-3)
 
 
 def test_signal_counts_fold_the_flux_into_the_period() -> None:
