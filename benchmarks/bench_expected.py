@@ -23,8 +23,10 @@ bounds 0.05-5x the true values, delay offset +-2 ns).
 Residuals: the differenced SST histograms over their variances at the start point
 (``sst_difference_covariance(method="pulses")``: cheap weights; the estimator does
 not need the exact covariance, the test does). Prints the CPU and wall time of the
-fit, its evaluations, each parameter's start, fit, error (from the Jacobian) and true
-value in sigma, and the exact goodness of fit at the end (``architecture_gof``).
+fit, its evaluations, each parameter's start, fit, error and pull (true value in
+sigma; the error with the exact covariance of the residuals, the sandwich
+:math:`(J^TJ)^{-1} J^T C J (J^TJ)^{-1}`, beside the diagonal weights' own), and the
+exact goodness of fit at the end (``sst_difference_covariance``, ``chi2_test``).
 """
 
 from __future__ import annotations
@@ -109,7 +111,9 @@ def fit(n_cycles: int) -> None:
     from detector.params import SpadParams
     from expected.architectures import BinGrid, expected_sst
     from expected.macro_pixel import solve_macro_pixel
-    from expected.noise import architecture_gof, sst_difference, sst_difference_covariance
+    from scipy import linalg
+
+    from expected.noise import chi2_test, sst_difference, sst_difference_covariance
     from expected.validation import gaussian_flux
     from raycast.sensor import SensorLayout
     from tdc.params import TdcParams
@@ -195,9 +199,16 @@ def fit(n_cycles: int) -> None:
     xf = res.x * scale
     hists, sols = model(xf)
     c1 = time.process_time()
-    gof = [architecture_gof("sst", d, h / n_cycles, n_cycles, s, tdc, grid)
-           for d, h, s in zip(data, hists, sols, strict=True)]  # fmt: skip
+    covs = [sst_difference_covariance(s, tdc, grid, n_cycles) for s in sols]
     cpu_gof = time.process_time() - c1
+    gof = [chi2_test(d, sst_difference(h), c)
+           for d, h, c in zip(d_data, hists, covs, strict=True)]  # fmt: skip
+    # the errors with the exact covariance of the weighted residuals (the fit's weights
+    # are diagonal, so its own (J^T J)^-1 is not the parameters' covariance): sandwich
+    jw = jac / scale[None, :]
+    cw = linalg.block_diag(*[c / np.outer(sg, sg) for c, sg in zip(covs, sig, strict=True)])
+    bread = np.linalg.inv(jw.T @ jw)
+    err_exact = np.sqrt(np.diag(bread @ jw.T @ cw @ jw @ bread))
     chi2 = sum(g.chi2 for g in gof)
     dof = sum(g.dof for g in gof) - len(xf)
     from scipy import stats
@@ -209,9 +220,11 @@ def fit(n_cycles: int) -> None:
         "residual_evaluations": evals[0], "jacobian_evaluations": int(res.njev or 0),
         "status": res.message,
         "parameters": {
-            n: {"start": float(a), "fit": float(b), "error": float(e), "true": float(t),
-                "pull": float((b - t) / e) if e > 0 else None}
-            for n, a, b, e, t in zip(FIT_NAMES, start, xf, err, truth, strict=True)
+            n: {"start": float(a), "fit": float(b), "error_diag_weights": float(e),
+                "error": float(ee), "true": float(t),
+                "pull": float((b - t) / ee) if ee > 0 else None}
+            for n, a, b, e, ee, t in zip(FIT_NAMES, start, xf, err, err_exact, truth,
+                                         strict=True)
         },
         "gof_exact": {"chi2": round(chi2, 1), "dof": dof,
                       "p_value": float(stats.chi2.sf(chi2, dof)), "cpu_s": round(cpu_gof, 1)},
