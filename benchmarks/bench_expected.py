@@ -104,15 +104,13 @@ def fit(n_cycles: int) -> None:
     """The ten-parameter fit over ten histograms (module notes)."""
     import dataclasses
 
-    from scipy import optimize
+    from scipy import linalg, optimize
 
     import detector
     import tdc as tdc_mod
     from detector.params import SpadParams
     from expected.architectures import BinGrid, expected_sst
     from expected.macro_pixel import solve_macro_pixel
-    from scipy import linalg
-
     from expected.noise import chi2_test, sst_difference, sst_difference_covariance
     from expected.validation import gaussian_flux
     from raycast.sensor import SensorLayout
