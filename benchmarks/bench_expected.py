@@ -73,7 +73,7 @@ def main() -> None:
     }
     for label, xt in (("table_ii", 1.0), ("no_crosstalk", 0.0)):
         spad = SpadParams(**{**base, "crosstalk_h": 0.03021 * xt, "crosstalk_v": 0.01087 * xt,
-                             "crosstalk_d": 0.00725 * xt})  # type: ignore[arg-type]  # fmt: skip
+                             "crosstalk_d": 0.00725 * xt})  # fmt: skip
         flux = gaussian_flux(layout, spad, period_s=period, signal_photons=5.0, delay_s=20e-9,
                              background_cps=1.8e6, weights=weights)  # fmt: skip
         res = {}

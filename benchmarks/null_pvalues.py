@@ -83,7 +83,7 @@ def main() -> None:
             "dead_time_model": model, "pulse_width_s": 0.0, "dcr_cps": 65.0,
             "afterpulse_prob": 0.0, "afterpulse_tau_s": 20e-9, "crosstalk_h": 0.0,
             "crosstalk_v": 0.0, "crosstalk_d": 0.0, "jitter_fwhm_s": 150e-12, **extra,
-        })  # type: ignore[arg-type]  # fmt: skip
+        })  # fmt: skip
         flux = gaussian_flux(layout, spad, period_s=1 / 12e6, signal_photons=mu, delay_s=20e-9,
                              background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
         sol = solve_macro_pixel(flux, spad)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +47,7 @@ def main() -> None:
     )  # fmt: skip
     table_ii = dict(afterpulse_prob=0.002, crosstalk_h=0.03021, crosstalk_v=0.01087,
                     crosstalk_d=0.00725, jitter_fwhm_s=150e-12)  # fmt: skip
-    cases = []
+    cases: list[tuple[str, dict[str, Any], float, float, TdcParams]] = []
     for model in ("nonparalyzable", "paralyzable", "passive"):
         for bg_label, bg in (("dark", 0.0), ("room", 1e5), ("10klux", 1.8e6), ("100klux", 1.8e7)):
             for mu in (0.05, 5.0, 50.0):
@@ -78,7 +79,7 @@ def main() -> None:
     print(head)
     t0 = time.perf_counter()
     for k, (label, extra, bg, mu, tdc_case) in enumerate(cases):
-        spad = SpadParams(**{**base, **extra})  # type: ignore[arg-type]
+        spad = SpadParams(**{**base, **extra})
         flux = gaussian_flux(layout, spad, period_s=1 / 12e6, signal_photons=mu, delay_s=20e-9,
                              background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
         mc = monte_carlo_batches(flux, spad, tdc_case, NAMES, n_cycles=args.cycles,

@@ -37,7 +37,7 @@ def _spad(model: str, **kw: float) -> SpadParams:
         crosstalk_h=0.0, crosstalk_v=0.0, crosstalk_d=0.0, jitter_fwhm_s=0.0,
     )  # fmt: skip
     base.update(kw)
-    return SpadParams(**base)  # type: ignore[arg-type]
+    return SpadParams(**base)
 
 
 RATE_FORMULA = {
