@@ -387,19 +387,22 @@ def solve_rows(
 
 
 @njit(cache=True, nogil=True)
-def _remove_one(dist, length, qi, out):  # pragma: no cover - numba
+def _remove_one(dist, length, qi, out, upto):  # pragma: no cover - numba
     """Poisson-binomial ``dist[:length]`` without one Bernoulli(qi) member, into
-    ``out[:length - 1]`` (forward for qi <= 0.5, from the top otherwise: stable)."""
+    ``out[:length - 1]`` (forward for qi <= 0.5, only the first ``upto`` entries; from
+    the top otherwise, all of them: both stable)."""
     top = length - 1
     if qi <= 0.5:
+        inv = 1.0 / (1.0 - qi)
         prev = 0.0
-        for m in range(top):
-            prev = (dist[m] - qi * prev) / (1.0 - qi)
+        for m in range(min(top, upto)):
+            prev = (dist[m] - qi * prev) * inv
             out[m] = prev
     else:
+        inv = 1.0 / qi
         nxt = 0.0
         for m in range(top, 0, -1):
-            nxt = (dist[m] - (1.0 - qi) * nxt) / qi
+            nxt = (dist[m] - (1.0 - qi) * nxt) * inv
             out[m - 1] = nxt
 
 
@@ -426,18 +429,28 @@ def coincidence_crosstalk(pa, pb, y, z, open_prob, edge, k_need):  # pragma: no 
     dist = np.empty(n + 1)
     s1 = np.empty(n + 1)
     s2 = np.empty(n + 1)
+    q = np.empty(n)
     for k in range(ns):
-        poisson_binomial(np.ascontiguousarray(open_prob[:, k]), dist)
+        qmax = 0.0
+        for j in range(n):
+            q[j] = open_prob[j, k]
+            qmax = max(qmax, q[j])
+        poisson_binomial(q, dist)
+        # partial forward removals suffice unless one goes from the top (q > 0.5)
+        upto = n + 1 if qmax > 0.5 else k_need + 1
         e_tot = 0.0
         for j in range(n):
             e_tot += edge[j, k]
+        last_a = -1
         for m in range(n_p):
             if y[m, k] <= 0.0 and z[m, k] <= 0.0:
                 continue
             a = pa[m]
             b = pb[m]
-            _remove_one(dist, n + 1, open_prob[a, k], s1)
-            _remove_one(s1, n, open_prob[b, k], s2)
+            if a != last_a:  # the pairs come sorted by source: one removal per source
+                _remove_one(dist, n + 1, q[a], s1, upto)
+                last_a = a
+            _remove_one(s1, n, q[b], s2, k_need)
             p_k1 = max(s2[k_need - 1], 0.0) if k_need - 1 <= n - 2 else 0.0
             p_k2 = max(s2[k_need - 2], 0.0) if k_need >= 2 else 0.0
             p_k3 = max(s2[k_need - 3], 0.0) if k_need >= 3 else 0.0
@@ -446,3 +459,28 @@ def coincidence_crosstalk(pa, pb, y, z, open_prob, edge, k_need):  # pragma: no 
             d_rate[k] += z[m, k] * others * (p_k3 - 2.0 * p_k2 + p_k1)
             d_low[k] += z[m, k] * (p_k1 - p_k2)
     return d_rate, d_low
+
+
+@njit(cache=True, nogil=True)
+def window_sums(x, width_steps):  # pragma: no cover - numba
+    """(m, n): the sum of each row of ``x`` (m, n), periodic, uniform within each step, over
+    ``(k + 1/2 - width_steps, k + 1/2)``, clipped to [0, 1] (the expected edges in a
+    window before each step's middle)."""
+    m, n = x.shape
+    out = np.empty((m, n))
+    cum = np.empty(n + 1)
+    for r in range(m):
+        cum[0] = 0.0
+        for k in range(n):
+            cum[k + 1] = cum[k] + x[r, k]
+        total = cum[n]
+        for k in range(n):
+            hi = k + 0.5
+            lo = hi - width_steps
+            w = math.floor(lo / n)
+            rr = lo - w * n
+            i = min(int(rr), n - 1)
+            c_lo = cum[i] + (rr - i) * (cum[i + 1] - cum[i]) + w * total
+            c_hi = cum[k] + 0.5 * x[r, k]
+            out[r, k] = min(max(c_hi - c_lo, 0.0), 1.0)
+    return out

@@ -239,13 +239,7 @@ def _edges_before_mid(
 ) -> np.ndarray:
     """(n, n_steps): expected edges of each SPAD in (t_mid - width, t_mid)."""
     edge = sol.edge if edge is None else edge
-    mid = (np.arange(sol.n_steps) + 0.5) * sol.dt_s
-    return np.clip(
-        periodic_cumulative(edge, sol.dt_s, mid, cubic=False)
-        - periodic_cumulative(edge, sol.dt_s, mid - width_s, cubic=False),
-        0.0,
-        1.0,
-    )
+    return _kernels.window_sums(np.ascontiguousarray(edge), width_s / sol.dt_s)
 
 
 def expected_multi_event(

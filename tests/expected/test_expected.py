@@ -89,6 +89,41 @@ def test_poisson_binomial_matches_enumeration() -> None:
     assert var[0] == pytest.approx(np.sum(v * v * ref) - np.sum(v * ref) ** 2)
 
 
+@pytest.mark.parametrize("k_need", [1, 2, 3])
+def test_coincidence_crosstalk_correction_is_its_formula(k_need: int) -> None:
+    """The kernel's leave-two-out Poisson-binomial (partial forward removals, from the top
+    for q > 0.5) against the direct distribution of the other SPADs' windows."""
+
+    def direct(q: np.ndarray) -> np.ndarray:
+        d = np.zeros(q.size + 1)
+        d[0] = 1.0
+        for x in q:
+            d[1:] = d[1:] * (1 - x) + d[:-1] * x
+            d[0] *= 1 - x
+        return d
+
+    rng = np.random.default_rng(1)
+    n, ns = 16, 40
+    op, e = rng.uniform(0.0, 0.9, (n, ns)), rng.uniform(0.0, 0.01, (n, ns))
+    pa, pb = np.array([0, 0, 3, 5]), np.array([1, 2, 0, 9])
+    y, z = rng.uniform(0.0, 1e-3, (4, ns)), rng.uniform(0.0, 1e-3, (4, ns))
+    rate, low = _kernels.coincidence_crosstalk(pa, pb, y, z, op, e, k_need)
+    ref_r, ref_l = np.zeros(ns), np.zeros(ns)
+    for k in range(ns):
+        for m, (a, b) in enumerate(zip(pa, pb, strict=True)):
+            d = direct(np.delete(op[:, k], [a, b]))
+
+            def pk(i: int, d: np.ndarray = d) -> float:
+                return float(d[i]) if 0 <= i < d.size else 0.0
+
+            others = e[:, k].sum() - e[a, k] - e[b, k]
+            ref_r[k] += y[m, k] * (1 - op[a, k]) * (pk(k_need - 2) - pk(k_need - 1))
+            ref_r[k] += z[m, k] * others * (pk(k_need - 3) - 2 * pk(k_need - 2) + pk(k_need - 1))
+            ref_l[k] += z[m, k] * (pk(k_need - 1) - pk(k_need - 2))
+    np.testing.assert_allclose(rate, ref_r, rtol=1e-10, atol=1e-18)
+    np.testing.assert_allclose(low, ref_l, rtol=1e-10, atol=1e-18)
+
+
 def test_a_shifted_bin_grid_is_the_same_histogram_shifted() -> None:
     spad = _spad("passive", jitter_fwhm_s=150e-12)
     flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9,
