@@ -484,3 +484,19 @@ def window_sums(x, width_steps):  # pragma: no cover - numba
             c_hi = cum[k] + 0.5 * x[r, k]
             out[r, k] = min(max(c_hi - c_lo, 0.0), 1.0)
     return out
+
+
+@njit(cache=True, nogil=True)
+def two_state_first_crossing(p_up, p_dn, low0, inside, conv):  # pragma: no cover - numba
+    """The low/high comparator chain of ``architectures._first_crossing``, into ``conv``:
+    per step the probability of the first rising edge (low -> high) from ``low0``."""
+    lo = low0
+    hi = 1.0 - low0
+    for k in range(p_up.shape[0]):
+        if not inside[k]:
+            break
+        up = lo * p_up[k]
+        dn = hi * p_dn[k]
+        conv[k] = up
+        lo = lo - up + dn
+        hi = hi - dn

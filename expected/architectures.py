@@ -311,16 +311,9 @@ def _first_crossing(rate: np.ndarray, low: np.ndarray, inside: np.ndarray) -> np
     """
     n = rate.shape[0]
     conv = np.zeros(n)
-    lo, hi = float(low[0]), 1.0 - float(low[0])
     p_up = -np.expm1(-rate / np.maximum(low, 1e-300))
     p_dn = -np.expm1(-rate / np.maximum(1.0 - low, 1e-300))
-    for k in range(n):
-        if not inside[k]:
-            break
-        up = lo * p_up[k]
-        dn = hi * p_dn[k]
-        conv[k] = up
-        lo, hi = lo - up + dn, hi - dn
+    _kernels.two_state_first_crossing(p_up, p_dn, float(low[0]), inside, conv)
     return conv
 
 
