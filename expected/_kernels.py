@@ -315,9 +315,15 @@ def coincidence_rate(edge, open_prob, k_need):  # pragma: no cover - numba
 
 @njit(cache=True, nogil=True)
 def stationary_state(
-    gl, ea, rate, tail_kappa, tail_rho, tail_cin, ap_rho, ap_cin
+    gl, ea, rate, tail_kappa, tail_rho, tail_cin, ap_rate, ap_rho, ap_cin
 ):  # pragma: no cover - numba
-    """Stationary (cells, tail) under ``rate`` carriers per step (``spad_chain.initial_state``)."""
+    """Stationary (cells, tail) under ``rate`` carriers per step (``spad_chain.initial_state``).
+
+    The tail is the chain's own closure at its fixed point: it fires with
+    ``a = 1 - exp(-(r g + g sum_c P_c t_c))``, ``g = 1 - c kappa``, where its means
+    ``c = rho a c_in / (1 - rho (1 - a))`` (and ``t_c`` likewise) depend on ``a``: a few
+    fixed-point iterations (they contract by ~``rho (1 - a)`` x ``r kappa``).
+    """
     n_c = gl.shape[0]
     n_tr = ap_rho.shape[0]
     u = np.empty(n_c)
@@ -326,11 +332,19 @@ def stationary_state(
     for j in range(n_c):
         u[j] = acc
         acc *= math.exp(-rate * gl[j]) * ea[j]
-    q = math.exp(-rate * (1.0 - tail_cin * tail_kappa))
-    tail[0] = acc / max(1.0 - q, 1e-300)
-    tail[1] = tail_cin * (1.0 - q) / (1.0 - q * tail_rho)
+    a = -math.expm1(-rate * (1.0 - tail_cin * tail_kappa))
+    for _ in range(8):
+        cbar = tail_rho * a * tail_cin / max(1.0 - tail_rho * (1.0 - a), 1e-300)
+        g_t = 1.0 - cbar * tail_kappa
+        h_t = rate * g_t
+        for c in range(n_tr):
+            t_c = ap_rho[c] * a * ap_cin[c] / max(1.0 - ap_rho[c] * (1.0 - a), 1e-300)
+            h_t += g_t * ap_rate[c] * t_c
+        a = -math.expm1(-h_t)
+    tail[0] = acc / max(a, 1e-300)
+    tail[1] = tail_rho * a * tail_cin / max(1.0 - tail_rho * (1.0 - a), 1e-300)
     for c in range(n_tr):
-        tail[2 + c] = ap_cin[c] * (1.0 - q) / (1.0 - q * ap_rho[c])
+        tail[2 + c] = ap_rho[c] * a * ap_cin[c] / max(1.0 - ap_rho[c] * (1.0 - a), 1e-300)
     norm = tail[0]
     for j in range(n_c):
         norm += u[j]
@@ -358,7 +372,7 @@ def solve_rows(
     for r in range(m):
         rk = rows[r]
         new_u, new_t = stationary_state(
-            gl, ea, rk[-1], tail_kappa, tail_rho, tail_cin, ap_rho, ap_cin
+            gl, ea, rk[-1], tail_kappa, tail_rho, tail_cin, ap_rate, ap_rho, ap_cin
         )
         if rk[-1] <= 0.0:
             new_u[:] = 0.0
@@ -366,7 +380,7 @@ def solve_rows(
             new_t[0] = 1.0
         if use_start:
             old_u, old_t = stationary_state(
-                gl, ea, last_start[r], tail_kappa, tail_rho, tail_cin, ap_rho, ap_cin
+                gl, ea, last_start[r], tail_kappa, tail_rho, tail_cin, ap_rate, ap_rho, ap_cin
             )
             if last_start[r] <= 0.0:
                 old_u[:] = 0.0

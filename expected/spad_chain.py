@@ -273,8 +273,9 @@ def initial_state(tables: ChainTables, rate: float = 0.0) -> tuple[np.ndarray, n
     """Stationary state under a constant ``rate`` carriers per step (armed for 0).
 
     Renewal: the cells hold ``nu prod_{i<j} s_i`` (``s_i`` the survival of cell
-    ``i``), the tail a geometric series of its survival ``q``; its means of
-    ``exp(-a/tau)`` are ``c_in (1 - q) / (1 - q rho)``; ``nu`` normalises.
+    ``i``), the tail a geometric series of its survival ``q = 1 - a``; its means of
+    ``exp(-a/tau)`` are ``rho a c_in / (1 - rho q)``, and ``a`` depends on them (the
+    tail's closure, ``_kernels.stationary_state``: a fixed point); ``nu`` normalises.
     """
     if rate <= 0.0:
         tail = np.zeros(2 + tables.ap_rate.shape[0])
@@ -282,7 +283,7 @@ def initial_state(tables: ChainTables, rate: float = 0.0) -> tuple[np.ndarray, n
         return np.zeros(tables.n_cells), tail
     t = tables
     return _kernels.stationary_state(
-        t.gl, t.ea, rate, t.tail_kappa, t.tail_rho, t.tail_cin, t.ap_rho, t.ap_cin
+        t.gl, t.ea, rate, t.tail_kappa, t.tail_rho, t.tail_cin, t.ap_rate, t.ap_rho, t.ap_cin
     )
 
 
