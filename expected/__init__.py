@@ -30,6 +30,8 @@ from expected.noise import (
     sst_covariance,
     sst_difference,
     sst_difference_covariance,
+    sst_level_covariance,
+    whitening,
 )
 from expected.spad_chain import SpadSolution, chain_tables, solve_spad
 
@@ -54,5 +56,7 @@ __all__ = [
     "sst_covariance",
     "sst_difference",
     "sst_difference_covariance",
+    "sst_level_covariance",
     "sst_moments",
+    "whitening",
 ]
