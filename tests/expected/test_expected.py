@@ -325,3 +325,15 @@ def test_crosstalk_across_a_macro_pixel_border() -> None:
         c = compare(mc[name], ex[name], n, TDC.bin_s, window=(10e-9, 45e-9),
                     difference=name == "sst")  # fmt: skip
         assert c.chi2_dof < 1.6 and abs(c.centroid_sigma) < 4.0, (name, c)
+
+
+def test_whitening_turns_the_covariance_into_the_identity() -> None:
+    from expected.noise import whitening
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(30, 30))
+    cov = a @ a.T + 30 * np.eye(30)
+    w = whitening(cov)
+    np.testing.assert_allclose(w @ cov @ w.T, np.eye(30), atol=1e-9)
+    r = rng.normal(size=30)
+    assert np.isclose(float(r @ np.linalg.solve(cov, r)), float(np.sum((w @ r) ** 2)))
