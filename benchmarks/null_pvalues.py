@@ -5,7 +5,9 @@ For each case, ``--seeds`` independent Monte-Carlo histograms of ``--cycles`` cy
 jitter, 4-bit SST) are tested against their expected histogram with the covariance
 of ``expected.noise``: first_photon multinomial; SST on the differenced histogram
 with ``sst_difference_covariance`` (``method="chain"``: the chain's two-time joint
-probabilities, and, for reference, the older ``method="pulses"``). Cases: dark, room
+probabilities, and, for reference, the older ``method="pulses"``); multi_event
+(Poisson) and coincidence (one conversion per cycle: multinomial) with the models of
+``architecture_gof``. Cases: dark, room
 light, 10 klux and 100 klux; the three dead-time models; a saturating return
 (50 photons: all 16 SPADs high is likely); afterpulsing; Table II crosstalk (SPADs
 not independent: approximate). Prints, per case and statistic, the mean chi2/dof
@@ -59,9 +61,16 @@ def main() -> None:
     import detector
     import tdc as tdc_mod
     from detector.params import SpadParams
-    from expected.architectures import BinGrid, expected_first_photon, expected_sst
+    from expected.architectures import (
+        BinGrid,
+        expected_coincidence,
+        expected_first_photon,
+        expected_multi_event,
+        expected_sst,
+    )
     from expected.macro_pixel import solve_macro_pixel
     from expected.noise import (
+        architecture_gof,
         chi2_test,
         multinomial_covariance,
         sst_difference,
@@ -94,15 +103,21 @@ def main() -> None:
         cov_chain = sst_difference_covariance(sol, tdc, grid, n)
         cpu_cov = time.process_time() - c0
         cov_pulses = sst_difference_covariance(sol, tdc, grid, n, method="pulses")
-        res: dict[str, list] = {"first_photon": [], "sst_chain": [], "sst_pulses": []}
+        others = {"multi_event": expected_multi_event(sol, tdc, grid),
+                  "coincidence": expected_coincidence(sol, tdc, grid)}  # fmt: skip
+        res: dict[str, list] = {"first_photon": [], "sst_chain": [], "sst_pulses": [],
+                                "multi_event": [], "coincidence": []}  # fmt: skip
         for child in np.random.SeedSequence(99).spawn(args.seeds):
             ev = detector.simulate(flux, spad, n_cycles=n, rng=np.random.default_rng(child),
                                    threads=1)  # fmt: skip
-            h = tdc_mod.run_architectures(ev, tdc, ["first_photon", "sst"])
+            h = tdc_mod.run_architectures(ev, tdc, ["first_photon", "sst", *others])
             res["first_photon"].append(chi2_test(h["first_photon"].counts[0], n * fp, fp_cov))
             d = sst_difference(h["sst"].counts[0])
             res["sst_chain"].append(chi2_test(d, sst_d, cov_chain))
             res["sst_pulses"].append(chi2_test(d, sst_d, cov_pulses))
+            for name, mu_o in others.items():  # architecture_gof's own noise model
+                res[name].append(architecture_gof(name, h[name].counts[0], mu_o, n, sol, tdc,
+                                                  grid))  # fmt: skip
         for name, rs in res.items():
             p = [r.p_value for r in rs]
             out = {

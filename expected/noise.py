@@ -43,7 +43,7 @@ from scipy import linalg, stats
 from expected import _kernels, _sst_cov
 from expected.architectures import BinGrid, _sample_times, sst_moments
 from expected.macro_pixel import MacroPixelSolution, periodic_cumulative
-from tdc.params import SstParams, TdcParams
+from tdc.params import CoincidenceParams, SstParams, TdcParams
 
 if TYPE_CHECKING:
     from detector.params import SpadParams
@@ -460,12 +460,14 @@ def architecture_gof(
 ) -> GofResult:
     """The chi-square test of one architecture's histogram with its own noise model.
 
-    ``first_photon``: multinomial; ``sst`` level: on :func:`sst_difference` with
-    :func:`sst_difference_covariance`; the others (and SST edge mode): Poisson.
+    ``first_photon`` and ``coincidence`` with one conversion per cycle: multinomial;
+    ``sst`` level: on :func:`sst_difference` with :func:`sst_difference_covariance`;
+    the others (and SST edge mode): Poisson.
     """
     mu = n_cycles * np.asarray(expected_per_cycle, dtype=np.float64)
     obs = np.asarray(observed, dtype=np.float64)
-    if name == "first_photon":
+    one_per_cycle = name == "coincidence" and CoincidenceParams.from_tdc(tdc).conversions == 1
+    if name == "first_photon" or one_per_cycle:
         return chi2_test(obs, mu, multinomial_covariance(expected_per_cycle, n_cycles))
     if name == "sst" and SstParams.from_tdc(tdc).mode == "level":
         cov = sst_difference_covariance(sol, tdc, grid, n_cycles)
