@@ -14,6 +14,25 @@ in the order of :data:`STAGES`: the ray tracing first, the SPAD Monte-Carlo
 second. Reusing a traced response (``response=``) therefore leaves the
 avalanches of a seed unchanged.
 
+The SPADs simulated
+-------------------
+Only the reported macro-pixel is reported, so only it and a halo of
+:data:`HALO_MACRO_PIXELS` macro-pixels on every side are handed to the SPAD
+Monte-Carlo (``spads="macro_pixel"``, the default; :func:`simulation_window`):
+on the automotive column 3 of 30 macro-pixels, 48 of 480 SPADs. The halo
+carries the crosstalk that SPADs outside the macro-pixel send into it, and
+the dead time their own neighbours impose on them. A carrier from beyond the
+halo has to cross at least ``macro_size + 1`` = 5 SPAD borders, each with a
+crosstalk probability of at most :math:`p_v + 2 p_d` into the next row (0.025
+on the paper's Table II): the crosstalk lost is :math:`O(p^5)`, below
+:math:`10^{-6}` of the macro-pixel's avalanches (computed with
+``detector.expected_crosstalk_counts`` and checked against the Monte-Carlo of
+the whole array in ``tests/spadscan/test_histogram.py``). The avalanches are
+drawn from another stream than the whole array's, so a run differs from
+``spads="array"`` bit for bit but not in distribution. The histograms and
+depth keep the whole array's macro-pixel indexing: the rows of the
+macro-pixels not reported are zero (depth NaN, not valid).
+
 Reported quantities
 -------------------
 With :math:`\eta` = PDP x fill factor, :math:`N` photons per pulse and
@@ -33,6 +52,7 @@ set from the traced power ratio, never from a hand-tuned power.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -42,7 +62,7 @@ import numpy as np
 
 from spadbase.constants import C_M_S
 from spadbase.errors import ConfigError, check_range
-from spadscan.chain import StageTimer, flux_from_response, run_chain
+from spadscan.chain import ChainParams, StageTimer, flux_from_response, run_chain
 from spadscan.config import Config
 
 if TYPE_CHECKING:
@@ -52,6 +72,8 @@ if TYPE_CHECKING:
     from tdc import DepthEstimate, Histogram
 
 __all__ = [
+    "HALO_MACRO_PIXELS",
+    "SIMULATED_SPADS",
     "STAGES",
     "HistogramResult",
     "check_histogram_inputs",
@@ -63,11 +85,21 @@ __all__ = [
     "range_axis_m",
     "resolve_architectures",
     "run_histogram",
+    "simulation_window",
     "trace_plane_response",
 ]
 
 STAGES: tuple[str, ...] = ("raycast", "detector")
 """The random stages, in the order of their ``SeedSequence`` children."""
+
+HALO_MACRO_PIXELS = 1
+"""Macro-pixels simulated on every side of the reported one (the module notes)."""
+
+SIMULATED_SPADS: tuple[str, ...] = ("macro_pixel", "array")
+"""Values of ``run_histogram(spads=...)``: the reported macro-pixel and its halo, or all."""
+
+# [spad] keys that may hold one value per SPAD (row-major); simulation_window slices them
+_PER_SPAD_KEYS: tuple[str, ...] = ("dcr_cps", "pdp_relative")
 
 
 # ----------------------------------------------------------------------------- validation
@@ -329,6 +361,173 @@ def laser_power_for_signal(
     return photons_per_cycle * laser.rep_rate_hz * laser.photon_energy_j / (eta * p)
 
 
+# ----------------------------------------------------------------------------- SPAD subset
+@dataclass(frozen=True, eq=False)
+class SimulationWindow:
+    """The block of SPADs simulated for one macro-pixel, as a flux and SPAD parameters of its own.
+
+    Attributes
+    ----------
+    flux : PhotonFlux
+        The whole array's flux restricted to the block, on a layout of the
+        block's size (rows of the block, row-major).
+    spad : detector.SpadParams
+        The SPAD parameters with every per-SPAD array sliced to the block.
+    spads : (n,) ndarray of int64
+        Index in the whole array of each SPAD of the block, ascending.
+    macro_pixels : (m,) ndarray of int64
+        Index in the whole array of each macro-pixel of the block, ascending.
+    macro_pixel : int
+        The reported macro-pixel's index on the block's layout.
+    """
+
+    flux: PhotonFlux
+    spad: Any
+    spads: np.ndarray
+    macro_pixels: np.ndarray
+    macro_pixel: int
+
+
+def simulation_window(
+    flux: PhotonFlux, spad: Any, macro_pixel: int, halo: int = HALO_MACRO_PIXELS
+) -> SimulationWindow | None:
+    """The macro-pixel ``macro_pixel`` and ``halo`` macro-pixels around it, cut out of the array.
+
+    Parameters
+    ----------
+    flux : PhotonFlux
+        Incident rates of the whole array (dense or row form).
+    spad : detector.SpadParams
+        The SPAD parameters of the whole array.
+    macro_pixel : int
+        The reported macro-pixel (index on ``flux.layout``).
+    halo : int
+        Macro-pixels kept on every side (clipped at the array's edges) [-].
+
+    Returns
+    -------
+    SimulationWindow or None
+        None when the block is the whole array, or when a ``[spad]`` value
+        holds one entry per SPAD that this function does not know how to
+        slice (the whole array is then simulated: never a wrong subset).
+
+    Notes
+    -----
+    Every SPAD of the block keeps its incident rates, its DCR and its
+    relative PDP; the crosstalk of its neighbours beyond the block is lost
+    (the module notes bound it). A SPAD of the block has index
+    ``(r - r_0) * w + (c - c_0)`` on the block's layout, with ``(r_0, c_0)``
+    the block's first row and column and ``w`` its width: the order of the
+    whole array is kept, so the row form's SPADs stay non-decreasing.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from optics import PhotonFlux
+    >>> from raycast.sensor import SensorLayout
+    >>> from spadscan.config import load_config, resolve_config
+    >>> layout = SensorLayout(n_rows=120, n_cols=4, pitch_m=25e-6)
+    >>> flux = PhotonFlux(layout, 0.0, 1e-10, np.zeros((480, 4)), np.ones(480), 1e-6)
+    >>> spad = resolve_config(load_config("automotive")).spad
+    >>> w = simulation_window(flux, spad, 14)
+    >>> w.flux.layout.n_spad, w.macro_pixels.tolist(), w.macro_pixel
+    (48, [13, 14, 15], 1)
+    >>> simulation_window(flux, spad, 0).macro_pixels.tolist()  # clipped at the edge
+    [0, 1]
+    """
+    from detector import effects
+
+    layout = flux.layout
+    n, size = layout.n_spad, layout.macro_size
+    mr, mc = divmod(int(macro_pixel), layout.macro_cols)
+    r0, r1 = max(0, mr - halo), min(layout.macro_rows, mr + halo + 1)
+    c0, c1 = max(0, mc - halo), min(layout.macro_cols, mc + halo + 1)
+    if (r0, r1, c0, c1) == (0, layout.macro_rows, 0, layout.macro_cols):
+        return None
+    rows = np.arange(r0 * size, r1 * size)
+    cols = np.arange(c0 * size, c1 * size)
+    spads = (rows[:, None] * layout.n_cols + cols[None, :]).ravel().astype(np.int64)
+    sub_layout = dataclasses.replace(layout, n_rows=rows.size, n_cols=cols.size)
+    sub_of = np.full(n, -1, dtype=np.int64)
+    sub_of[spads] = np.arange(spads.size)
+
+    # per-SPAD [spad] values sliced; any other value of one entry per SPAD: no subset
+    changes: dict[str, Any] = {}
+    for p in effects.params():
+        value = getattr(spad, p.name)
+        if not (p.per_value and isinstance(value, tuple) and len(value) == n and n > 1):
+            continue
+        if p.name not in _PER_SPAD_KEYS:
+            return None
+        changes[p.name] = tuple(value[i] for i in spads)
+    sub_spad = dataclasses.replace(spad, **changes) if changes else spad
+    gain, sub_gain = effects.photon_gain(spad, n), effects.photon_gain(sub_spad, spads.size)
+    if (gain is None) != (sub_gain is None) or (
+        gain is not None and not np.array_equal(gain[spads], sub_gain)
+    ):
+        return None  # an effect's per-SPAD gain this slicing does not reproduce
+    if not np.array_equal(spad.dcr_per_spad(n)[spads], sub_spad.dcr_per_spad(spads.size)):
+        return None
+
+    bg = np.asarray(flux.background_rate_cps, dtype=np.float64)[spads]
+    sig = np.asarray(flux.signal_rate_cps)
+    if flux.row_spad is None:
+        sub_flux = dataclasses.replace(
+            flux, layout=sub_layout, signal_rate_cps=sig[spads], background_rate_cps=bg
+        )
+    else:
+        row_spad = np.asarray(flux.row_spad, dtype=np.int64)
+        keep = sub_of[row_spad] >= 0
+        sub_flux = dataclasses.replace(
+            flux,
+            layout=sub_layout,
+            t0_s=np.asarray(flux.t0_s, dtype=np.float64)[keep],
+            signal_rate_cps=sig[keep],
+            background_rate_cps=bg,
+            row_spad=sub_of[row_spad[keep]],
+        )
+    macro = (np.arange(r0, r1)[:, None] * layout.macro_cols + np.arange(c0, c1)[None, :]).ravel()
+    return SimulationWindow(
+        flux=sub_flux,
+        spad=sub_spad,
+        spads=spads,
+        macro_pixels=macro.astype(np.int64),
+        macro_pixel=(mr - r0) * (c1 - c0) + (mc - c0),
+    )
+
+
+def _whole_array_view(
+    window: SimulationWindow, n_macro: int, histograms: dict[str, Histogram],
+    depth: dict[str, DepthEstimate], events: Events | None, layout: Any,
+) -> tuple[dict[str, Histogram], dict[str, DepthEstimate], Events | None]:  # fmt: skip
+    """The block's results on the whole array's indices: only the reported macro-pixel's rows.
+
+    The other macro-pixels get zero counts and a NaN, invalid depth (their
+    halo would be cut, so their histograms are not reported); the events get
+    the SPAD indices of the whole array.
+    """
+    k_sub, k = window.macro_pixel, int(window.macro_pixels[window.macro_pixel])
+    hists: dict[str, Histogram] = {}
+    for name, h in histograms.items():
+        counts = np.zeros((n_macro, h.counts.shape[1]), dtype=h.counts.dtype)
+        counts[k] = h.counts[k_sub]
+        hists[name] = dataclasses.replace(h, counts=counts)
+    out_depth: dict[str, DepthEstimate] = {}
+    for name, d in depth.items():
+        fields: dict[str, np.ndarray] = {}
+        for key in ("range_m", "time_s", "intensity", "valid", "snr"):
+            sub = np.asarray(getattr(d, key))
+            full = np.zeros(n_macro, dtype=bool) if sub.dtype == bool else np.full(n_macro, np.nan)
+            full[k] = sub[k_sub]
+            fields[key] = full
+        out_depth[name] = dataclasses.replace(d, **fields)
+    if events is not None:
+        data = events.data.copy()
+        data["spad"] = window.spads[data["spad"]]
+        events = dataclasses.replace(events, data=data, layout=layout)
+    return hists, out_depth, events
+
+
 # ----------------------------------------------------------------------------- result
 @dataclass(frozen=True, eq=False)
 class HistogramResult:
@@ -351,17 +550,22 @@ class HistogramResult:
     flux : PhotonFlux
         Incident photon rates per SPAD.
     histograms : dict of str to Histogram
-        One histogram per architecture (all macro-pixels).
+        One histogram per architecture (rows: every macro-pixel of the array;
+        with ``spads="macro_pixel"`` only the reported one's row is filled).
     depth : dict of str to DepthEstimate
-        One depth estimate per architecture (all macro-pixels).
+        One depth estimate per architecture (likewise; NaN and not valid for
+        the macro-pixels not simulated).
     counts_by_cause : dict of str to int
-        Avalanches of the run by cause (signal, background, dark, afterpulse, crosstalk).
+        Avalanches of the SPADs simulated, by cause (signal, background, dark,
+        afterpulse, crosstalk).
     stats : detector.RunStats
-        Counters of the SPAD Monte-Carlo.
+        Counters of the SPAD Monte-Carlo (of the SPADs simulated).
     events : detector.Events or None
-        The avalanches, when kept (``keep_events=True``).
+        The avalanches, when kept (``keep_events=True``), with the array's SPAD indices.
     elapsed_s : dict of str to float
         Wall time per stage [s].
+    simulated_spads : (n,) ndarray of int64
+        The SPADs the Monte-Carlo ran (array indices; all of them with ``spads="array"``).
     """
 
     config: Config
@@ -377,6 +581,7 @@ class HistogramResult:
     stats: RunStats
     events: Events | None
     elapsed_s: dict[str, float]
+    simulated_spads: np.ndarray
 
     @property
     def distance_m(self) -> float:
@@ -466,6 +671,7 @@ class HistogramResult:
                 "total": int(sum(self.counts_by_cause.values())),
                 **self.counts_by_cause,
             },
+            "spads_simulated": int(self.simulated_spads.size),
             "rays_traced": int(self.response.rays_traced),
             "elapsed_s": self.elapsed_s,
         }
@@ -480,6 +686,7 @@ def run_histogram(
     seed: int = 0,
     response: OpticalResponse | None = None,
     keep_events: bool = False,
+    spads: str = "macro_pixel",
 ) -> HistogramResult:
     """Histograms and depth of every architecture for one macro-pixel looking at a plane.
 
@@ -500,6 +707,13 @@ def run_histogram(
         does not depend on them.
     keep_events : bool
         Keep the avalanches in the result (memory grows with the cycles).
+    spads : {"macro_pixel", "array"}
+        Simulate the reported macro-pixel and its halo
+        (:func:`simulation_window`; the module notes), or every SPAD of the
+        array. The two draw different avalanches from one seed, with the same
+        distribution on the reported macro-pixel; on an array of one
+        macro-pixel (``lab``, ``tcspc``), or one the halo covers, they are the
+        same run, bit for bit.
 
     Returns
     -------
@@ -516,6 +730,8 @@ def run_histogram(
     ``laser.pulse_fwhm_s`` (``docs/tdc.md``).
     """
     names = check_histogram_inputs(config, architecture, n_cycles)
+    if spads not in SIMULATED_SPADS:
+        raise ConfigError(f"spads = {spads!r} is unknown; valid: {', '.join(SIMULATED_SPADS)}")
     n = int(config.scan.cycles_per_position if n_cycles is None else n_cycles)
     trace_ss, detector_ss = np.random.SeedSequence(seed).spawn(len(STAGES))
     timer = StageTimer()
@@ -523,9 +739,18 @@ def run_histogram(
         if response is None:
             response = trace_plane_response(config, rng=np.random.default_rng(trace_ss))
     flux = flux_from_response(response, config, timer)
+    macro = reported_macro_pixel(config, response)
+    window = (
+        simulation_window(flux, config.spad, macro, HALO_MACRO_PIXELS)
+        if spads == "macro_pixel"
+        else None
+    )
+    params = ChainParams.from_config(config)
+    if window is not None:
+        params = dataclasses.replace(params, spad=window.spad)
     chain = run_chain(
-        flux,
-        config,
+        flux if window is None else window.flux,
+        params,
         names,
         n,
         np.random.default_rng(detector_ss),
@@ -533,20 +758,28 @@ def run_histogram(
         timer=timer,
     )
     assert chain.counts_by_cause is not None  # run_chain counts the causes by default
+    histograms, depth, events = chain.histograms, chain.depth, chain.events
+    if window is not None:
+        histograms, depth, events = _whole_array_view(
+            window, flux.layout.n_macro, histograms, depth, events, flux.layout
+        )
     return HistogramResult(
         config=config,
         architectures=names,
         n_cycles=n,
         seed=seed,
-        macro_pixel=reported_macro_pixel(config, response),
+        macro_pixel=macro,
         response=response,
         flux=flux,
-        histograms=chain.histograms,
-        depth=chain.depth,
+        histograms=histograms,
+        depth=depth,
         counts_by_cause=chain.counts_by_cause,
         stats=chain.stats,
-        events=chain.events,
+        events=events,
         elapsed_s=chain.elapsed_s,
+        simulated_spads=(
+            np.arange(flux.layout.n_spad, dtype=np.int64) if window is None else window.spads
+        ),
     )
 
 

@@ -423,3 +423,213 @@ def test_an_automotive_line_the_receiver_cannot_hold_is_refused(sets, needle) ->
     cfg = resolve_config(load_config("automotive", None, list(sets)))
     with pytest.raises(ConfigError, match=needle):
         check_histogram_inputs(cfg)
+
+
+# ----------------------------------------------------------------------------- SPADs simulated
+AUTOMOTIVE_SETS = (
+    "numerics.rays=3000",
+    f"ambient.irradiance_w_m2={TEN_KLUX_W_M2}",
+    "laser.avg_power_w=0.3",
+    "target.distance_m=15",
+)
+
+
+@pytest.fixture(scope="module")
+def automotive():
+    """The automotive column at 10 klux against a plane at 15 m, traced once."""
+    cfg = resolve_config(load_config("automotive", None, list(AUTOMOTIVE_SETS)))
+    return cfg, trace_plane_response(cfg, rng=np.random.default_rng(5))
+
+
+def _macro_statistics(result: HistogramResult) -> np.ndarray:
+    """What one run reports of its macro-pixel, as numbers to compare between two runs.
+
+    Per architecture: its histogram in 16 equal groups of bins and the bins
+    within 2 ns of the return (the peak); then the avalanches of the
+    macro-pixel's 16 SPADs by cause, and those of its outer SPAD rows (the
+    ones a neighbour outside the macro-pixel sends crosstalk into).
+    """
+    k = result.macro_pixel
+    out: list[float] = []
+    for name in result.architectures:
+        h = result.histograms[name]
+        c = h.counts[k].astype(np.float64)
+        out += [g.sum() for g in np.array_split(c, 16)]
+        t = 2.0 * result.truth_range_m / tdc.C_M_S + h.offset_s
+        out.append(c[np.abs(h.bin_centres_s - t) <= 2e-9].sum())
+    events = result.events
+    assert events is not None
+    layout = result.flux.layout
+    spad = events.data["spad"]
+    mine = layout.macro_of_spad[spad] == k
+    row = layout.spad_rc[spad, 0] % layout.macro_size
+    edge = mine & ((row == 0) | (row == layout.macro_size - 1))
+    for cause in detector.Cause:
+        is_cause = events.data["cause"] == cause
+        out += [float(np.sum(mine & is_cause)), float(np.sum(edge & is_cause))]
+    return np.asarray(out)
+
+
+def _repeats(cfg, response, spads: str, n: int, cycles: int, first_seed: int) -> np.ndarray:
+    return np.array(
+        [
+            _macro_statistics(
+                run_histogram(
+                    cfg,
+                    n_cycles=cycles,
+                    seed=first_seed + i,
+                    response=response,
+                    spads=spads,
+                    keep_events=True,
+                )  # fmt: skip
+            )
+            for i in range(n)
+        ]
+    )
+
+
+def _z(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Difference of the means of two sets of independent repeats over its standard error."""
+    se = np.sqrt(a.var(axis=0, ddof=1) / len(a) + b.var(axis=0, ddof=1) / len(b))
+    diff = a.mean(axis=0) - b.mean(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(se > 0, diff / np.where(se > 0, se, 1.0), np.where(diff == 0, 0.0, np.inf))
+
+
+def test_the_macro_pixel_and_its_halo_report_what_the_whole_array_reports(
+    automotive, monkeypatch
+) -> None:
+    """``spads="macro_pixel"`` (48 of 480 SPADs) against the whole array, in distribution.
+
+    40 independent runs of 400 cycles each way; every reported number of the
+    macro-pixel (each architecture's histogram in groups and at the peak, the
+    avalanches by cause, those of the outer rows) agrees within K_SIGMA
+    standard errors of the two means. The test can fail: without the halo
+    (HALO_MACRO_PIXELS = 0) the crosstalk that the neighbouring rows send into
+    the macro-pixel's outer rows is missing, ~25 % of theirs, and the same
+    comparison rejects it by far.
+    """
+    import spadscan.histogram as H
+
+    cfg, response = automotive
+    n, cycles = 40, 400
+    sub = _repeats(cfg, response, "macro_pixel", n, cycles, 1000)
+    full = _repeats(cfg, response, "array", n, cycles, 2000)
+    z = _z(sub, full)
+    assert np.all(np.abs(z) < K_SIGMA), z
+    crosstalk = 2 * int(detector.Cause.CROSSTALK)  # the macro-pixel's crosstalk avalanches
+    offset = len(z) - 2 * len(detector.Cause)
+    assert full[:, offset + crosstalk].mean() > 500  # enough to see a 10 % change
+    assert full[:, offset + 2 * int(detector.Cause.SIGNAL)].mean() > 100  # the return is there
+    monkeypatch.setattr(H, "HALO_MACRO_PIXELS", 0)
+    cut = _repeats(cfg, response, "macro_pixel", 10, cycles, 3000)
+    z_cut = _z(cut, full)
+    assert z_cut[offset + crosstalk + 1] < -3 * K_SIGMA, z_cut  # the outer rows' crosstalk
+
+
+def test_the_halo_loses_less_than_a_millionth_of_the_crosstalk(automotive) -> None:
+    r"""The crosstalk a whole array sends into the macro-pixel that its halo does not.
+
+    Linear cascade of armed SPADs (``detector.expected_crosstalk_counts``'s
+    model): with :math:`r` the primary avalanche rates (detected signal,
+    background and dark) and :math:`P` the crosstalk matrix, the crosstalk
+    rate is :math:`x = (I - P^T)^{-1} P^T r`; restricting :math:`P` and
+    :math:`r` to the simulated block drops every path through a SPAD outside
+    it. The halo of one macro-pixel drops :math:`O(p^5)` of the macro-pixel's
+    avalanches; none at all drops ~1 %.
+    """
+    from spadscan.chain import flux_from_response
+    from spadscan.histogram import (
+        detected_background_cps,
+        detected_signal_photons_per_spad,
+        reported_macro_pixel,
+        simulation_window,
+    )
+
+    cfg, response = automotive
+    flux = flux_from_response(response, cfg)
+    k = reported_macro_pixel(cfg, response)
+    layout = flux.layout
+    r = detected_background_cps(flux, cfg) + detected_signal_photons_per_spad(flux, cfg) * (
+        cfg.laser.rep_rate_hz
+    )
+    p = detector.crosstalk_matrix(layout, cfg.spad)
+    mine = layout.macro_of_spad == k
+
+    def crosstalk(keep: np.ndarray) -> float:
+        pk = p * keep[:, None] * keep[None, :]
+        x = np.linalg.solve(np.eye(layout.n_spad) - pk.T, pk.T @ (r * keep))
+        return float(x[mine].sum())
+
+    every = crosstalk(np.ones(layout.n_spad, dtype=bool))
+    total = float(r[mine].sum()) + every
+    losses = []
+    for halo in (1, 0):
+        w = simulation_window(flux, cfg.spad, k, halo)
+        assert w is not None
+        keep = np.zeros(layout.n_spad, dtype=bool)
+        keep[w.spads] = True
+        losses.append((every - crosstalk(keep)) / total)
+    assert 0.0 <= losses[0] < 1e-6, losses
+    assert losses[1] > 5e-3, losses  # without the halo: the outer rows' crosstalk
+
+
+def test_a_block_keeps_each_spads_rates_and_per_spad_values(automotive) -> None:
+    """The block's flux (row form), DCR map and relative-PDP map are the array's, sliced."""
+    from spadscan.chain import flux_from_response
+    from spadscan.histogram import simulation_window
+
+    base, response = automotive
+    n = base.receiver.sensor_rows * base.receiver.sensor_cols
+    dcr = tuple(float(v) for v in 50.0 + np.arange(n))
+    rel = tuple(float(v) for v in 0.5 + 0.001 * np.arange(n))
+    cfg = resolve_config(
+        load_config(
+            "automotive",
+            None,
+            [*AUTOMOTIVE_SETS, f"spad.dcr_cps={list(dcr)}", f"spad.pdp_relative={list(rel)}"],
+        )
+    )
+    flux = flux_from_response(response, cfg)
+    assert flux.row_spad is not None  # the automotive line gives the row form
+    for k, macros in ((14, [13, 14, 15]), (0, [0, 1]), (29, [28, 29])):
+        w = simulation_window(flux, cfg.spad, k)
+        assert w is not None and w.macro_pixels.tolist() == macros
+        assert w.macro_pixels[w.macro_pixel] == k
+        np.testing.assert_array_equal(w.spad.dcr_per_spad(w.spads.size), np.asarray(dcr)[w.spads])
+        np.testing.assert_array_equal(
+            detector.effects.photon_gain(w.spad, w.spads.size), np.asarray(rel)[w.spads]
+        )
+        np.testing.assert_array_equal(w.flux.background_rate_cps, flux.background_rate_cps[w.spads])
+        np.testing.assert_array_equal(
+            w.flux.signal_photons_per_cycle(), flux.signal_photons_per_cycle()[w.spads]
+        )
+        keep = np.isin(flux.row_spad, w.spads)  # every row of the block's SPADs, as it was
+        assert w.flux.row_spad is not None
+        np.testing.assert_array_equal(w.spads[w.flux.row_spad], flux.row_spad[keep])
+        np.testing.assert_array_equal(w.flux.signal_rate_cps, flux.signal_rate_cps[keep])
+        np.testing.assert_array_equal(w.flux.t0_s, np.asarray(flux.t0_s)[keep])
+    # a run on the block names the whole array's macro-pixel, and only its row is filled
+    res = run_histogram(cfg, n_cycles=50, seed=1, response=response, keep_events=True)
+    assert res.simulated_spads.tolist() == list(range(13 * 16, 16 * 16))
+    assert res.events is not None and set(np.unique(res.events.data["spad"])) <= set(
+        res.simulated_spads.tolist()
+    )
+    for name in res.architectures:
+        counts = res.histograms[name].counts
+        assert counts.shape[0] == 30 and counts[res.macro_pixel].sum() > 0
+        assert not np.delete(counts, res.macro_pixel, axis=0).any()
+        assert not np.delete(res.depth[name].valid, res.macro_pixel).any()
+    assert res.to_dict()["spads_simulated"] == 48
+
+
+def test_an_array_the_block_covers_is_simulated_whole_bit_for_bit(response) -> None:
+    """The lab's one macro-pixel: ``spads="macro_pixel"`` is the whole-array run itself."""
+    a = _run(response, power_for_photons=1.0, n_cycles=300, seed=5)
+    b = _run(response, power_for_photons=1.0, n_cycles=300, seed=5, spads="array")
+    assert a.simulated_spads.size == b.simulated_spads.size == 16
+    for name in a.architectures:
+        np.testing.assert_array_equal(a.histograms[name].counts, b.histograms[name].counts)
+    assert a.counts_by_cause == b.counts_by_cause
+    with pytest.raises(ConfigError, match="spads"):
+        _run(response, n_cycles=1, spads="some")
