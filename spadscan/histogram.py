@@ -53,7 +53,9 @@ set from the traced power ratio, never from a hand-tuned power.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import warnings
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -315,6 +317,29 @@ def reported_macro_pixel(config: Config, response: OpticalResponse) -> int:
     return int(np.argmax(np.round(d @ instrument.beam.direction, 12)))
 
 
+# the reported macro-pixel of a response, per trace key (the geometry; building the
+# instrument for it took 40 % of a 100-cycle run): the repeats of a sweep share a response
+_reported: weakref.WeakKeyDictionary[OpticalResponse, dict[str, int]] = weakref.WeakKeyDictionary()
+_reported_lock = threading.Lock()
+
+
+def _reported_macro_pixel_cached(config: Config, response: OpticalResponse) -> int:
+    """:func:`reported_macro_pixel`, remembered per response and trace key."""
+    import json
+
+    from spadscan.build import trace_key
+
+    key = json.dumps(trace_key(config), sort_keys=True, default=str)
+    with _reported_lock:
+        known = _reported.get(response, {}).get(key)
+    if known is not None:
+        return known
+    macro = reported_macro_pixel(config, response)
+    with _reported_lock:
+        _reported.setdefault(response, {})[key] = macro
+    return macro
+
+
 def laser_power_for_signal(
     config: Config,
     response: OpticalResponse,
@@ -462,9 +487,10 @@ def simulation_window(
         changes[p.name] = tuple(value[i] for i in spads)
     sub_spad = dataclasses.replace(spad, **changes) if changes else spad
     gain, sub_gain = effects.photon_gain(spad, n), effects.photon_gain(sub_spad, spads.size)
-    if (gain is None) != (sub_gain is None) or (
-        gain is not None and not np.array_equal(gain[spads], sub_gain)
-    ):
+    if gain is None or sub_gain is None:
+        if gain is not sub_gain:
+            return None  # an effect's per-SPAD gain this slicing does not reproduce
+    elif not np.array_equal(gain[spads], sub_gain):
         return None  # an effect's per-SPAD gain this slicing does not reproduce
     if not np.array_equal(spad.dcr_per_spad(n)[spads], sub_spad.dcr_per_spad(spads.size)):
         return None
@@ -514,7 +540,7 @@ def _whole_array_view(
         hists[name] = dataclasses.replace(h, counts=counts)
     out_depth: dict[str, DepthEstimate] = {}
     for name, d in depth.items():
-        fields: dict[str, np.ndarray] = {}
+        fields: dict[str, Any] = {}
         for key in ("range_m", "time_s", "intensity", "valid", "snr"):
             sub = np.asarray(getattr(d, key))
             full = np.zeros(n_macro, dtype=bool) if sub.dtype == bool else np.full(n_macro, np.nan)
@@ -739,7 +765,7 @@ def run_histogram(
         if response is None:
             response = trace_plane_response(config, rng=np.random.default_rng(trace_ss))
     flux = flux_from_response(response, config, timer)
-    macro = reported_macro_pixel(config, response)
+    macro = _reported_macro_pixel_cached(config, response)
     window = (
         simulation_window(flux, config.spad, macro, HALO_MACRO_PIXELS)
         if spads == "macro_pixel"
