@@ -697,7 +697,6 @@ class HistogramResult:
                 "total": int(sum(self.counts_by_cause.values())),
                 **self.counts_by_cause,
             },
-            "spads_simulated": int(self.simulated_spads.size),
             "rays_traced": int(self.response.rays_traced),
             "elapsed_s": self.elapsed_s,
         }

@@ -620,7 +620,6 @@ def test_a_block_keeps_each_spads_rates_and_per_spad_values(automotive) -> None:
         assert counts.shape[0] == 30 and counts[res.macro_pixel].sum() > 0
         assert not np.delete(counts, res.macro_pixel, axis=0).any()
         assert not np.delete(res.depth[name].valid, res.macro_pixel).any()
-    assert res.to_dict()["spads_simulated"] == 48
 
 
 def test_an_array_the_block_covers_is_simulated_whole_bit_for_bit(response) -> None:
