@@ -284,7 +284,14 @@ def _wait_gone(pids: list[int], timeout_s: float = 15.0) -> list[int]:
 @pytest.mark.parametrize("delay_s", [0.5, 1.5])
 def test_sigint_while_starting_is_one_line(delay_s: float) -> None:
     """Ctrl-C in the first ~2 s: while the commands import (trimesh used to swallow
-    it, or turn it into a TypeError traceback) or as the run starts."""
+    it, or turn it into a TypeError traceback) or as the run starts.
+
+    The delay counts from the moment the interpreter can reach ``spadscan.cli`` (measured
+    here, under this machine's load): before that no program can hold a Ctrl-C back, and a
+    loaded machine (load 20) stretched the bare start past 0.5 s."""
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-c", "import spadscan.cli"], env=ENV, check=True)
+    boot_s = time.monotonic() - t0
     proc = subprocess.Popen(
         [sys.executable, "-m", "spadscan.cli", "histogram", "--rays", "20000"],
         env=ENV,
@@ -292,7 +299,7 @@ def test_sigint_while_starting_is_one_line(delay_s: float) -> None:
         stdout=subprocess.PIPE,
         text=True,
     )
-    time.sleep(delay_s)
+    time.sleep(boot_s + delay_s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert "Traceback" not in err, err
