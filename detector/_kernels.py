@@ -409,6 +409,49 @@ def _spad_pieces(
     return npc - off, ok
 
 
+@njit(cache=True, nogil=True)
+def stable_order(keys):  # pragma: no cover - numba
+    """``np.argsort(keys, kind="stable")`` for finite keys: a bottom-up merge sort.
+
+    Equal keys keep their order (a right-hand element goes first only when
+    strictly smaller), so the permutation is the one of numpy's stable sort,
+    element for element. Written out because numba's ``argsort`` mergesort
+    costs ~2 s of compilation for one short loop's work.
+    """
+    n = keys.shape[0]
+    a = np.empty(n, np.int64)
+    for i in range(n):
+        a[i] = i
+    b = np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i = lo
+            j = mid
+            k = lo
+            while i < mid and j < hi:
+                if keys[a[j]] < keys[a[i]]:
+                    b[k] = a[j]
+                    j += 1
+                else:
+                    b[k] = a[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                b[k] = a[i]
+                i += 1
+                k += 1
+            while j < hi:
+                b[k] = a[j]
+                j += 1
+                k += 1
+        a, b = b, a
+        width *= 2
+    return a
+
+
 @njit(cache=True)
 def fold_signal(signal, row_spad, row_t0, dt, period, eta, n_spad):  # pragma: no cover - numba
     """Fold the per-SPAD signal rate of fine time grids into one laser cycle.
@@ -488,7 +531,7 @@ def fold_signal(signal, row_spad, row_t0, dt, period, eta, n_spad):  # pragma: n
             ev_r[2 * m] = pr[m]
             ev_t[2 * m + 1] = pb[m]
             ev_r[2 * m + 1] = -pr[m]
-        order = np.argsort(ev_t, kind="mergesort")
+        order = stable_order(ev_t)
         r_max = 0.0
         for m in range(npc):
             r_max = max(r_max, pr[m])

@@ -166,9 +166,7 @@ class Instrument:
         """
         embree = self.embree
         (res_o, res_d, res_tp, res_alive, res_spad, ids, o, d, tp, stage, last, o32, d32) = (
-            _kernels.trace_init(
-                np.asarray(origins, np.float64), np.asarray(directions, np.float64), embree.origin_m
-            )
+            _kernels.trace_init(_c_array(origins), _c_array(directions), embree.origin_m)
         )
         expected = np.array([*sequence, -1], dtype=np.int64)
         etypes, params, element_throughput = self._packed
@@ -445,3 +443,16 @@ def build_instrument(
         receiver.focus_offset_m,
         threads,
     )
+
+
+def _c_array(a: np.ndarray) -> np.ndarray:
+    """``a`` as a writable C-contiguous float64 array (copied only when it is not one).
+
+    One array type for the kernels: a read-only or strided view (a broadcast
+    direction) would make numba compile ``trace_init`` a second time on a cold
+    cache (0.8 s) for the same arithmetic.
+    """
+    a = np.asarray(a, np.float64)
+    if a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, np.float64, order="C")

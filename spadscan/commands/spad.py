@@ -229,6 +229,13 @@ def run(args: argparse.Namespace) -> int:
     from spadscan.jit_cache import SPAD_KERNELS, note_compiling
 
     compiled = note_compiling(SPAD_KERNELS) if args.json != "-" else False
+    # one-off costs first, outside the timed run: numba compiles the kernels (first run)
+    # or loads them from its cache (0.2-0.5 s, more than the Monte-Carlo of a small
+    # array), and the helper thread starts; one cycle from a generator of its own, so
+    # the run below draws exactly what it would without it
+    t_load = time.perf_counter()
+    simulate_into(flux, spad, lambda _ev: None, n_cycles=1, rng=np.random.default_rng(0))
+    load_s = time.perf_counter() - t_load
     t0 = time.perf_counter()
     stats = simulate_into(flux, spad, bench, n_cycles=args.cycles, rng=rng)
     # the Monte-Carlo's own time: the bench's counting above is not the simulator's
@@ -280,8 +287,10 @@ def run(args: argparse.Namespace) -> int:
         "events": total,
         "events_per_s": total / elapsed if elapsed > 0 else None,
         "elapsed_s": elapsed,
-        "elapsed_includes_compile": compiled,
+        "elapsed_includes_compile": False,  # compiled (or loaded) before the clock started
         "analysis_elapsed_s": bench.elapsed_s,
+        # one-off, not in elapsed_s: compiling the kernels (first run) or loading them
+        "timing": {"kernel_setup_s": load_s, "kernels_compiled": compiled},
     }
     if args.json != "-":
         _print_summary(out, spad)
@@ -330,14 +339,13 @@ def _print_summary(out: dict, spad: SpadParams) -> None:
         )
         print(f"crosstalk per illuminated avalanche: {ratio}")
     rate = out["events_per_s"]
+    setup = out["timing"]
     print(
         f"simulated {out['events']} avalanches in {out['elapsed_s']:.3g} s"
         + (f" ({rate:.3g} /s)" if rate else "")
-        + (
-            ", including the kernels' one-off compilation"
-            if out["elapsed_includes_compile"]
-            else ""
-        )
+        + f"; before it {setup['kernel_setup_s']:.3g} s "
+        + ("compiling the kernels (first run only)" if setup["kernels_compiled"] else
+           "loading the compiled kernels")  # fmt: skip
     )
 
 

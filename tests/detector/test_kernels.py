@@ -106,3 +106,16 @@ def test_fold_signal_matches_numpy_windings():
             assert np.allclose(got[inside], ref_i[inside], rtol=1e-12)
             assert np.isclose(lam[i], ref_i.sum() * fine, rtol=1e-12)
             assert np.all(np.diff(start[lo:hi]) > 0) and np.all(cum[lo:hi][1:] >= cum[lo:hi][:-1])
+
+
+def test_stable_order_is_numpys_stable_argsort():
+    """fold_signal's hand-written merge sort gives numpy's stable permutation, ties
+    (many equal keys, signed zeros) in input order, for lengths around powers of two."""
+    rng = np.random.default_rng(7)
+    for n in (0, 1, 2, 3, 7, 8, 9, 31, 64, 65, 1000):
+        keys = rng.integers(0, max(1, n // 3), n).astype(np.float64) * 1e-9
+        keys[rng.random(n) < 0.1] = -0.0
+        for k in (keys, rng.random(n), np.sort(keys), np.sort(keys)[::-1].copy()):
+            got = _kernels.stable_order(k)
+            np.testing.assert_array_equal(got, np.argsort(k, kind="stable"))
+            np.testing.assert_array_equal(got, _kernels.stable_order.py_func(k))
