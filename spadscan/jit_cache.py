@@ -19,6 +19,7 @@ from typing import Any, TextIO
 
 __all__ = [
     "cold_kernels",
+    "compile_detector_ahead",
     "compile_tdc_ahead",
     "note_compiling",
     "SCAN_KERNELS",
@@ -168,5 +169,57 @@ def compile_tdc_ahead(params: Any, names: tuple[str, ...], layout: Any, period_s
         return None
     args = (os.getpid(), params, names, layout, period_s)
     proc = ctx.Process(target=_compile_tdc, args=args, daemon=True)
+    proc.start()
+    return proc
+
+
+def _compile_detector(parent_pid: int, spad: Any, layout: Any, period_s: float) -> None:
+    """Run the SPAD Monte-Carlo for two cycles of a small synthetic flux (a helper process).
+
+    The flux has the row form with a signal, as ``optics.photon_flux`` gives
+    it, so every kernel of a column's detector stage (``source_table``,
+    ``fold_signal``, ``background_batch``, ``jitter_block``, ``advance``)
+    compiles with the argument types the column will call it with.
+    """
+    import numpy as np
+
+    from spadscan.workers import worker_init
+
+    worker_init(parent_pid)  # dies with the parent, ignores Ctrl-C
+
+    import detector
+    from optics.flux import PhotonFlux
+
+    n_rows, n_t = 4, 8
+    flux = PhotonFlux(
+        layout=layout,
+        t0_s=np.zeros(n_rows),
+        dt_s=period_s / (4 * n_t),
+        signal_rate_cps=np.full((n_rows, n_t), 1e8),
+        background_rate_cps=np.full(layout.n_spad, 1e6),
+        period_s=period_s,
+        row_spad=np.arange(n_rows, dtype=np.int64),
+    )
+    detector.simulate(flux, spad, n_cycles=2, rng=np.random.default_rng(0), threads=1)
+
+
+def compile_detector_ahead(spad: Any, layout: Any, period_s: float) -> Any:
+    """Compile the detector kernels into numba's cache in a forked helper process.
+
+    The companion of :func:`compile_tdc_ahead`: while the parent compiles the
+    tracer and the optics for its first column, this helper compiles the SPAD
+    Monte-Carlo (~15 s of the ~50 s) so that the parent loads it from the cache
+    when its column gets there. Returns the process, or None without fork.
+    """
+    import multiprocessing as mp
+    import os
+
+    try:
+        ctx = mp.get_context("fork")
+    except ValueError:
+        return None
+    proc = ctx.Process(
+        target=_compile_detector, args=(os.getpid(), spad, layout, period_s), daemon=True
+    )
     proc.start()
     return proc

@@ -358,21 +358,24 @@ def _scan_columns(
         if cold and todo:
             # the first column compiles here, before the workers fork: they inherit the
             # kernels instead of each compiling them, and the bar's time left starts after it;
-            # a helper on the other core meanwhile compiles the TDCs into the cache
-            helper = None
+            # helpers on the other core meanwhile compile the SPAD and TDC kernels into the cache
+            helpers = []
             if ctx.instrument is not None:
-                from spadscan.jit_cache import compile_tdc_ahead
+                from spadscan.jit_cache import compile_detector_ahead, compile_tdc_ahead
 
                 period_s = 1.0 / config.laser.rep_rate_hz
-                helper = compile_tdc_ahead(
-                    ctx.chain_params, ctx.architectures, ctx.instrument.layout, period_s
-                )
+                layout = ctx.instrument.layout
+                helpers = [
+                    compile_detector_ahead(ctx.chain_params.spad, layout, period_s),
+                    compile_tdc_ahead(ctx.chain_params, ctx.architectures, layout, period_s),
+                ]
             try:
                 run_columns(ctx, todo[:1], seeds, workers=1, on_done=on_done, in_worker=in_worker)
             finally:
-                if helper is not None:
-                    helper.terminate()  # done by now, or its work was just done here
-                    helper.join()
+                for helper in helpers:
+                    if helper is not None:
+                        helper.terminate()  # done by now, or its work was just done here
+                        helper.join()
             todo = todo[1:]
         # a bar on a terminal, else a line every few seconds (a log of an overnight run)
         bar = progress_bar(

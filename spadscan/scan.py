@@ -255,6 +255,9 @@ class ScanContext:
             ctx._row_order = _rows_by_elevation(ctx.instrument)
             _ = ctx.line_beam  # made once, before the workers fork
             _ = ctx.instrument.image_blur_m
+            from raycast.estimator import background_geometry
+
+            background_geometry(ctx.instrument)  # the per-SPAD background's geometry, once
         return ctx
 
     @functools.cached_property
@@ -336,6 +339,9 @@ def _position(
             forward_rays=0,
             illumination=beam,
             pose=pose,
+            # a line column has ~5 rays per SPAD: each SPAD's background from the ratio
+            # estimator (raycast.estimator.background_ratio), not from its own few rays
+            background="ratio" if ctx.plan.pattern == "line" else "rays",
         )
     flux = flux_from_response(response, config, timer)
     chain = run_chain(

@@ -344,8 +344,11 @@ def _print_summary(out: dict, spad: SpadParams) -> None:
         f"simulated {out['events']} avalanches in {out['elapsed_s']:.3g} s"
         + (f" ({rate:.3g} /s)" if rate else "")
         + f"; before it {setup['kernel_setup_s']:.3g} s "
-        + ("compiling the kernels (first run only)" if setup["kernels_compiled"] else
-           "loading the compiled kernels")  # fmt: skip
+        + (
+            "compiling the kernels (first run only)"
+            if setup["kernels_compiled"]
+            else "loading the compiled kernels"
+        )
     )
 
 
