@@ -369,9 +369,11 @@ def _scan_columns(
                     compile_detector_ahead(ctx.chain_params.spad, layout, period_s),
                     compile_tdc_ahead(ctx.chain_params, ctx.architectures, layout, period_s),
                 ]
+            ctx.compile_helpers = [h for h in helpers if h is not None]
             try:
                 run_columns(ctx, todo[:1], seeds, workers=1, on_done=on_done, in_worker=in_worker)
             finally:
+                ctx.compile_helpers = []
                 for helper in helpers:
                     if helper is not None:
                         helper.terminate()  # done by now, or its work was just done here

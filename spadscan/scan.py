@@ -238,6 +238,10 @@ class ScanContext:
     keep_histograms: bool = False
     instrument: Instrument | None = None
     _row_order: np.ndarray | None = None
+    # processes compiling kernels into numba's cache for a cold first column
+    # (spadscan.jit_cache): joined before its chain runs, so it loads their kernels
+    # instead of compiling the same ones beside them
+    compile_helpers: list[Any] = field(default_factory=list)
 
     @classmethod
     def build(
@@ -344,6 +348,8 @@ def _position(
             background="ratio" if ctx.plan.pattern == "line" else "rays",
         )
     flux = flux_from_response(response, config, timer)
+    while ctx.compile_helpers:
+        ctx.compile_helpers.pop().join()
     chain = run_chain(
         flux,
         ctx.chain_params,

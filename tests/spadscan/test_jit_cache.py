@@ -54,3 +54,36 @@ def test_the_tdc_helper_runs_every_architecture():
     assert proc is not None
     proc.join(300)
     assert proc.exitcode == 0
+
+
+def test_the_detector_helper_compiles_what_a_column_calls():
+    """The helper's synthetic flux gives every SPAD kernel the argument types of a real
+    line-scan column: after both, each kernel holds one signature (a second one would
+    be a compilation the first column does again beside the helper)."""
+    import textwrap
+
+    script = textwrap.dedent(
+        """
+        import json
+        import spadscan.workers as w
+        w.worker_init = lambda pid: None  # in-process: no parent to follow
+        from spadscan import jit_cache
+        from spadscan.config import load_config, resolve_config
+        from spadscan.scan import ScanContext, column_seeds, simulate_column
+        from spadscan.scenes import load_scene
+        import detector._kernels as K
+        config = resolve_config(load_config("automotive", None, ["scan.fov_x_deg=1"]))
+        ctx = ScanContext.build(config, load_scene("street", threads=1))
+        jit_cache._compile_detector(0, ctx.chain_params.spad, ctx.instrument.layout,
+                                    1.0 / config.laser.rep_rate_hz)
+        names = ("source_table", "fold_signal", "background_batch", "jitter_block", "advance")
+        assert all(len(getattr(K, n).signatures) == 1 for n in names), "helper missed one"
+        simulate_column(ctx, 0, column_seeds(0, ctx.plan.n_cols)[0])
+        print(json.dumps({n: len(getattr(K, n).signatures) for n in names}))
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=600
+    )
+    counts = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(counts) == 5 and counts == dict.fromkeys(counts, 1)
