@@ -398,7 +398,7 @@ class _Sink:
         if self._full is None:
             return
         (index, acc), self._full = self._full, None
-        hists = acc.histograms()
+        hists = acc.histograms(snapshot=False)  # the accumulator is dropped here
         with self.timer.stage("depth", self.params.depth.method):
             depth = {n: tdc.estimate_depth(hists[n], self.params.depth) for n in self.names}
         m = Measurement(index, hists if self.keep_histograms else None, depth)

@@ -37,6 +37,9 @@ __all__ = [
 ]
 
 
+_U1 = np.uint64(1)  # unsigned index arithmetic (see group_edges)
+
+
 @njit(cache=True, nogil=True)
 def spad_output_edges(spad, t_abs, width, n_spad):  # pragma: no cover - numba
     """Rising edges of each SPAD's output and the end of the pulse each edge starts.
@@ -133,6 +136,11 @@ def group_edges(
     t_abs = fblk[2 * n + 48 : 3 * n + 48]
     g_cyc = np.empty(n, np.int64)
     g_spad = np.empty(n, np.int32)
+    # unsigned indices in the two passes over every event: numba adds a negative-index
+    # wrap-around to each access with a signed one (~20 % of this kernel's time)
+    pos_u = np.empty(n_macro, np.uint64)
+    for m in range(n_macro):
+        pos_u[m] = pos[m]
     for i in range(n):  # stable scatter: the (cycle, t_s) order is kept inside each macro-pixel
         s = spad[i]
         c = cycle[i] - first_cycle
@@ -142,8 +150,9 @@ def group_edges(
             if sh != 0:
                 c += sh
                 t = min(max(t - sh * period, 0.0), below)
-        j = pos[macro_of_spad[s]]
-        pos[macro_of_spad[s]] = j + 1
+        mu = np.uint64(macro_of_spad[np.uint64(s)])  # s >= 0: checked in the first pass
+        j = pos_u[mu]
+        pos_u[mu] = j + _U1
         g_cyc[j] = c
         g_ts[j] = t
         g_w[j] = width[i]
@@ -179,31 +188,32 @@ def group_edges(
     # merge each SPAD's pulses; edges are compacted in place (output k <= input j)
     cur = np.full(n_spad, -1, np.int64)
     starts = np.zeros(n_macro + 1, np.int64)
-    k = 0
-    j = 0
+    k = np.uint64(0)
+    j = np.uint64(0)
     for m in range(n_macro):
         for _ in range(counts[m]):
-            s = g_spad[j]
+            su = np.uint64(g_spad[j])
             c = g_cyc[j]
             t = g_ts[j]
             ta = c * period + t
             e = ta + g_w[j]
-            q = cur[s]
-            if q >= 0 and ta < g_w[q]:  # g_w[q] holds the end of the edge at output q
-                if e > g_w[q]:
-                    g_w[q] = e
+            q = cur[su]
+            if q >= 0 and ta < g_w[np.uint64(q)]:  # g_w[q]: the end of the edge at output q
+                if e > g_w[np.uint64(q)]:
+                    g_w[np.uint64(q)] = e
             else:
                 g_cyc[k] = c
                 g_ts[k] = t
                 t_abs[k] = ta
                 g_w[k] = e
-                cur[s] = k
-                k += 1
-            j += 1
-        starts[m + 1] = k
-    for q in range(k):
+                cur[su] = np.int64(k)
+                k += _U1
+            j += _U1
+        starts[m + 1] = np.int64(k)
+    nk = np.int64(k)
+    for q in range(nk):
         g_w[q] = g_w[q] - t_abs[q]
-    return 0, starts, g_cyc[:k], g_ts[:k], t_abs[:k], g_w[:k]
+    return 0, starts, g_cyc[:nk], g_ts[:nk], t_abs[:nk], g_w[:nk]
 
 
 @njit(cache=True, nogil=True)

@@ -176,14 +176,20 @@ class HistogramAccumulator:
         self.n_cycles += int(events.n_cycles)
         self._next_cycle = first + int(events.n_cycles)
 
-    def histograms(self) -> dict[str, Histogram]:
-        """The accumulated histograms, name -> Histogram (pulses past the last cycle dropped)."""
+    def histograms(self, *, snapshot: bool = True) -> dict[str, Histogram]:
+        """The accumulated histograms, name -> Histogram (pulses past the last cycle dropped).
+
+        ``snapshot=False`` hands over the running totals themselves instead of
+        copies (a caller that adds no further chunk: the chain's last
+        measurement; 5 MB of copies per automotive column saved).
+        """
         if not self._counts:
             raise ValueError("no chunk was accumulated")
         out = {}
         for name in self.names:
             mod = _STREAMING.get(name)
-            counts = self._counts[name].copy()  # a snapshot: later chunks add in place
+            # a snapshot: later chunks add in place
+            counts = self._counts[name].copy() if snapshot else self._counts[name]
             if mod is None:  # summed chunk histograms, metadata of the last chunk
                 last = self._states[name]
                 out[name] = dataclasses.replace(last, counts=counts, n_cycles=self.n_cycles)
