@@ -229,7 +229,7 @@ def or_rising_edges(starts, t_abs, or_width, high_until):  # pragma: no cover - 
     out = np.zeros(t_abs.shape[0], np.bool_)
     for m in range(starts.shape[0] - 1):
         hu = high_until[m]
-        for i in range(starts[m], starts[m + 1]):
+        for i in range(np.uint64(starts[m]), np.uint64(starts[m + 1])):  # unsigned: no wrap
             t = t_abs[i]
             if t >= hu:
                 out[i] = True
@@ -278,7 +278,8 @@ def first_photon_hist(
     n_macro = starts.shape[0] - 1
     for m in range(n_macro):
         last = -1
-        for i in range(starts[m], starts[m + 1]):
+        row = counts[m]
+        for i in range(np.uint64(starts[m]), np.uint64(starts[m + 1])):  # unsigned: no wrap
             if not mask[i]:
                 continue
             c = cyc[i]
@@ -288,7 +289,7 @@ def first_photon_hist(
             if ts[i] < window:
                 k = convert_bin(ts[i], edges)
                 if k < n_bins:
-                    counts[m, k] += 1
+                    row[np.uint64(k)] += 1  # k >= 0: ts >= 0
     return counts
 
 
@@ -354,7 +355,8 @@ def multi_event_hist(
     n_macro = starts.shape[0] - 1
     for m in range(n_macro):
         free_at = free_at_in[m]
-        for i in range(starts[m], starts[m + 1]):
+        row = counts[m]
+        for i in range(np.uint64(starts[m]), np.uint64(starts[m + 1])):  # unsigned: no wrap
             if not mask[i]:
                 continue
             c = cyc[i]
@@ -362,7 +364,7 @@ def multi_event_hist(
                 continue
             b = convert_bin(ts[i], edges)
             if b < n_bins:
-                counts[m, b] += 1
+                row[np.uint64(b)] += 1  # b >= 0: ts >= 0
             free_at = t_abs[i] + dead_time
         free_at_in[m] = free_at
     return counts
