@@ -43,6 +43,7 @@ def main() -> None:
     bundle = load_scene("street", threads=1)
     ctx = ScanContext.build(config, bundle)  # computes the geometry once: time it afresh
     instrument = ctx.instrument
+    assert instrument is not None  # a line scan
     instrument.__dict__.pop("_background_geometry", None)
     t0 = time.process_time()
     background_geometry(instrument)
