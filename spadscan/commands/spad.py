@@ -229,12 +229,17 @@ def run(args: argparse.Namespace) -> int:
     from spadscan.jit_cache import SPAD_KERNELS, note_compiling
 
     compiled = note_compiling(SPAD_KERNELS) if args.json != "-" else False
-    # one-off costs first, outside the timed run: numba compiles the kernels (first run)
-    # or loads them from its cache (0.2-0.5 s, more than the Monte-Carlo of a small
-    # array), and the helper thread starts; one cycle from a generator of its own, so
-    # the run below draws exactly what it would without it
+    # one-off costs first, outside the timed run, as bench_detector.py warms up: numba
+    # compiles the kernels (first run) or loads them from its cache (0.2-0.5 s, more
+    # than the Monte-Carlo of a small array), the helper thread starts, the block
+    # buffers are made and paged in (a first run of 16 SPADs x 1000 cycles took
+    # 4.6-5.2 ms of CPU, a second 2.3 ms). A warm-up of up to ~1e5 expected carriers,
+    # from a generator of its own, so the run below draws exactly what it would
+    # without it.
+    per_cycle = float(np.sum(flux.background_rate_cps * spad.detection_efficiency + dcr))
+    warm_cycles = max(1, min(args.cycles, int(1e5 / max(per_cycle * period_s, 1e-300))))
     t_load = time.perf_counter()
-    simulate_into(flux, spad, lambda _ev: None, n_cycles=1, rng=np.random.default_rng(0))
+    simulate_into(flux, spad, lambda _ev: None, n_cycles=warm_cycles, rng=np.random.default_rng(0))
     load_s = time.perf_counter() - t_load
     t0 = time.perf_counter()
     stats = simulate_into(flux, spad, bench, n_cycles=args.cycles, rng=rng)
@@ -289,8 +294,13 @@ def run(args: argparse.Namespace) -> int:
         "elapsed_s": elapsed,
         "elapsed_includes_compile": False,  # compiled (or loaded) before the clock started
         "analysis_elapsed_s": bench.elapsed_s,
-        # one-off, not in elapsed_s: compiling the kernels (first run) or loading them
-        "timing": {"kernel_setup_s": load_s, "kernels_compiled": compiled},
+        # one-off, not in elapsed_s: compiling the kernels (first run) or loading them,
+        # and the warm-up run
+        "timing": {
+            "kernel_setup_s": load_s,
+            "kernels_compiled": compiled,
+            "warm_up_cycles": warm_cycles,
+        },
     }
     if args.json != "-":
         _print_summary(out, spad)
@@ -345,9 +355,9 @@ def _print_summary(out: dict, spad: SpadParams) -> None:
         + (f" ({rate:.3g} /s)" if rate else "")
         + f"; before it {setup['kernel_setup_s']:.3g} s "
         + (
-            "compiling the kernels (first run only)"
+            "compiling the kernels (first run only) and a warm-up run"
             if setup["kernels_compiled"]
-            else "loading the compiled kernels"
+            else "loading the compiled kernels and a warm-up run"
         )
     )
 
