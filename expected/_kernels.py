@@ -44,7 +44,7 @@ __all__ = [
 _SMALL = 0.05
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def advance_cycle(
     rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
     absorb, u, tail, out_av, out_edge, out_high, out_mass,
@@ -63,6 +63,7 @@ def advance_cycle(
     n_c = u.shape[0]
     n_tr = ap_rate.shape[0]
     surv = np.empty(n_c)
+    nxt = np.empty(n_c)
     for k in range(rk.shape[0]):
         r = rk[k]
         # survival of each cell over the step (light, dark and trap releases)
@@ -76,36 +77,30 @@ def advance_cycle(
         else:
             for j in range(n_c):
                 surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
-        av = 0.0
-        edge = 0.0
-        high = 0.0
-        mass = tail[0]
         # the tail: armed, triggering with 1 - c (passive recovery) on light and releases
         g_t = 1.0 - tail[1] * tail_kappa
         h_t = r * g_t
         for c in range(n_tr):
             h_t += g_t * ap_rate[c] * tail[2 + c]
-        a = tail[0] * -math.expm1(-h_t)
-        av += a
-        edge += a
-        tail[0] -= a
-        # the cells, oldest first, each shifting into the next in place; the
-        # observables are those at the start of the step
-        m = u[n_c - 1]
-        high += m * hf[n_c - 1]
-        mass += m
-        a = m * (1.0 - surv[n_c - 1])
-        av += a
-        edge += a * ef[n_c - 1]
-        in_t = m - a
-        for j in range(n_c - 2, -1, -1):
+        a_t = tail[0] * -math.expm1(-h_t)
+        # the cells: observables at the start of the step, then every cell moves one
+        # age on (into the other buffer: no loop-carried dependence, the loops vectorise)
+        high = 0.0
+        mass = tail[0]
+        av = a_t
+        edge = a_t
+        for j in range(n_c):
             m = u[j]
+            a = m * (1.0 - surv[j])
             high += m * hf[j]
             mass += m
-            a = m * (1.0 - surv[j])
             av += a
             edge += a * ef[j]
-            u[j + 1] = m - a
+            nxt[j] = m - a
+        in_t = nxt[n_c - 1]
+        for j in range(n_c - 1, 0, -1):
+            u[j] = nxt[j - 1]
+        tail[0] -= a_t
         out_high[k] = high
         out_mass[k] = mass
         tot = tail[0] + in_t
@@ -320,9 +315,15 @@ def coincidence_rate(edge, open_prob, k_need):  # pragma: no cover - numba
 
 @njit(cache=True, nogil=True)
 def stationary_state(
-    gl, ea, rate, tail_kappa, tail_rho, tail_cin, ap_rho, ap_cin
+    gl, ea, rate, tail_kappa, tail_rho, tail_cin, ap_rate, ap_rho, ap_cin
 ):  # pragma: no cover - numba
-    """Stationary (cells, tail) under ``rate`` carriers per step (``spad_chain.initial_state``)."""
+    """Stationary (cells, tail) under ``rate`` carriers per step (``spad_chain.initial_state``).
+
+    The tail is the chain's own closure at its fixed point: it fires with
+    ``a = 1 - exp(-(r g + g sum_c P_c t_c))``, ``g = 1 - c kappa``, where its means
+    ``c = rho a c_in / (1 - rho (1 - a))`` (and ``t_c`` likewise) depend on ``a``: a few
+    fixed-point iterations (they contract by ~``rho (1 - a)`` x ``r kappa``).
+    """
     n_c = gl.shape[0]
     n_tr = ap_rho.shape[0]
     u = np.empty(n_c)
@@ -331,11 +332,19 @@ def stationary_state(
     for j in range(n_c):
         u[j] = acc
         acc *= math.exp(-rate * gl[j]) * ea[j]
-    q = math.exp(-rate * (1.0 - tail_cin * tail_kappa))
-    tail[0] = acc / max(1.0 - q, 1e-300)
-    tail[1] = tail_cin * (1.0 - q) / (1.0 - q * tail_rho)
+    a = -math.expm1(-rate * (1.0 - tail_cin * tail_kappa))
+    for _ in range(8):
+        cbar = tail_rho * a * tail_cin / max(1.0 - tail_rho * (1.0 - a), 1e-300)
+        g_t = 1.0 - cbar * tail_kappa
+        h_t = rate * g_t
+        for c in range(n_tr):
+            t_c = ap_rho[c] * a * ap_cin[c] / max(1.0 - ap_rho[c] * (1.0 - a), 1e-300)
+            h_t += g_t * ap_rate[c] * t_c
+        a = -math.expm1(-h_t)
+    tail[0] = acc / max(a, 1e-300)
+    tail[1] = tail_rho * a * tail_cin / max(1.0 - tail_rho * (1.0 - a), 1e-300)
     for c in range(n_tr):
-        tail[2 + c] = ap_cin[c] * (1.0 - q) / (1.0 - q * ap_rho[c])
+        tail[2 + c] = ap_rho[c] * a * ap_cin[c] / max(1.0 - ap_rho[c] * (1.0 - a), 1e-300)
     norm = tail[0]
     for j in range(n_c):
         norm += u[j]
@@ -343,3 +352,165 @@ def stationary_state(
         u[j] /= norm
     tail[0] /= norm
     return u, tail
+
+
+@njit(cache=True, nogil=True)
+def solve_rows(
+    rows, cl, ea, ef, hf, gl, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
+    paralyzable, tol, max_cycles, use_start, u_start, t_start, last_start,
+    u, tail, out_av, out_edge, out_high, out_mass, cycles,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`steady_state` of every row of ``rows`` (m, n) in one call (``macro_pixel``).
+
+    Start: the stationary state under the row's last carriers, or (``use_start``) the
+    given state shifted by the change of the stationary state between ``last_start[r]``
+    and the row's last carriers (``macro_pixel._solve_rows``). Writes the final states
+    ``u`` (m, n_c), ``tail`` (m, n_t), the outputs (m, n) and the cycles run (m,).
+    """
+    m = rows.shape[0]
+    n_c = gl.shape[0]
+    for r in range(m):
+        rk = rows[r]
+        new_u, new_t = stationary_state(
+            gl, ea, rk[-1], tail_kappa, tail_rho, tail_cin, ap_rate, ap_rho, ap_cin
+        )
+        if rk[-1] <= 0.0:
+            new_u[:] = 0.0
+            new_t[:] = 0.0
+            new_t[0] = 1.0
+        if use_start:
+            old_u, old_t = stationary_state(
+                gl, ea, last_start[r], tail_kappa, tail_rho, tail_cin, ap_rate, ap_rho, ap_cin
+            )
+            if last_start[r] <= 0.0:
+                old_u[:] = 0.0
+                old_t[:] = 0.0
+                old_t[0] = 1.0
+            for j in range(n_c):
+                u[r, j] = max(u_start[r, j] + new_u[j] - old_u[j], 0.0)
+            for j in range(tail.shape[1]):
+                tail[r, j] = max(t_start[r, j] + new_t[j] - old_t[j], 0.0)
+        else:
+            u[r] = new_u
+            tail[r] = new_t
+        cycles[r] = steady_state(
+            rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
+            paralyzable, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
+            out_mass[r],
+        )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _remove_one(dist, length, qi, out, upto):  # pragma: no cover - numba
+    """Poisson-binomial ``dist[:length]`` without one Bernoulli(qi) member, into
+    ``out[:length - 1]`` (forward for qi <= 0.5, only the first ``upto`` entries; from
+    the top otherwise, all of them: both stable)."""
+    top = length - 1
+    if qi <= 0.5:
+        inv = 1.0 / (1.0 - qi)
+        prev = 0.0
+        for m in range(min(top, upto)):
+            prev = (dist[m] - qi * prev) * inv
+            out[m] = prev
+    else:
+        inv = 1.0 / qi
+        nxt = 0.0
+        for m in range(top, 0, -1):
+            nxt = (dist[m] - (1.0 - qi) * nxt) * inv
+            out[m - 1] = nxt
+
+
+@njit(cache=True, nogil=True)
+def coincidence_crosstalk(pa, pb, y, z, open_prob, edge, k_need):  # pragma: no cover - numba
+    r"""First-order crosstalk corrections to :func:`coincidence_rate` (rising edges, low).
+
+    A pair (source ``a`` opens a window, its crosstalk fires ``b`` ``d`` later) is
+    correlated: when ``b``'s edge comes, ``a``'s window is open for sure, where the
+    independent model gave it its marginal :math:`q_a`. Per pair edge (``y``, per step)
+    the rising-edge rate changes by :math:`(1-q_a)(P_{-ab}(k-2) - P_{-ab}(k-1))`, and
+    the probability of fewer than ``k`` open windows by :math:`z\,(P_{-ab}(k-1) -
+    P_{-ab}(k-2))`, with ``z`` the probability that both windows are open from one pair
+    and :math:`P_{-ab}` the Poisson-binomial of the other SPADs' open windows. The
+    edges of the other SPADs ``c`` meet the pair's two open windows more often, and one
+    of them less often, than independent windows would give: their rate changes by
+    :math:`e_c z\,(P(k-3) - 2P(k-2) + P(k-1))` (``P`` without ``a`` and ``b``; leaving
+    ``c`` in it is of order its own open probability).
+    """
+    n, ns = open_prob.shape
+    n_p = pa.shape[0]
+    d_rate = np.zeros(ns)
+    d_low = np.zeros(ns)
+    dist = np.empty(n + 1)
+    s1 = np.empty(n + 1)
+    s2 = np.empty(n + 1)
+    q = np.empty(n)
+    for k in range(ns):
+        qmax = 0.0
+        for j in range(n):
+            q[j] = open_prob[j, k]
+            qmax = max(qmax, q[j])
+        poisson_binomial(q, dist)
+        # partial forward removals suffice unless one goes from the top (q > 0.5)
+        upto = n + 1 if qmax > 0.5 else k_need + 1
+        e_tot = 0.0
+        for j in range(n):
+            e_tot += edge[j, k]
+        last_a = -1
+        for m in range(n_p):
+            if y[m, k] <= 0.0 and z[m, k] <= 0.0:
+                continue
+            a = pa[m]
+            b = pb[m]
+            if a != last_a:  # the pairs come sorted by source: one removal per source
+                _remove_one(dist, n + 1, q[a], s1, upto)
+                last_a = a
+            _remove_one(s1, n, q[b], s2, k_need)
+            p_k1 = max(s2[k_need - 1], 0.0) if k_need - 1 <= n - 2 else 0.0
+            p_k2 = max(s2[k_need - 2], 0.0) if k_need >= 2 else 0.0
+            p_k3 = max(s2[k_need - 3], 0.0) if k_need >= 3 else 0.0
+            others = e_tot - edge[a, k] - edge[b, k]
+            d_rate[k] += y[m, k] * (1.0 - open_prob[a, k]) * (p_k2 - p_k1)
+            d_rate[k] += z[m, k] * others * (p_k3 - 2.0 * p_k2 + p_k1)
+            d_low[k] += z[m, k] * (p_k1 - p_k2)
+    return d_rate, d_low
+
+
+@njit(cache=True, nogil=True)
+def window_sums(x, width_steps):  # pragma: no cover - numba
+    """(m, n): the sum of each row of ``x`` (m, n), periodic, uniform within each step, over
+    ``(k + 1/2 - width_steps, k + 1/2)``, clipped to [0, 1] (the expected edges in a
+    window before each step's middle)."""
+    m, n = x.shape
+    out = np.empty((m, n))
+    cum = np.empty(n + 1)
+    for r in range(m):
+        cum[0] = 0.0
+        for k in range(n):
+            cum[k + 1] = cum[k] + x[r, k]
+        total = cum[n]
+        for k in range(n):
+            hi = k + 0.5
+            lo = hi - width_steps
+            w = math.floor(lo / n)
+            rr = lo - w * n
+            i = min(int(rr), n - 1)
+            c_lo = cum[i] + (rr - i) * (cum[i + 1] - cum[i]) + w * total
+            c_hi = cum[k] + 0.5 * x[r, k]
+            out[r, k] = min(max(c_hi - c_lo, 0.0), 1.0)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def two_state_first_crossing(p_up, p_dn, low0, inside, conv):  # pragma: no cover - numba
+    """The low/high comparator chain of ``architectures._first_crossing``, into ``conv``:
+    per step the probability of the first rising edge (low -> high) from ``low0``."""
+    lo = low0
+    hi = 1.0 - low0
+    for k in range(p_up.shape[0]):
+        if not inside[k]:
+            break
+        up = lo * p_up[k]
+        dn = hi * p_dn[k]
+        conv[k] = up
+        lo = lo - up + dn
+        hi = hi - dn

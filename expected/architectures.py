@@ -17,10 +17,11 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   survives to :math:`t` with :math:`\prod_i S_i(t)`, :math:`S_i` each SPAD's
   first-passage survival from its steady state (``first_edge_survival``):
   exact in true time (Coates 1968, J. Phys. E 1, 878, for Poisson inputs, here
-  with each SPAD's dead-time renewal process). Jitter is applied to the first
-  edge's density (first order: exact when edges are further apart than the
-  jitter). An OR pulse width :math:`w > 0` removes, to first order, first
-  edges that merge into an OR pulse started before :math:`t_0`.
+  with each SPAD's dead-time renewal process). Jitter moves each SPAD's edges:
+  :math:`S_i^J(t) = S_i(t)\,e^{-(\Lambda_i^J(t) - \Lambda_i(t))}`, the change of
+  the expected edges in :math:`[t_0, t)` (exact for Poisson edges, first order
+  in the jitter over the dead time otherwise). An OR pulse width :math:`w > 0`
+  removes, to first order, first edges that merge into an OR pulse started before :math:`t_0`.
 - ``multi_event``: an edge of SPAD :math:`i` is an OR rising edge when no
   other SPAD had an edge in the OR width before it (exact for independent
   SPADs whose dead time exceeds the width); the non-paralyzable converter,
@@ -34,7 +35,11 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   per cycle the first rising edge of the window comes from a two-state
   (low/high) chain of the comparator (:func:`_first_crossing`), with several
   the rising edges are taken as Poisson (both first order in the clustering
-  of coincidences).
+  of coincidences). Crosstalk: a source's edge and the edge it fires in a
+  neighbour ``d`` later are a coincidence by themselves when ``d`` is shorter
+  than the window; first order in the crosstalk probabilities, the pair's
+  edges replace the independent model's chance of an open window by 1
+  (``_kernels.coincidence_crosstalk``).
 
 Bins with DNL (``tdc._timing.converter_edges``) take the integral of the
 conversion density over their real edges; the labels stay nominal, as in the
@@ -159,11 +164,20 @@ def expected_first_photon(
     """Expected first-photon counts per cycle, (n_bins,) [-] (module notes)."""
     p = p if isinstance(p, FirstPhotonParams) else FirstPhotonParams.from_tdc(p)
     _check_origin(sol, grid)
-    surv = np.prod(sol.first_edge_survival(), axis=0)  # (n_steps + 1,) true time
+    # each SPAD's survival to its first *jittered* edge: the true-time first passage times
+    # exp(-(Lambda_J - Lambda)), the jitter's change of the expected edges in [0, t) (exact
+    # for Poisson edges; first order in the jitter over the dead time otherwise). Jitter
+    # moves edges, not the first-edge density: in steady light the first jittered edge of
+    # the window has the law of the first true one (no loss at the window's start).
+    s_true = sol.first_edge_survival()
+    lam_t = np.concatenate(
+        [np.zeros((sol.n_spad, 1)), np.cumsum([s.edge for s in sol.or_solutions], axis=1)], 1
+    )
+    lam_j = np.concatenate([np.zeros((sol.n_spad, 1)), np.cumsum(sol.edge_or, axis=1)], 1)
+    surv = np.prod(s_true * np.exp(-(lam_j - lam_t)), axis=0)  # (n_steps + 1,)
     dens = surv[:-1] - surv[1:]
     if p.or_width_s > 0.0:
         dens = dens * _or_open_at_start(sol, p.or_width_s)
-    dens = _convolve(dens, *sol.jitter)
     # the first edge of [0, window): no wrap of the density into the next cycle
     edges = _tdc_bin_edges(grid, tuple(p.dnl_lsb))
     cum = _plain_cumulative(dens, sol.dt_s, edges)
@@ -225,13 +239,7 @@ def _edges_before_mid(
 ) -> np.ndarray:
     """(n, n_steps): expected edges of each SPAD in (t_mid - width, t_mid)."""
     edge = sol.edge if edge is None else edge
-    mid = (np.arange(sol.n_steps) + 0.5) * sol.dt_s
-    return np.clip(
-        periodic_cumulative(edge, sol.dt_s, mid, cubic=False)
-        - periodic_cumulative(edge, sol.dt_s, mid - width_s, cubic=False),
-        0.0,
-        1.0,
-    )
+    return _kernels.window_sums(np.ascontiguousarray(edge), width_s / sol.dt_s)
 
 
 def expected_multi_event(
@@ -266,6 +274,18 @@ def expected_coincidence(
     rate, low = _kernels.coincidence_rate(
         np.ascontiguousarray(sol.edge), np.ascontiguousarray(open_prob), p.k
     )
+    pa, pb, x = sol.crosstalk_pairs("edge")
+    width = p.coincidence_window_s - sol.crosstalk_delay_s
+    if x.shape[0] and width > 0.0:
+        # pairs of a source and its own crosstalk: a coincidence by themselves
+        y = _convolve(x, *sol.jitter)  # the target's edges, jittered
+        z = _edges_before_mid(sol, width, y)
+        d_rate, d_low = _kernels.coincidence_crosstalk(
+            pa, pb, np.ascontiguousarray(y), np.ascontiguousarray(z),
+            np.ascontiguousarray(open_prob), np.ascontiguousarray(sol.edge), p.k,
+        )  # fmt: skip
+        rate = np.maximum(rate + d_rate, 0.0)
+        low = np.clip(low + d_low, 0.0, 1.0)
     ws, _ = _window_steps(sol, grid.window_s)
     inside = np.arange(sol.n_steps) < ws
     if p.conversions == 1:
@@ -291,16 +311,9 @@ def _first_crossing(rate: np.ndarray, low: np.ndarray, inside: np.ndarray) -> np
     """
     n = rate.shape[0]
     conv = np.zeros(n)
-    lo, hi = float(low[0]), 1.0 - float(low[0])
     p_up = -np.expm1(-rate / np.maximum(low, 1e-300))
     p_dn = -np.expm1(-rate / np.maximum(1.0 - low, 1e-300))
-    for k in range(n):
-        if not inside[k]:
-            break
-        up = lo * p_up[k]
-        dn = hi * p_dn[k]
-        conv[k] = up
-        lo, hi = lo - up + dn, hi - dn
+    _kernels.two_state_first_crossing(p_up, p_dn, float(low[0]), inside, conv)
     return conv
 
 

@@ -37,7 +37,7 @@ def _spad(model: str, **kw: float) -> SpadParams:
         crosstalk_h=0.0, crosstalk_v=0.0, crosstalk_d=0.0, jitter_fwhm_s=0.0,
     )  # fmt: skip
     base.update(kw)
-    return SpadParams(**base)  # type: ignore[arg-type]
+    return SpadParams(**base)
 
 
 RATE_FORMULA = {
@@ -89,6 +89,41 @@ def test_poisson_binomial_matches_enumeration() -> None:
     assert var[0] == pytest.approx(np.sum(v * v * ref) - np.sum(v * ref) ** 2)
 
 
+@pytest.mark.parametrize("k_need", [1, 2, 3])
+def test_coincidence_crosstalk_correction_is_its_formula(k_need: int) -> None:
+    """The kernel's leave-two-out Poisson-binomial (partial forward removals, from the top
+    for q > 0.5) against the direct distribution of the other SPADs' windows."""
+
+    def direct(q: np.ndarray) -> np.ndarray:
+        d = np.zeros(q.size + 1)
+        d[0] = 1.0
+        for x in q:
+            d[1:] = d[1:] * (1 - x) + d[:-1] * x
+            d[0] *= 1 - x
+        return d
+
+    rng = np.random.default_rng(1)
+    n, ns = 16, 40
+    op, e = rng.uniform(0.0, 0.9, (n, ns)), rng.uniform(0.0, 0.01, (n, ns))
+    pa, pb = np.array([0, 0, 3, 5]), np.array([1, 2, 0, 9])
+    y, z = rng.uniform(0.0, 1e-3, (4, ns)), rng.uniform(0.0, 1e-3, (4, ns))
+    rate, low = _kernels.coincidence_crosstalk(pa, pb, y, z, op, e, k_need)
+    ref_r, ref_l = np.zeros(ns), np.zeros(ns)
+    for k in range(ns):
+        for m, (a, b) in enumerate(zip(pa, pb, strict=True)):
+            d = direct(np.delete(op[:, k], [a, b]))
+
+            def pk(i: int, d: np.ndarray = d) -> float:
+                return float(d[i]) if 0 <= i < d.size else 0.0
+
+            others = e[:, k].sum() - e[a, k] - e[b, k]
+            ref_r[k] += y[m, k] * (1 - op[a, k]) * (pk(k_need - 2) - pk(k_need - 1))
+            ref_r[k] += z[m, k] * others * (pk(k_need - 3) - 2 * pk(k_need - 2) + pk(k_need - 1))
+            ref_l[k] += z[m, k] * (pk(k_need - 1) - pk(k_need - 2))
+    np.testing.assert_allclose(rate, ref_r, rtol=1e-10, atol=1e-18)
+    np.testing.assert_allclose(low, ref_l, rtol=1e-10, atol=1e-18)
+
+
 def test_a_shifted_bin_grid_is_the_same_histogram_shifted() -> None:
     spad = _spad("passive", jitter_fwhm_s=150e-12)
     flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9,
@@ -132,13 +167,11 @@ APPROXIMATE = {
     ("passive_dark_bright", "coincidence"),
     ("passive_dark_bright", "multi_event"),
 }
-# crosstalk pairs (a source and its prompt crosstalk) are not modelled for coincidence
-PAIRS = [
-    (label, name)
-    for label in sorted(CASES)
-    for name in NAMES
-    if not (name == "coincidence" and label == "passive_10klux_table_ii")
-]
+# crosstalk pairs (a source and its prompt crosstalk) are modelled to first order for
+# coincidence: measured chi2/dof 1.6 at 10 klux, 5 photons (20 x 3000 cycles), the
+# steady rate 3 % high (docs/expected.md)
+FIRST_ORDER_XT = {("passive_10klux_table_ii", "coincidence")}
+PAIRS = [(label, name) for label in sorted(CASES) for name in NAMES]
 
 
 @pytest.mark.parametrize(("label", "name"), PAIRS)
@@ -148,6 +181,9 @@ def test_expected_matches_monte_carlo(label: str, name: str) -> None:
     if (label, name) in APPROXIMATE:
         # 30 photons on 16 SPADs: measured ~1 % low and < 35 ps off in docs/expected.md
         assert abs(c.total_rel) < 0.03 and abs(c.centroid_diff_s) < 50e-12, c
+    elif (label, name) in FIRST_ORDER_XT:
+        # without the pairs: chi2/dof 6.3 and the total 4 % low
+        assert c.chi2_dof < 2.5 and abs(c.total_rel) < 0.01, c
     else:
         assert c.chi2_dof < 1.6, c
         assert abs(c.centroid_sigma) < 4.0, c
@@ -196,6 +232,68 @@ def test_first_photon_null_p_values_are_uniform() -> None:
     assert abs(mean - 1.0) < 4.0 * np.sqrt(2.0 / (res[0].dof * len(res)))
 
 
+SST_NULL = {
+    "passive_10klux": (_spad("passive", jitter_fwhm_s=150e-12), 1.8e6, 5.0, 4),
+    "passive_dark_saturating_2bit": (_spad("passive", jitter_fwhm_s=150e-12), 0.0, 20.0, 2),
+}
+
+
+@pytest.mark.parametrize("label", sorted(SST_NULL))
+def test_sst_null_p_values_are_uniform(label: str) -> None:
+    """The SST level covariance from the chain (``sst_level_covariance``, differenced):
+    the p-values of 16 Monte-Carlo runs of the model's own case look uniform (KS) and
+    their mean chi2/dof is 1 within 4 standard errors; the older pulse model, which
+    leaves out the correlation of one SPAD's successive pulses (and saturation), is
+    measured 6-11 % (2-bit saturating: ~90 %) high and must fail the same bound, so the
+    test can tell the two apart."""
+    from scipy import stats
+
+    import detector
+    import tdc as tdc_mod
+    from expected.noise import chi2_test, sst_difference, sst_difference_covariance
+
+    spad, bg, mu, bits = SST_NULL[label]
+    tdc = dataclasses.replace(TDC, sst_bits=bits)
+    grid = BinGrid.from_tdc(tdc)
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=mu, delay_s=20e-9,
+                         background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    n = 1000
+    sol = solve_macro_pixel(flux, spad)
+    mean = sst_difference(n * expected_sst(sol, tdc, grid))
+    cov = sst_difference_covariance(sol, tdc, grid, n)
+    cov_old = sst_difference_covariance(sol, tdc, grid, n, method="pulses")
+    res, old = [], []
+    for child in np.random.SeedSequence(23).spawn(16):
+        ev = detector.simulate(flux, spad, n_cycles=n, rng=np.random.default_rng(child), threads=1)
+        d = sst_difference(tdc_mod.run_architectures(ev, tdc, ["sst"])["sst"].counts[0])
+        res.append(chi2_test(d, mean, cov))
+        old.append(chi2_test(d, mean, cov_old))
+    assert stats.kstest([r.p_value for r in res], "uniform").pvalue > 0.01
+    bound = 4.0 * np.sqrt(2.0 / (res[0].dof * len(res)))
+    assert abs(np.mean([r.chi2 / r.dof for r in res]) - 1.0) < bound
+    assert np.mean([r.chi2 / r.dof for r in old]) - 1.0 > bound
+
+
+def test_sst_level_covariance_is_symmetric_psd_and_its_diagonal_the_variance() -> None:
+    """Without saturation the diagonal is N sum_i p_i (1 - p_i) (exact Bernoulli variances
+    of the chain's own read-out), within 5e-3 of the mean model's Poisson-binomial one
+    (measured 3e-3 at the return's edges: read-out at the samples against the mean's
+    cubic spline of the step instants)."""
+    from expected.architectures import sst_moments
+    from expected.noise import sst_level_covariance
+
+    spad = _spad("nonparalyzable", jitter_fwhm_s=150e-12)
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9,
+                         background_cps=1.8e6, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    sol = solve_macro_pixel(flux, spad)
+    grid = BinGrid.from_tdc(TDC)
+    c = sst_level_covariance(sol, TDC, grid, 1000)
+    np.testing.assert_allclose(c, c.T, rtol=0, atol=1e-12 * np.abs(c).max())
+    assert np.linalg.eigvalsh(c).min() > 0.0
+    var = 1000 * sst_moments(sol, TDC, grid)[1]
+    np.testing.assert_allclose(np.diag(c), var, rtol=5e-3)
+
+
 def test_signal_counts_fold_the_flux_into_the_period() -> None:
     from expected.rates import signal_counts
 
@@ -227,3 +325,15 @@ def test_crosstalk_across_a_macro_pixel_border() -> None:
         c = compare(mc[name], ex[name], n, TDC.bin_s, window=(10e-9, 45e-9),
                     difference=name == "sst")  # fmt: skip
         assert c.chi2_dof < 1.6 and abs(c.centroid_sigma) < 4.0, (name, c)
+
+
+def test_whitening_turns_the_covariance_into_the_identity() -> None:
+    from expected.noise import whitening
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(30, 30))
+    cov = a @ a.T + 30 * np.eye(30)
+    w = whitening(cov)
+    np.testing.assert_allclose(w @ cov @ w.T, np.eye(30), atol=1e-9)
+    r = rng.normal(size=30)
+    assert np.isclose(float(r @ np.linalg.solve(cov, r)), float(np.sum((w @ r) ** 2)))
