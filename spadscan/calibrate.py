@@ -24,8 +24,8 @@ one conversion) a last cell holds the cycles without conversion, which makes
 it the multinomial deviance (Coates 1968); ``multi_event`` is Poisson.
 ``sst`` level sums are not counts: there the statistic is the Gaussian
 :math:`\sum_k (n_k - \mu_k)^2 / V_k` with the model's per-bin variance
-(``expected.architectures.sst_moments``), and its p-value is approximate
-(docs/expected.md: the SST noise model is not yet calibrated).
+(``expected.architectures.sst_moments``); the goodness of fit uses the SST chain
+covariance of ``expected.noise`` (docs/expected.md: null p-values uniform).
 Fits: iminuit's Migrad, parameter errors from Hesse (``errordef = 1``: the
 statistic is ``-2 ln L`` up to a constant).
 """
@@ -663,8 +663,8 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     ``first_photon``: multinomial covariance, bins merged to >= 25 variance
     (docs/expected.md: null p-values uniform); Poisson for ``multi_event`` and
     ``coincidence``; ``sst``: the differenced histogram with its covariance
-    (approximate: its null chi2/dof is 7-11 % high). The statistic is summed
-    over runs and its degrees of freedom reduced by the free parameters.
+    (``sst_difference_covariance``, the chain method: null p-values uniform).
+    The statistic is summed over runs and its degrees of freedom reduced by the free parameters.
 
     Returns
     -------
@@ -698,7 +698,12 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     dof = max(dof - f.n_free, 1)
     method = (
         "chi2 of the architecture's noise model (expected.noise), bins merged to >= 25 variance"
-        + ("; approximate for sst (null chi2/dof ~7-11 % high, docs/expected.md)" if approx else "")
+        + (
+            "; sst: the differenced histogram with the chain covariance of expected.noise "
+            "(null p-values uniform, docs/expected.md section 4)"
+            if approx
+            else ""
+        )
     )
     return {
         "statistic": total,

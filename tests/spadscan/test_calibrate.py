@@ -158,8 +158,9 @@ def test_bad_input_is_one_line_and_exit_2(files, tmp_path, capsys, argv, needle)
     assert not (tmp_path / "o" / "calibrated.toml").exists()
 
 
-def test_sst_runs_through_and_says_its_p_value_is_approximate(tmp_path) -> None:
-    """The paper's architecture: Gaussian statistic, p-value marked approximate."""
+def test_sst_runs_through_with_the_chain_covariance(tmp_path) -> None:
+    """The paper's architecture: Gaussian statistic, goodness of fit with issue 11's
+    SST chain covariance (its null p-values are uniform: docs/expected.md)."""
     plan = tmp_path / "plan.toml"
     plan.write_text(
         'cycles = 5000\narchitecture = "sst"\n'
@@ -172,7 +173,7 @@ def test_sst_runs_through_and_says_its_p_value_is_approximate(tmp_path) -> None:
                  "--out", str(path), "-q"]) == 0  # fmt: skip
     models = cal.build_models(read_measurement(path), seed=1)
     r = cal.calibrate(models, max_effects=1, candidates=("ghost",))
-    assert "approximate for sst" in r.baseline_gof["p_value_method"]
+    assert "chain covariance" in r.baseline_gof["p_value_method"]
     assert 0.0 <= r.baseline_gof["p_value"] <= 1.0 and r.baseline_gof["dof"] > 100
     assert len(r.candidates) == 1 and r.candidates[0].param_errors["ratio"] >= 0.0
 
