@@ -1,23 +1,28 @@
 """Issue 12's matrix: hide each catalogue effect (and none) and count what calibrate names.
 
 For every effect and seed, a magnitude is drawn within the issue's ranges, a
-measurement is synthesised (the small plan of tests/spadscan/test_calibrate.py
-unless ``--plan``), and ``spadscan.calibrate.calibrate`` runs on it with every
-candidate. Prints JSON: per file the truth, the named effects, the candidates'
-delta IC and the recovered parameters in units of their reported errors; the
-confusion matrix (truth -> named), the false-alarm rate on clean files (with its
-binomial 95 % upper limit) and the wall time per file.
+measurement is synthesised (the five-run ``PLAN`` below unless ``--plan``), and
+``spadscan.calibrate.calibrate`` runs on it with every candidate. Prints JSON: per
+file the truth, the named effects, the candidates' delta IC, the recovered
+parameters and their pulls (fit - truth) / error; then the confusion matrix
+(truth -> named), the false-alarm rate on clean files with its Clopper-Pearson 95 %
+interval, the pulls of the correctly named files and the wall time per file.
 
-    python benchmarks/bench_calibrate.py --seeds 5 [--effects ghost,stray_light] [--max-effects 1]
+    python benchmarks/bench_calibrate.py --seeds 5 --clean-seeds 20 [--effects ghost,...]
+        [--seed0 S] [--out rows.json]      # run in chunks of ~15 min with --seed0
+    python benchmarks/bench_calibrate.py --summarise rows1.json rows2.json ...
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +30,51 @@ from scipy import stats
 
 PLAN = """
 cycles = 10000
-architecture = "first_photon"
-[grid]
-distances_m = [2.0, 4.0]
-targets = { black = 0.10 }
-ambients_w_m2 = { dark = 0.0, room = 1.6 }
+[[runs]]
+name = "black_2m_dark"
+distance_m = 2.0
+reflectivity = 0.10
+architecture = ["first_photon", "multi_event"]
+[[runs]]
+name = "black_4m_room"
+distance_m = 4.0
+reflectivity = 0.10
+ambient_irradiance_w_m2 = 1.6
+architecture = ["first_photon", "multi_event"]
+[[runs]]
+name = "white_2m_dark"
+distance_m = 2.0
+reflectivity = 0.99
+architecture = "multi_event"
 """
+PLAN_BRIGHT = (
+    PLAN
+    + """
+[[runs]]
+name = "white_3m_room"
+distance_m = 3.0
+reflectivity = 0.99
+ambient_irradiance_w_m2 = 1.6
+architecture = "multi_event"
+[[runs]]
+name = "white_1.5m_dark"
+distance_m = 1.5
+reflectivity = 0.99
+architecture = "multi_event"
+"""
+)
+# ``--plan bright``: two more bright multi_event runs; the Asimov delta statistic of a
+# dead-time swap to paralyzable grows from 18 (needed 17) to 176 (calibrate_asimov.py)
+# five runs: first_photon alone cannot see a dead-time model (one conversion a cycle, the
+# SPAD recharged long before the next: the Asimov delta statistic of a swap is 0.00) and
+# saturates on a white target; the multi_event runs see the dead time and the pulse shape
+# (docs/calibration.md, Detection power)
 SETS = ["--set", "tdc.window_s=40e-9", "--set", "numerics.rays=50000"]
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def draw(effect: str, rng: np.random.Generator) -> dict[str, float | str]:
@@ -46,9 +89,9 @@ def draw(effect: str, rng: np.random.Generator) -> dict[str, float | str]:
     if effect == "ghost":
         return {"delay_s": rng.uniform(0.5e-9, 10e-9), "ratio": lu(0.05, 1.0)}
     if effect == "tdc_phase_skew":
-        return {
-            "sigma_s": rng.uniform(20e-12, 50e-12)
-        }  # the simulator's limit: docs/measurement.md
+        # 20-50 ps: the issue's 20-200 ps cannot be expressed, every offset must stay
+        # within +-tdc.bin_s / 2 = 125 ps (docs/measurement.md)
+        return {"sigma_s": rng.uniform(20e-12, 50e-12)}
     if effect == "dead_time_model":
         return {"model": str(rng.choice(["nonparalyzable", "paralyzable"]))}
     raise ValueError(effect)
@@ -64,19 +107,34 @@ def main() -> int:
     ap.add_argument("--clean-seeds", type=int, default=None)
     ap.add_argument("--effects", default=",".join(cal.CANDIDATES))
     ap.add_argument("--max-effects", type=int, default=1)
-    ap.add_argument("--plan", default=None)
+    ap.add_argument("--plan", default=None, help="a plan file, or 'bright' [PLAN]")
+    ap.add_argument("--workers", type=int, default=2, help="processes per calibration [2]")
+    ap.add_argument("--out", default=None, help="also write the JSON here (rows as they come)")
+    ap.add_argument("--seed0", type=int, default=0, help="first seed [0]")
+    ap.add_argument(
+        "--summarise", nargs="+", metavar="JSON", help="only summarise the --out files given"
+    )
     args = ap.parse_args()
+    if args.summarise:
+        rows = [r for f in args.summarise for r in json.loads(Path(f).read_text())["files"]]
+        effects = [e for e in args.effects.split(",") if e]
+        print(json.dumps(summarise(rows, effects, cal.DEFAULT_THRESHOLD), indent=1))
+        return 0
     effects = [e for e in args.effects.split(",") if e]
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        plan = Path(args.plan) if args.plan else Path(d) / "plan.toml"
-        if not args.plan:
-            plan.write_text(PLAN)
+        named_plan = {None: PLAN, "bright": PLAN_BRIGHT}
+        plan = Path(d) / "plan.toml" if args.plan in named_plan else Path(args.plan)
+        if args.plan in named_plan:
+            plan.write_text(named_plan[args.plan])
         n_clean = args.seeds if args.clean_seeds is None else args.clean_seeds
-        jobs = [("none", s) for s in range(n_clean)]
-        jobs += [(e, s) for e in effects for s in range(args.seeds)]
+        s0 = args.seed0
+        jobs = []
+        for s in range(s0, s0 + max(args.seeds, n_clean)):
+            jobs += [("none", s)] if s < s0 + n_clean else []
+            jobs += [(e, s) for e in effects] if s < s0 + args.seeds else []
         for effect, seed in jobs:
-            rng = np.random.default_rng([seed, len(effect)])
+            rng = np.random.default_rng([seed, zlib.crc32(effect.encode())])
             params = {} if effect == "none" else draw(effect, rng)
             inject = []
             if params:
@@ -90,8 +148,9 @@ def main() -> int:
                 rows.append({"truth": effect, "seed": seed, "params": params, "error": "synth"})
                 continue
             t0 = time.perf_counter()
+            c0 = time.process_time() + _children_cpu()
             models = cal.build_models(read_measurement(path), seed=seed)
-            r = cal.calibrate(models, max_effects=args.max_effects)
+            r = cal.calibrate(models, max_effects=args.max_effects, workers=args.workers)
             row = {
                 "truth": effect,
                 "seed": seed,
@@ -100,6 +159,8 @@ def main() -> int:
                 "delta_ic": {c.effect: round(c.delta_ic, 2) for c in r.candidates},
                 "relative_gain": r.gain["relative_gain"],
                 "wall_s": round(time.perf_counter() - t0, 1),
+                "cpu_s": round(time.process_time() + _children_cpu() - c0, 1),
+                "load_1min": round(os.getloadavg()[0], 2),
                 "baseline_p_value": r.baseline_gof["p_value"],
             }
             hit = next((c for c in r.candidates if c.effect == effect), None)
@@ -112,24 +173,54 @@ def main() -> int:
                 row["pulls"] = pulls
             rows.append(row)
             print(json.dumps(row, default=str), file=sys.stderr, flush=True)
+            if args.out:
+                Path(args.out).write_text(json.dumps({"files": rows}, indent=1, default=str))
+    print(json.dumps(summarise(rows, effects, cal.DEFAULT_THRESHOLD), indent=1, default=str))
+    return 0
+
+
+def summarise(rows: list[dict], effects: list[str], threshold: float) -> dict:
+    """Confusion matrix, false-alarm rate with its binomial interval, pulls per parameter."""
     labels = ["none", *effects]
-    confusion = {t: {} for t in labels}
+    confusion: dict[str, dict[str, int]] = {t: {} for t in labels}
     for row in rows:
         named = row.get("named")
         key = "error" if named is None else (named[0] if named else "none")
         confusion[row["truth"]][key] = confusion[row["truth"]].get(key, 0) + 1
     clean = [r for r in rows if r["truth"] == "none" and "named" in r]
     fa = sum(bool(r["named"]) for r in clean)
-    upper = float(stats.beta.ppf(0.95, fa + 1, len(clean) - fa)) if clean else None
-    print(json.dumps({
-        "files": rows,
+    n = len(clean)
+    # Clopper-Pearson 95 % interval (Clopper & Pearson, Biometrika 26, 404 (1934))
+    lo = float(stats.beta.ppf(0.025, fa, n - fa + 1)) if fa > 0 else 0.0
+    hi = float(stats.beta.ppf(0.975, fa + 1, n - fa)) if n and fa < n else 1.0
+    pulls: dict[str, dict[str, list[float]]] = {}
+    for r in rows:
+        if r["truth"] != "none" and r.get("named") and r["named"][0] == r["truth"]:
+            for k, v in r.get("pulls", {}).items():
+                pulls.setdefault(r["truth"], {}).setdefault(k, []).append(v)
+    pull_stats = {
+        e: {
+            k: {
+                "n": len(v),
+                "mean": float(np.mean(v)),
+                "rms": float(np.sqrt(np.mean(np.square(v)))),
+            }  # noqa: E501
+            for k, v in d.items()
+        }
+        for e, d in pulls.items()
+    }
+    return {
         "confusion": confusion,
         "false_alarms": fa,
-        "clean_files": len(clean),
-        "false_alarm_rate_upper_95": upper,
-        "threshold_delta_bic": cal.DEFAULT_THRESHOLD,
-    }, indent=1, default=str))  # fmt: skip
-    return 0
+        "clean_files": n,
+        "false_alarm_rate": fa / n if n else None,
+        "false_alarm_rate_95": [lo, hi],
+        "pulls_of_correctly_named": pull_stats,
+        "threshold_delta_bic": threshold,
+        "wall_s_median": float(np.median([r["wall_s"] for r in rows if "wall_s" in r]))
+        if rows
+        else None,
+    }
 
 
 if __name__ == "__main__":

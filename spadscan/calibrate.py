@@ -24,8 +24,8 @@ one conversion) a last cell holds the cycles without conversion, which makes
 it the multinomial deviance (Coates 1968); ``multi_event`` is Poisson.
 ``sst`` level sums are not counts: there the statistic is the Gaussian
 :math:`\sum_k (n_k - \mu_k)^2 / V_k` with the model's per-bin variance
-(``expected.architectures.sst_moments``), and its p-value is approximate
-(docs/expected.md: the SST noise model is not yet calibrated).
+(``expected.architectures.sst_moments``); the goodness of fit uses the SST chain
+covariance of ``expected.noise`` (docs/expected.md: null p-values uniform).
 Fits: iminuit's Migrad, parameter errors from Hesse (``errordef = 1``: the
 statistic is ``-2 ln L`` up to a constant).
 """
@@ -35,7 +35,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -134,7 +133,7 @@ CANDIDATES: dict[str, Candidate] = {
     "tdc_phase_skew": Candidate(
         "tdc_phase_skew",
         _skew_names(),
-        {n: (-100e-12, 100e-12) for n in _skew_names()},
+        {n: (-125e-12, 125e-12) for n in _skew_names()},  # +-tdc.bin_s / 2 of the presets
         dict.fromkeys(_skew_names(), 0.0),
     ),
     "dead_time_model": Candidate(
@@ -564,7 +563,12 @@ def _split(
     return nuis, out
 
 
-_POOL: Any = None
+def split_values(
+    values: Mapping[str, float], effects: Sequence[tuple[str, Mapping[str, Any]]]
+) -> tuple[dict[str, float], list[tuple[str, dict[str, Any]]]]:
+    """The nuisances and each effect's values from a fit's flat parameter dict
+    (keys ``s_sig``, ..., ``"{i}.{name}.{param}"``), for ``spadscan.calibrate_fit``."""
+    return _split(values, effects)
 
 
 def _run_statistics(
@@ -572,8 +576,9 @@ def _run_statistics(
     nuis: Mapping[str, float],
     eff: Sequence[tuple[str, Mapping[str, Any]]],
 ) -> list[float]:
-    """Each run's statistic; runs on two threads (the expected kernels release the GIL)."""
-    global _POOL
+    """Each run's statistic, in turn (the expected kernels hold the GIL: threads gained
+    nothing, measured in docs/calibration.md; ``spadscan.calibrate_fit`` runs fits in
+    processes instead)."""
 
     def one(m: RunModel) -> float:
         try:
@@ -581,13 +586,7 @@ def _run_statistics(
         except Exception:  # a value the simulator refuses: outside the model's domain
             return math.inf
 
-    if len(models) < 2:
-        return [one(m) for m in models]
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="calibrate")
-    return list(_POOL.map(one, models))
+    return [one(m) for m in models]
 
 
 def fit(
@@ -597,8 +596,9 @@ def fit(
     start: Mapping[str, float] | None = None,
     fix: Sequence[str] = (),
     progress: Callable[[], Any] | None = None,
+    steps: Mapping[str, float] | None = None,
 ) -> Fit:
-    """Migrad + Hesse of the nuisances and the effects' free parameters over ``models``.
+    """Fit the nuisances and the effects' free parameters over ``models`` (least squares).
 
     Parameters
     ----------
@@ -613,13 +613,21 @@ def fit(
         Keys held at their start.
     progress : callable, optional
         Called after each function evaluation.
+    steps : mapping, optional
+        Scales by key (e.g. the errors of an earlier fit): the fit's coordinates
+        and its finite-difference steps (``calibrate_fit.least_squares_fit``).
 
     Returns
     -------
     Fit
-    """
-    from iminuit import Minuit
 
+    Notes
+    -----
+    The statistic is a sum of squared deviance residuals, minimised by scipy's
+    trust-region least squares with Gauss-Newton steps; errors from the inverse
+    Gauss-Newton matrix (``spadscan.calibrate_fit``). It replaced Migrad + Hesse, which
+    took 3-5 times the model evaluations (docs/calibration.md, Speed).
+    """
     init: dict[str, float] = dict(_NUISANCE_START)
     limits: dict[str, tuple[float | None, float | None]] = dict(_NUISANCE_LIMITS)
     for i, (name, vals) in enumerate(effects):
@@ -629,58 +637,23 @@ def fit(
             init[key] = float(vals.get(p, cand.start[p]))
             limits[key] = cand.limits[p]
     init.update({k: float(v) for k, v in (start or {}).items() if k in init})
-    keys = list(init)
-    per_run: dict[str, float] = {}
-    calls = [0]
-
-    def cost(*x: float) -> float:
-        nuis, eff = _split(dict(zip(keys, x, strict=True)), effects)
-        total = 0.0
-        for m, d in zip(models, _run_statistics(models, nuis, eff), strict=True):
-            d = d if math.isfinite(d) else 1e12
-            per_run[m.run.name] = d
-            total += d
-        calls[0] += 1
-        if progress is not None:
-            progress()
-        return total if math.isfinite(total) else 1e12
-
-    m = Minuit(cost, *[init[k] for k in keys], name=keys)
-    m.errordef = Minuit.LEAST_SQUARES  # the statistic is -2 ln L: one unit per sigma^2
-    m.strategy = 0  # the gradient is numerical and each call is a whole model: fewer calls
-    m.tol = 2.0  # EDM < 4e-3: far below one unit of the statistic
-    for k in keys:
-        m.limits[k] = limits[k]
+    scales: dict[str, float] = {}
+    for k in init:
         span = limits[k]
         if k in ("s_sig", "s_bg"):
-            m.errors[k] = 0.05
+            scales[k] = 0.05
         elif k == "t_off":
-            m.errors[k] = 50e-12
+            scales[k] = 50e-12
         elif span[0] is not None and span[1] is not None:
-            m.errors[k] = max(0.05 * abs(init[k]), 0.01 * (span[1] - span[0]), 1e-15)
-    for k in fix:
-        m.fixed[k] = True
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        m.migrad(ncall=2000)
-        m.hesse()
-    values = {k: float(m.values[k]) for k in keys}
-    errors = {k: (0.0 if m.fixed[k] else float(m.errors[k])) for k in keys}
-    best = cost(*[values[k] for k in keys])
-    nuis, eff = _split(values, effects)
-    return Fit(
-        effects=tuple((n, dict(v)) for n, v in eff),
-        nuisance=nuis,
-        values=values,
-        errors=errors,
-        statistic=best,
-        per_run=dict(per_run),
-        n_free=len(keys) - len(fix),
-        valid=bool(m.valid),
-        calls=calls[0],
-        free=tuple(k for k in keys if not m.fixed[k]),
-        limits={k: limits[k] for k in keys},
-    )
+            scales[k] = max(0.05 * abs(init[k]), 0.01 * (span[1] - span[0]), 1e-15)
+        else:
+            scales[k] = max(0.05 * abs(init[k]), 1e-15)
+    for k, e in (steps or {}).items():
+        if k in scales and math.isfinite(e) and e > 0:
+            scales[k] = float(e)
+    from spadscan.calibrate_fit import least_squares_fit
+
+    return least_squares_fit(models, effects, init, limits, scales, fix, progress)
 
 
 # ----------------------------------------------------------------------------- goodness of fit
@@ -690,8 +663,8 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     ``first_photon``: multinomial covariance, bins merged to >= 25 variance
     (docs/expected.md: null p-values uniform); Poisson for ``multi_event`` and
     ``coincidence``; ``sst``: the differenced histogram with its covariance
-    (approximate: its null chi2/dof is 7-11 % high). The statistic is summed
-    over runs and its degrees of freedom reduced by the free parameters.
+    (``sst_difference_covariance``, the chain method: null p-values uniform).
+    The statistic is summed over runs and its degrees of freedom reduced by the free parameters.
 
     Returns
     -------
@@ -733,7 +706,12 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     dof = max(dof - f.n_free, 1)
     method = (
         "chi2 of the architecture's noise model (expected.noise), bins merged to >= 25 variance"
-        + ("; approximate for sst (null chi2/dof ~7-11 % high, docs/expected.md)" if approx else "")
+        + (
+            "; sst: the differenced histogram with the chain covariance of expected.noise "
+            "(null p-values uniform, docs/expected.md section 4)"
+            if approx
+            else ""
+        )
         + (
             "; indicative only for processed values (Gaussian, variance estimated from the "
             "data: spadscan.calibrate_scene.processed_variance)"
@@ -951,7 +929,9 @@ def fit_candidate(
                     )
                 )
     else:
-        for s in _starts(name, structure, models):
+        from spadscan.calibrate_fit import scan_starts
+
+        for s in scan_starts(name, models, base, structure, progress):
             tries.append((*base.effects, (name, s)))
     best: Fit | None = None
     for effects in tries:
@@ -982,7 +962,8 @@ def refit_joint(
 ) -> CandidateResult:
     """The candidate with the nuisances freed, from its screened values."""
     n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
-    f = fit(models, c.fit.effects, start=c.fit.values, progress=progress)
+    steps = {k: e for k, e in {**base.errors, **c.fit.errors}.items() if e > 0}
+    f = fit(models, c.fit.effects, start=c.fit.values, progress=progress, steps=steps)
     if f.statistic > c.fit.statistic:  # Migrad stopped worse than its start: keep the screen
         f = dataclasses.replace(
             c.fit, errors={**c.fit.errors, **{k: f.errors[k] for k in f.errors}}
@@ -1247,6 +1228,7 @@ def calibrate(
     threshold: float = DEFAULT_THRESHOLD,
     candidates: Sequence[str] = tuple(CANDIDATES),
     progress: Callable[[int], Any] | None = None,
+    workers: int = 1,
 ) -> CalibrationResult:
     """Baseline, candidates, forward selection and held-out gain (module notes, issue 12).
 
@@ -1264,11 +1246,30 @@ def calibrate(
     progress : callable, optional
         Called with 1 after each stage: the baseline, each candidate of each
         selection step, the gain (at most :func:`stage_count` calls).
+    workers : int
+        Processes for the fits' Jacobians (``calibrate_fit.parallel``): the same
+        numbers for any value.
 
     Returns
     -------
     CalibrationResult
     """
+    from spadscan.calibrate_fit import parallel
+
+    with parallel(models, workers):
+        return _calibrate(models, max_effects, holdout, threshold, candidates, progress)
+
+
+def _calibrate(
+    models: Sequence[RunModel],
+    max_effects: int,
+    holdout: str,
+    threshold: float,
+    candidates: Sequence[str],
+    progress: Callable[[int], Any] | None,
+) -> CalibrationResult:
+    from spadscan.calibrate_fit import joint_candidate, map_fits, screen_candidate
+
     folds = holdout_sets(models, holdout) if holdout != "leave-one-run-out" else [[0]]
 
     def tick(n: int) -> None:
@@ -1286,19 +1287,18 @@ def calibrate(
     remaining = list(candidates)
     for step in range(max(max_effects, 1)):
         st = structure if step == 0 else residual_structure(models, current)
-        results = []
-        for n in remaining:
-            results.append(fit_candidate(n, models, current, st))
-            tick(1)
+        # the candidates are independent fits: spread over the worker processes
+        results = map_fits(screen_candidate, [(n, current, st) for n in remaining], models)
+        tick(len(results))
         results.sort(key=lambda c: -c.delta_ic)
         # the joint fit (nuisances free) for the leader, and for any other the screen
         # leaves within reach of it
         if results and results[0].delta_ic > threshold:
             top = results[0].delta_ic
-            results = [
-                refit_joint(c, models, current) if c.delta_ic > min(threshold, top / 2) else c
-                for c in results
-            ]
+            todo = [c for c in results if c.delta_ic > min(threshold, top / 2)]
+            joint = map_fits(joint_candidate, [(c, current) for c in todo], models)
+            refitted = {c.effect: j for c, j in zip(todo, joint, strict=True)}
+            results = [refitted.get(c.effect, c) for c in results]
             results.sort(key=lambda c: -c.delta_ic)
         if step == 0:
             ranked = results
@@ -1310,7 +1310,9 @@ def calibrate(
         best = results[0]
         named.append(best.effect)
         current = best.fit
-        remaining.remove(best.effect)
+        # the next step tries only what passed this one: an effect that improves nothing
+        # alone (its screen from the same nuisances) is not tried on top (docs/calibration.md)
+        remaining = [c.effect for c in results if c.delta_ic > threshold and c is not best]
         if len(named) >= max_effects:
             break
     gain = (
@@ -1341,31 +1343,39 @@ def calibrate(
 def calibrated_overrides(
     measurement: Measurement, f: Fit
 ) -> tuple[dict[str, dict[str, Any]], list[str]]:
-    """Config sections of the extended model and the nuisances the config cannot carry.
+    """Config sections of the extended model: the named effects and the three nuisances.
 
     ``s_sig`` -> ``laser.avg_power_w = P s_sig`` (the one key scaling laser light
-    alone); the effects' keys from :func:`effect_overrides` (stray light at the
-    calibrated power, so its photons per cycle stay as fitted). ``s_bg`` and
-    ``t_off`` have no config key yet (docs/calibration.md): returned as notes.
+    alone); ``s_bg`` -> ``instrument.background_scale`` (believed value times ``s_bg``);
+    ``t_off`` -> ``instrument.time_offset_s`` (believed value plus ``t_off``); the
+    effects' keys from :func:`effect_overrides` (stray light at the calibrated power,
+    so its photons per cycle stay as fitted). The second element lists what the config
+    cannot carry (nothing since the two instrument keys exist; kept for the report).
     """
     believed = measurement.instrument_config()
     power = float(believed.laser.avg_power_w) * f.nuisance["s_sig"]
-    out: dict[str, dict[str, Any]] = {"laser": {"avg_power_w": power}}
+    inst = believed.instrument
+    out: dict[str, dict[str, Any]] = {
+        "laser": {"avg_power_w": power},
+        "instrument": {
+            "background_scale": float(inst.background_scale) * f.nuisance["s_bg"],
+            "time_offset_s": float(inst.time_offset_s) + f.nuisance["t_off"],
+        },
+    }
     calibrated = believed.replace("laser", avg_power_w=power)
     for name, values in f.effects:
         for section, keys in effect_overrides(name, values, calibrated, 1.0).items():
             out.setdefault(section, {}).update(keys)
-    notes = [
-        f"s_bg = {f.nuisance['s_bg']:.6g}: no config key scales the ambient coupling alone "
-        "(proposed instrument.ambient_scale); not carried",
-        f"t_off = {f.nuisance['t_off']:.6g} s: no config key delays the laser "
-        "(proposed laser.emission_delay_s); not carried",
-    ]
-    return out, notes
+    return out, []
 
 
 def calibrated_toml(measurement: Measurement, f: Fit) -> str:
-    """``calibrated.toml``: believed sections, then the fitted keys; base preset in a comment."""
+    """``calibrated.toml``: the preset line, the believed sections, then the fitted keys.
+
+    A ``--config`` file whose ``preset = "..."`` line names the base preset
+    (``spadscan.config.load_config``), so ``spadscan scan --config calibrated.toml``
+    runs on the calibrated instrument.
+    """
     import tomllib
 
     from spadscan.measurement import toml_dumps
@@ -1377,13 +1387,13 @@ def calibrated_toml(measurement: Measurement, f: Fit) -> str:
     for section, keys in over.items():
         merged.setdefault(section, {}).update(keys)
     head = [
-        f"# base preset: {preset} (pass --preset {preset})",
-        "# written by spadscan calibrate: the believed instrument, the named effects and the",
-        "# fitted signal-efficiency scale as laser.avg_power_w",
+        "# written by spadscan calibrate: the believed instrument, the named effects, the",
+        "# fitted signal-efficiency scale as laser.avg_power_w, the background scale and the",
+        "# time offset as instrument.background_scale and instrument.time_offset_s",
         *[f"# {n}" for n in notes],
         "",
     ]
-    return "\n".join(head) + toml_dumps(merged)
+    return "\n".join(head) + toml_dumps(merged, top={"preset": preset})
 
 
 def predict(measurement: Measurement, models: Sequence[RunModel]) -> dict[str, Any]:
@@ -1441,6 +1451,11 @@ def with_configs(measurement: Measurement, paths: Sequence[str]) -> Measurement:
             layer = tomllib.loads(Path(p).read_text())
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"--config {p}: {exc}") from None
+        named = layer.pop("preset", None)
+        if named is not None and named != preset:
+            raise ConfigError(
+                f"--config {p}: preset = {named!r}, but the file's instrument is preset {preset!r}"
+            )
         for section, keys in layer.items():
             if not isinstance(keys, dict):
                 raise ConfigError(f"--config {p}: top-level key {section!r}: only [sections]")

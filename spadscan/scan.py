@@ -238,6 +238,10 @@ class ScanContext:
     keep_histograms: bool = False
     instrument: Instrument | None = None
     _row_order: np.ndarray | None = None
+    # processes compiling kernels into numba's cache for a cold first column
+    # (spadscan.jit_cache): joined before its chain runs, so it loads their kernels
+    # instead of compiling the same ones beside them
+    compile_helpers: list[Any] = field(default_factory=list)
 
     @classmethod
     def build(
@@ -255,6 +259,9 @@ class ScanContext:
             ctx._row_order = _rows_by_elevation(ctx.instrument)
             _ = ctx.line_beam  # made once, before the workers fork
             _ = ctx.instrument.image_blur_m
+            from raycast.estimator import background_geometry
+
+            background_geometry(ctx.instrument)  # the per-SPAD background's geometry, once
         return ctx
 
     @functools.cached_property
@@ -336,8 +343,13 @@ def _position(
             forward_rays=0,
             illumination=beam,
             pose=pose,
+            # a line column has ~5 rays per SPAD: each SPAD's background from the ratio
+            # estimator (raycast.estimator.background_ratio), not from its own few rays
+            background="ratio" if ctx.plan.pattern == "line" else "rays",
         )
     flux = flux_from_response(response, config, timer)
+    while ctx.compile_helpers:
+        ctx.compile_helpers.pop().join()
     chain = run_chain(
         flux,
         ctx.chain_params,

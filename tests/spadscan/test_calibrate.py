@@ -44,13 +44,20 @@ def files(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
-def _calibrate(path: Path) -> cal.CalibrationResult:
+def _calibrate(path: Path, workers: int = 1) -> cal.CalibrationResult:
     models = cal.build_models(read_measurement(path), seed=1)
-    return cal.calibrate(models, max_effects=1, candidates=("ghost", "stray_light"))
+    return cal.calibrate(
+        models, max_effects=1, candidates=("ghost", "stray_light"), workers=workers
+    )
 
 
-def test_a_hidden_ghost_is_named_recovered_and_predicts_better(files) -> None:
-    r = _calibrate(files["ghost"])
+@pytest.fixture(scope="module")
+def ghost_result(files) -> cal.CalibrationResult:
+    return _calibrate(files["ghost"])
+
+
+def test_a_hidden_ghost_is_named_recovered_and_predicts_better(ghost_result) -> None:
+    r = ghost_result
     assert r.named == ("ghost",)
     ghost = next(c for c in r.candidates if c.effect == "ghost")
     assert ghost.delta_ic > r.threshold and ghost.joint
@@ -60,6 +67,12 @@ def test_a_hidden_ghost_is_named_recovered_and_predicts_better(files) -> None:
         assert err > 0 and abs(ghost.params[key] - truth) < 4 * err, (key, ghost.params, err)
     assert r.gain["relative_gain"] > 0
     assert r.gain["held_out_extended"] < r.gain["held_out_baseline"]
+
+
+def test_calibrate_gives_the_same_numbers_in_two_worker_processes(files, ghost_result) -> None:
+    """Determinism: candidates fitted whole in forked workers, Jacobians in workers."""
+    r = _calibrate(files["ghost"], workers=2)
+    assert r.to_dict(None) == ghost_result.to_dict(None)
 
 
 def test_a_clean_file_names_nothing(files) -> None:
@@ -97,10 +110,19 @@ def test_cli_json_has_exactly_the_issue_keys_and_writes_a_config(files, tmp_path
     assert len(list((out / "figures").glob("*.png"))) == 4
     # calibrated.toml is a config every command takes, and carries the ghost
     text = (out / "calibrated.toml").read_text()
-    assert text.startswith("# base preset: lab")
-    config = resolve_config(load_config("lab", [str(out / "calibrated.toml")], []))
+    assert 'preset = "lab"' in text.splitlines()
+    # its preset line replaces a default preset, and the fitted nuisances are keys
+    config = resolve_config(
+        load_config("automotive", [str(out / "calibrated.toml")], [], preset_is_default=True)
+    )
     assert config.instrument.ghost_fraction == pytest.approx(
         doc["extended"]["params"]["ghost"]["ratio"]
+    )
+    nu = doc["extended"]["params"]["nuisance"]
+    assert config.instrument.background_scale == pytest.approx(nu["s_bg"])
+    assert config.instrument.time_offset_s == pytest.approx(nu["t_off"])
+    assert config.laser.avg_power_w == pytest.approx(
+        resolve_config(load_config("lab")).laser.avg_power_w * nu["s_sig"]
     )
     # predict with it: the issue's JSON
     rc = main(["predict", str(files["ghost"]), "--config", str(out / "calibrated.toml"),
@@ -122,6 +144,7 @@ def test_cli_json_has_exactly_the_issue_keys_and_writes_a_config(files, tmp_path
         (["calibrate", "{clean}", "--out", "{out}", "--holdout", "nope"], "nope"),
         (["calibrate", "{clean}", "--out", "{out}", "--effects", "gremlins"], "gremlins"),
         (["calibrate", "{clean}", "--out", "{out}", "--threshold", "nan"], "--threshold"),
+        (["calibrate", "{clean}", "--out", "{out}", "--workers", "0"], "--workers"),
         (["predict", "{missing}"], "missing.h5"),
         (["predict", "{clean}", "--config", "{missing}"], "missing.h5"),
     ],
@@ -135,8 +158,9 @@ def test_bad_input_is_one_line_and_exit_2(files, tmp_path, capsys, argv, needle)
     assert not (tmp_path / "o" / "calibrated.toml").exists()
 
 
-def test_sst_runs_through_and_says_its_p_value_is_approximate(tmp_path) -> None:
-    """The paper's architecture: Gaussian statistic, p-value marked approximate."""
+def test_sst_runs_through_with_the_chain_covariance(tmp_path) -> None:
+    """The paper's architecture: Gaussian statistic, goodness of fit with issue 11's
+    SST chain covariance (its null p-values are uniform: docs/expected.md)."""
     plan = tmp_path / "plan.toml"
     plan.write_text(
         'cycles = 5000\narchitecture = "sst"\n'
@@ -149,6 +173,59 @@ def test_sst_runs_through_and_says_its_p_value_is_approximate(tmp_path) -> None:
                  "--out", str(path), "-q"]) == 0  # fmt: skip
     models = cal.build_models(read_measurement(path), seed=1)
     r = cal.calibrate(models, max_effects=1, candidates=("ghost",))
-    assert "approximate for sst" in r.baseline_gof["p_value_method"]
+    assert "chain covariance" in r.baseline_gof["p_value_method"]
     assert 0.0 <= r.baseline_gof["p_value"] <= 1.0 and r.baseline_gof["dof"] > 100
     assert len(r.candidates) == 1 and r.candidates[0].param_errors["ratio"] >= 0.0
+
+
+def test_the_fit_is_the_same_with_two_worker_processes(files) -> None:
+    """Determinism: the Jacobian columns evaluated in forked workers give the same numbers."""
+    from spadscan.calibrate_fit import parallel
+
+    models = cal.build_models(read_measurement(files["ghost"]), seed=1)
+    serial = cal.fit(models, [("ghost", dict(GHOST))])
+    with parallel(models, 2) as ev:
+        assert ev.workers == 2
+        forked = cal.fit(models, [("ghost", dict(GHOST))])
+    assert forked.values == serial.values and forked.errors == serial.errors
+    assert forked.statistic == serial.statistic
+
+
+def test_least_squares_minimum_and_errors_agree_with_migrad_and_hesse(files) -> None:
+    """The Gauss-Newton fit against iminuit's Migrad + Hesse on the same deviance:
+    same minimum (to the fits' tolerance, well below one unit of -2 ln L) and errors
+    within 10 % (Hesse's numerical second derivatives vs (J^T J)^-1)."""
+    from iminuit import Minuit
+
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    f = cal.fit(models)
+
+    def cost(s_sig: float, s_bg: float, t_off: float) -> float:
+        nu = {"s_sig": s_sig, "s_bg": s_bg, "t_off": t_off * 1e-12}
+        return sum(cal.deviance(m, m.expected(nu)) for m in models)
+
+    m = Minuit(cost, s_sig=1.0, s_bg=1.0, t_off=0.0)
+    m.errordef = 1.0
+    m.errors["s_sig"], m.errors["s_bg"], m.errors["t_off"] = 0.05, 0.05, 50.0
+    m.limits["s_bg"] = (0.0, 50.0)
+    m.migrad()
+    m.hesse()
+    assert m.valid
+    assert f.statistic == pytest.approx(m.fval, abs=0.05)
+    for k, scale in (("s_sig", 1.0), ("s_bg", 1.0), ("t_off", 1e-12)):
+        assert f.errors[k] == pytest.approx(m.errors[k] * scale, rel=0.1), k
+        assert abs(f.values[k] - m.values[k] * scale) < 0.1 * f.errors[k], k
+
+
+def test_residuals_square_to_the_deviance(files) -> None:
+    """calibrate_fit.residuals is the deviance, cell by cell (multinomial: with the
+    no-conversion cell)."""
+    import numpy as np
+
+    from spadscan.calibrate_fit import residuals
+
+    (m, *_) = cal.build_models(read_measurement(files["clean"]), seed=1)
+    mu = m.expected({"s_sig": 1.1, "s_bg": 0.9, "t_off": 3e-11})
+    r = residuals(m, mu)
+    assert m.one_per_cycle and r.size == m.counts.size + 1
+    assert float(np.sum(r**2)) == pytest.approx(cal.deviance(m, mu), rel=1e-12)
