@@ -79,6 +79,9 @@ def residuals(model: RunModel, mu: np.ndarray) -> np.ndarray:
     (True, 0.0)
     """
     n = model.counts
+    custom = getattr(model, "variance_of", None)  # processed values (calibrate_scene)
+    if custom is not None:
+        return np.asarray((n - mu) / np.sqrt(custom(mu)), dtype=np.float64)
     if model.run.architecture == "sst":
         var = model.cache.get("sst_var")
         var = np.maximum(mu, 1.0) if var is None else var

@@ -147,6 +147,9 @@ def test_processed_runs_are_in_the_datas_units(tmp_path: Path) -> None:
     assert mu.sum() == pytest.approx(np.clip(h, 0, None).sum(), rel=1e-9)
     v = processed_variance(h)
     assert cal.deviance(model, mu) == pytest.approx(float(np.sum((h - mu) ** 2 / v)))
+    from spadscan.calibrate_fit import residuals
+
+    assert float(np.sum(residuals(model, mu) ** 2)) == pytest.approx(cal.deviance(model, mu))
     z = cal.normalised_residuals(model, mu)
     np.testing.assert_allclose(z, (h - mu) / np.sqrt(v))
     # the peak lands at the target's return, where the importer put the measured one
