@@ -38,7 +38,7 @@ class InstrumentParams:
     ghost_delay_s : float
         Extra delay of the ghost after each return [s].
     ghost_fraction : float
-        Ghost energy as a fraction of the return's [-].
+        Ghost energy as a fraction of the return's, 0-2 [-].
     background_scale : float
         Factor on the ambient photon rate of every SPAD [-] (1: as traced).
     time_offset_s : float
@@ -61,6 +61,8 @@ class InstrumentParams:
             check_range(f"instrument.stray_delays_s[{i}]", d, 0.0)
             check_range(f"instrument.stray_power_ratios[{i}]", p, 0.0, 1.0)
         check_range("instrument.ghost_delay_s", self.ghost_delay_s, 0.0)
-        check_range("instrument.ghost_fraction", self.ghost_fraction, 0.0, 1.0)
+        # up to 2: a second path may carry more than the first (the WISC irf's second
+        # lobe fits 1.07 x); calibrate's ghost ratio has the same limit
+        check_range("instrument.ghost_fraction", self.ghost_fraction, 0.0, 2.0)
         check_range("instrument.background_scale", self.background_scale, 0.0)
         check_range("instrument.time_offset_s", self.time_offset_s, -1.0, 1.0)

@@ -124,3 +124,25 @@ def test_cli_takes_the_files_preset_and_refuses_another(tmp_path, capsys) -> Non
     assert main([*argv, "--preset", "lab"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--preset lab" in err[0] and "c.toml" in err[0], err
+
+
+def test_every_candidate_at_its_limits_is_a_valid_config() -> None:
+    """What the fit may return, calibrated.toml must be able to hold: each catalogue
+    effect's parameters at both ends of its fit limits map onto config keys the
+    simulator accepts (the ghost's ratio reached 1.07 on the WISC irf; the key
+    used to stop at 1). The phase skew's limits are per offset (the 16th is minus
+    the others' sum), so it is taken with all offsets but one at zero."""
+    from spadscan.calibrate import CANDIDATES, _apply, effect_overrides
+    from spadscan.config import load_config, resolve_config
+
+    cfg = resolve_config(load_config("lab"))
+    for name, cand in CANDIDATES.items():
+        if name == "dead_time_model":
+            continue
+        for end in (0, 1):
+            if name == "tdc_phase_skew":
+                values = dict.fromkeys(cand.params, 0.0)
+                values[cand.params[0]] = cand.limits[cand.params[0]][end] * 0.999
+            else:
+                values = {k: lim[end] for k, lim in cand.limits.items()}
+            _apply(cfg, effect_overrides(name, values, cfg))
