@@ -590,7 +590,7 @@ def test_default_plan_is_the_issue_plan() -> None:
     [
         (["--inject", "blur:sigma_s=1e-9"], "unknown effect"),
         (["--inject", "ghost:delay_s=1e-9"], "'ratio' is missing"),
-        (["--inject", "ghost:delay_s=1e-9,ratio=2"], "instrument.ghost_fraction"),
+        (["--inject", "ghost:delay_s=1e-9,ratio=3"], "instrument.ghost_fraction"),
         (["--inject", "afterpulsing:prob=0.1,tau=1e-8"], "unknown parameter 'tau'"),
         (["--inject", "afterpulsing:prob=x,tau_s=1e-8"], "prob = 'x'"),
         (["--inject", "tdc_phase_skew:sigma_s=200e-12"], "tdc.bin_s/2"),
