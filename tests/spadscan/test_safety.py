@@ -293,7 +293,17 @@ def test_sigint_while_starting_is_one_line(delay_s: float) -> None:
     subprocess.run([sys.executable, "-c", "import spadscan.cli"], env=ENV, check=True)
     boot_s = time.monotonic() - t0
     proc = subprocess.Popen(
-        [sys.executable, "-m", "spadscan.cli", "histogram", "--rays", "20000"],
+        # a run far longer than the delays (~1 min), so the signal never lands after its end
+        [
+            sys.executable,
+            "-m",
+            "spadscan.cli",
+            "histogram",
+            "--rays",
+            "20000",
+            "--cycles",
+            "3000000",
+        ],
         env=ENV,
         stderr=subprocess.PIPE,
         stdout=subprocess.PIPE,
