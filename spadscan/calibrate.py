@@ -438,23 +438,13 @@ def deviance(model: RunModel, mu: np.ndarray) -> float:
     -------
     float
         :math:`D = 2 \sum [n \ln(n/\mu) - (n - \mu)]` (with the no-conversion cell for
-        one conversion per cycle), or :math:`\sum (n-\mu)^2/V` for ``sst``.
+        one conversion per cycle), :math:`\sum (n-\mu)^2/V` for ``sst`` and for processed
+        values: the sum of squares of :func:`spadscan.calibrate_fit.residuals`, the one
+        definition the least-squares fit and this statistic share.
     """
-    custom = getattr(model, "statistic_of", None)  # processed values (calibrate_scene)
-    if custom is not None:
-        return float(custom(mu))
-    n = model.counts
-    if model.run.architecture == "sst":
-        var = model.cache.get("sst_var")
-        var = np.maximum(mu, 1.0) if var is None else var
-        return float(np.sum((n - mu) ** 2 / var))
-    mu = np.maximum(mu, 1e-12)
-    if model.one_per_cycle:
-        n = np.append(n, max(model.n_cycles - n.sum(), 0.0))
-        mu = np.append(mu, max(model.n_cycles - mu.sum(), 1e-12))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(n > 0, n * np.log(n / mu), 0.0)
-    return float(2.0 * np.sum(t - (n - mu)))
+    from spadscan.calibrate_fit import residuals
+
+    return float(np.sum(residuals(model, mu) ** 2))
 
 
 def _geometry_key(config: Config) -> str:

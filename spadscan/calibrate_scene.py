@@ -275,12 +275,6 @@ class ProcessedRunModel(RunModel):
         self._ensure()
         return self.unit * super().expected(nuisance, effects)
 
-    def statistic_of(self, mu: np.ndarray) -> float:
-        """:math:`\\sum_k (h_k - \\mu_k)^2 / V_k`."""
-        self._ensure()
-        assert self.variance is not None
-        return float(np.sum((self.counts - mu) ** 2 / self.variance))
-
     def variance_of(self, mu: np.ndarray) -> np.ndarray:
         """The per-bin variance (data-estimated, not the model's)."""
         self._ensure()
@@ -289,7 +283,7 @@ class ProcessedRunModel(RunModel):
 
     def gof_of(self, mu: np.ndarray) -> tuple[float, int, float]:
         """(chi2, dof, indicative p-value) over all bins."""
-        c2 = self.statistic_of(mu)
+        c2 = float(np.sum((self.counts - mu) ** 2 / self.variance_of(mu)))
         dof = int(self.counts.size)
         return c2, dof, float(stats.chi2.sf(c2, dof))
 

@@ -218,8 +218,9 @@ def test_least_squares_minimum_and_errors_agree_with_migrad_and_hesse(files) -> 
 
 
 def test_residuals_square_to_the_deviance(files) -> None:
-    """calibrate_fit.residuals is the deviance, cell by cell (multinomial: with the
-    no-conversion cell)."""
+    """calibrate_fit.residuals is the multinomial deviance, cell by cell, with the
+    no-conversion cell: against the textbook form 2 sum [n ln(n/mu) - (n - mu)] written
+    out here (``cal.deviance`` is now the residuals' sum of squares itself)."""
     import numpy as np
 
     from spadscan.calibrate_fit import residuals
@@ -228,4 +229,9 @@ def test_residuals_square_to_the_deviance(files) -> None:
     mu = m.expected({"s_sig": 1.1, "s_bg": 0.9, "t_off": 3e-11})
     r = residuals(m, mu)
     assert m.one_per_cycle and r.size == m.counts.size + 1
-    assert float(np.sum(r**2)) == pytest.approx(cal.deviance(m, mu), rel=1e-12)
+    n = np.append(m.counts, m.n_cycles - m.counts.sum())
+    mu_all = np.append(mu, m.n_cycles - mu.sum())
+    n_ln = np.where(n > 0, n * np.log(np.where(n > 0, n, 1.0) / mu_all), 0.0)
+    textbook = float(2.0 * np.sum(n_ln - (n - mu_all)))
+    assert float(np.sum(r**2)) == pytest.approx(textbook, rel=1e-12)
+    assert cal.deviance(m, mu) == pytest.approx(textbook, rel=1e-12)
