@@ -39,6 +39,7 @@ __all__ = [
     "saturated_sum_moments",
     "stationary_state",
     "steady_state",
+    "steady_state_traps",
 ]
 
 _SMALL = 0.05
@@ -514,3 +515,171 @@ def two_state_first_crossing(p_up, p_dn, low0, inside, conv):  # pragma: no cove
         conv[k] = up
         lo = lo - up + dn
         hi = hi - dn
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _advance_traps(
+    rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, cell_v,
+    u, tail, out_av, out_edge, out_high, out_mass, out_e, surv, nxt,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`advance_cycle` (not absorbing), also writing the last avalanche's trap value
+    ``out_e[c, k] = sum_j u[j] cell_v[c, j] + tail[0] tail[2 + c]`` at each step's start
+    (``cell_v[c, j]`` the step mean of ``exp(-age / tau_c)`` in cell ``j``)."""
+    n_c = u.shape[0]
+    n_tr = ap_rate.shape[0]
+    for k in range(rk.shape[0]):
+        r = rk[k]
+        for c in range(n_tr):
+            s = tail[0] * tail[2 + c]
+            for j in range(n_c):
+                s += u[j] * cell_v[c, j]
+            out_e[c, k] = s
+        if r < _SMALL:
+            er = math.exp(-r)
+            for j in range(n_c):
+                y = r * cl[j]
+                p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
+                    1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
+                surv[j] = er * p * ea[j]
+        else:
+            for j in range(n_c):
+                surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
+        g_t = 1.0 - tail[1] * tail_kappa
+        h_t = r * g_t
+        for c in range(n_tr):
+            h_t += g_t * ap_rate[c] * tail[2 + c]
+        a_t = tail[0] * -math.expm1(-h_t)
+        high = 0.0
+        mass = tail[0]
+        av = a_t
+        edge = a_t
+        for j in range(n_c):
+            m = u[j]
+            a = m * (1.0 - surv[j])
+            high += m * hf[j]
+            mass += m
+            av += a
+            edge += a * ef[j]
+            nxt[j] = m - a
+        in_t = nxt[n_c - 1]
+        for j in range(n_c - 1, 0, -1):
+            u[j] = nxt[j - 1]
+        tail[0] -= a_t
+        out_high[k] = high
+        out_mass[k] = mass
+        tot = tail[0] + in_t
+        if tot > 0.0:
+            tail[1] = (tail[0] * tail[1] + in_t * tail_cin) / tot
+            for c in range(n_tr):
+                tail[2 + c] = (tail[0] * tail[2 + c] + in_t * ap_cin[c]) / tot
+        tail[0] = tot
+        tail[1] *= tail_rho
+        for c in range(n_tr):
+            tail[2 + c] *= ap_rho[c]
+        u[0] = av
+        out_av[k] = av
+        out_edge[k] = edge
+
+
+@njit(cache=True, nogil=True)
+def _older_traps(av, e, ap_rate, ap_rho, kappa, out):  # pragma: no cover - numba
+    """``out[k] = sum_c ap_rate[c] (A_c(k) - e[c, k])`` clipped at 0, with the periodic
+    ``A_c(k) = rho_c A_c(k - 1) + kappa_c av[k - 1]``: releases per step of the traps
+    older than the last avalanche's (``spad_chain.pending_trap_carriers``)."""
+    n = av.shape[0]
+    out[:] = 0.0
+    for c in range(ap_rate.shape[0]):
+        rho = ap_rho[c]
+        a0 = 0.0
+        w = 1.0
+        for m in range(n):
+            a0 += w * av[n - 1 - m]
+            w *= rho
+        a = kappa[c] * a0 / (1.0 - w)
+        for k in range(n):
+            if k > 0:
+                a = rho * a + kappa[c] * av[k - 1]
+            out[k] += ap_rate[c] * (a - e[c, k])
+    for k in range(n):
+        out[k] = max(out[k], 0.0)
+
+
+@njit(cache=True, nogil=True)
+def steady_state_traps(
+    rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, cell_v,
+    kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`steady_state` with the releases of older traps fed back as carriers.
+
+    Each cycle runs with ``rk + out_extra`` and then sets ``out_extra`` from that
+    cycle's avalanches and trap values (:func:`_older_traps`): at the fixed point
+    the two agree. Stops when neither the state nor ``out_extra`` moves by more than
+    ``tol`` over a cycle; the state and ``out_extra`` together are Aitken-accelerated
+    as in :func:`steady_state`, the state then renormalised to mass 1 (an
+    extrapolated entry clipped at 0 would otherwise add mass that no later cycle
+    removes).
+    """
+    n = rk.shape[0]
+    n_c = u.shape[0]
+    n_s = n_c + tail.shape[0]
+    n_tr = ap_rate.shape[0]
+    n_x = n_s + n  # the state, then the older-trap carriers (extrapolated with it)
+    x = np.empty(n_x)
+    prev = np.empty(n_x)
+    d_old = np.zeros(n_x)
+    surv = np.empty(n_c)
+    nxt = np.empty(n_c)
+    e = np.empty((n_tr, n))
+    r = np.empty(n)
+    new_extra = np.empty(n)
+    have_old = False
+    for it in range(max_cycles):
+        prev[:n_c] = u
+        prev[n_c:n_s] = tail
+        prev[n_s:] = out_extra
+        for k in range(n):
+            r[k] = rk[k] + out_extra[k]
+        _advance_traps(r, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho,
+                       tail_cin, cell_v, u, tail, out_av, out_edge, out_high, out_mass, e,
+                       surv, nxt)  # fmt: skip
+        _older_traps(out_av, e, ap_rate, ap_rho, kappa, new_extra)
+        dx = 0.0
+        for k in range(n):
+            dx = max(dx, abs(new_extra[k] - out_extra[k]))
+            out_extra[k] = new_extra[k]
+        x[:n_c] = u
+        x[n_c:n_s] = tail
+        x[n_s:] = out_extra
+        d = 0.0
+        for j in range(n_c + 1):
+            d = max(d, abs(x[j] - prev[j]))
+        if d <= tol and dx <= tol:
+            return it + 1
+        num = 0.0
+        den = 0.0
+        for j in range(n_x):
+            dn = x[j] - prev[j]
+            num += dn * d_old[j]
+            den += d_old[j] * d_old[j]
+            d_old[j] = dn
+        if have_old and den > 0.0:
+            lam = num / den
+            if 0.0 < lam < 0.9:
+                f = lam / (1.0 - lam)
+                for j in range(n_c):
+                    u[j] = max(u[j] + f * d_old[j], 0.0)
+                for j in range(tail.shape[0]):
+                    tail[j] = max(tail[j] + f * d_old[n_c + j], 0.0)
+                # the cycle map keeps the mass: undo what the clipping at 0 added
+                tot = tail[0]
+                for j in range(n_c):
+                    tot += u[j]
+                for j in range(n_c):
+                    u[j] /= tot
+                tail[0] /= tot
+                for k in range(n):
+                    out_extra[k] = max(out_extra[k] + f * d_old[n_s + k], 0.0)
+                have_old = False
+                continue
+        have_old = True
+    return max_cycles

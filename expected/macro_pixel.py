@@ -45,6 +45,7 @@ from expected.spad_chain import (
     SpadSolution,
     chain_tables,
     first_edge_survival,
+    with_pending_traps,
 )
 
 if TYPE_CHECKING:
@@ -211,7 +212,7 @@ class MacroPixelSolution:
         if key not in c:
             if key in ("carriers", "solutions", "edge", "high", "avalanche"):
                 rows, sols = self._main()
-                c["carriers"], c["solutions"] = rows, sols
+                c["carriers"], c["solutions"] = _with_traps(rows, sols), sols
                 c["edge"] = _convolve(np.stack([s.edge for s in sols]), *self.jitter)
                 # the level at an instant: pulses moved by the jitter of their edge
                 c["high"] = _convolve(np.stack([s.high for s in sols]), *self.jitter_level)
@@ -221,7 +222,7 @@ class MacroPixelSolution:
                 c["edge_or"] = self.edge
             else:
                 rows, sols = self._or()
-                c["or_carriers"], c["or_solutions"] = rows, sols
+                c["or_carriers"], c["or_solutions"] = _with_traps(rows, sols), sols
                 c["edge_or"] = _convolve(np.stack([s.edge for s in sols]), *self.jitter)
         return c[key]
 
@@ -350,17 +351,29 @@ def _solve_rows(
         u_s, t_s, last = u, tail, np.zeros(m)
     av, edge, high, mass = (np.empty((m, n)) for _ in range(4))
     cycles = np.empty(m, np.int64)
+    traps = t.ap_rate.shape[0] > 0
     _kernels.solve_rows(
         rows[uniq], t.cl, t.ea, t.ef, t.hf, t.gl, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa,
-        t.tail_rho, t.tail_cin, t.paralyzable, tol, max_cycles, starts is not None, u_s, t_s,
-        last, u, tail, av, edge, high, mass, cycles,
+        t.tail_rho, t.tail_cin, t.paralyzable, tol, 0 if traps else max_cycles,
+        starts is not None, u_s, t_s, last, u, tail, av, edge, high, mass, cycles,
     )  # fmt: skip
-    sols = [
-        SpadSolution(
-            av[g], edge[g], high[g], (u[g], tail[g]), int(cycles[g]), float(rows[uniq[g], -1])
-        )  # fmt: skip
-        for g in range(m)
-    ]
+    if traps:
+        # with traps left pending by later avalanches (spad_chain.with_pending_traps),
+        # from the start state solve_rows made (it ran no cycle)
+        x0 = [None if starts is None else starts[i].trap_carriers for i in uniq]
+        sols = [
+            with_pending_traps(
+                rows[uniq[g]], t, (u[g], tail[g]), tol=tol, max_cycles=max_cycles, extra=x0[g]
+            )
+            for g in range(m)
+        ]
+    else:
+        sols = [
+            SpadSolution(
+                av[g], edge[g], high[g], (u[g], tail[g]), int(cycles[g]), float(rows[uniq[g], -1])
+            )  # fmt: skip
+            for g in range(m)
+        ]
     return [sols[g] for g in which]
 
 
@@ -508,6 +521,14 @@ def _crosstalk_matrix(
     for arr in (involved, p_mat):
         arr.setflags(write=False)
     return involved, np.isin(involved, sp), p_mat
+
+
+def _with_traps(rows: np.ndarray, sols: tuple[SpadSolution, ...]) -> np.ndarray:
+    """The carriers each solution was made with: ``rows`` plus its pending-trap releases."""
+    extra = [s.trap_carriers for s in sols]
+    if all(x is None for x in extra):
+        return rows
+    return rows + np.stack([np.zeros(rows.shape[1]) if x is None else x for x in extra])
 
 
 def _crosstalk_source(sol: SpadSolution, tables: ChainTables) -> np.ndarray:

@@ -52,9 +52,16 @@ exponential delay of mean :math:`\tau_c`; the release is a carrier that meets
 recharge; in the paralyzable model it restarts the dead time). To first order
 in :math:`P_{ap}` the release of the last avalanche's trap is an extra,
 age-dependent hazard :math:`g(a)\,P_{ap} \sum_c w_c e^{-a/\tau_c}/\tau_c`
-(the tail carries the mean :math:`e^{-a/\tau_c}` per class). Left out, all
-of order :math:`P_{ap}` times a probability: a trap still pending when the
-SPAD avalanches again (dropped), a trap emptied by a release that did not
+(the tail carries the mean :math:`e^{-a/\tau_c}` per class). A trap still
+pending when the SPAD avalanches again keeps its release time in the
+Monte-Carlo; the chain gets those releases back as Poisson carriers, the
+expected releases of all traps minus those of the last avalanche's
+(:func:`pending_trap_carriers`, solved to the fixed point with the chain:
+:func:`with_pending_traps`). Without them the afterpulse tail of a 100 ns trap
+under a return every 83 ns is 20 % low (``tests/expected``), and calibration
+fitted probabilities 1.2-1.6 times the truth. Left out, all of order
+:math:`P_{ap}` times a probability: the correlation of those older releases
+with the SPAD's present age, a trap emptied by a release that did not
 trigger (its density is not renormalised), and, for the paralyzable model,
 that restarts fill no trap of their own.
 
@@ -84,7 +91,9 @@ __all__ = [
     "chain_tables",
     "first_edge_survival",
     "initial_state",
+    "pending_trap_carriers",
     "solve_spad",
+    "with_pending_traps",
 ]
 
 _QUAD = 2048  # quadrature points per triangle half (g has a jump at t_d for non-paralyzable)
@@ -136,6 +145,15 @@ class ChainTables:
     def cl(self) -> np.ndarray:
         """1 - gl [-]."""
         return np.ascontiguousarray(1.0 - self.gl)
+
+    @cached_property
+    def trap_values(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n_traps, n_cells) step mean of exp(-age/tau_c) per cell, and (n_traps,) kappa_c
+        = (1 - exp(-delta_c)) / delta_c, delta_c = dt / tau_c [-]."""
+        delta = -np.log(self.ap_rho)
+        kappa = -np.expm1(-delta) / delta
+        v = np.exp(-np.outer(delta, np.arange(self.n_cells))) * kappa[:, None]
+        return np.ascontiguousarray(v), np.ascontiguousarray(kappa)
 
 
 def output_high_s(spad: SpadParams) -> float:
@@ -259,6 +277,9 @@ class SpadSolution:
         Cycles the fixed-point iteration ran.
     carriers_last : float
         Carriers of the cycle's last step (what the start state was made under) [-].
+    trap_carriers : (n_steps,) float, optional
+        Releases of traps older than the last avalanche's, per step, that the solution
+        was made with on top of the given carriers (:func:`with_pending_traps`) [-].
     """
 
     avalanche: np.ndarray
@@ -267,6 +288,7 @@ class SpadSolution:
     state: tuple[np.ndarray, np.ndarray]
     cycles: int
     carriers_last: float = 0.0
+    trap_carriers: np.ndarray | None = None
 
 
 def initial_state(tables: ChainTables, rate: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -345,3 +367,81 @@ def first_edge_survival(rk: np.ndarray, tables: ChainTables, solution: SpadSolut
     av, edge, high, mass = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     _kernels.advance_cycle(rk, *_args(tables), True, u, tail, av, edge, high, mass)
     return np.concatenate([mass, [mass[-1] - edge[-1]]])
+
+
+def pending_trap_carriers(
+    rk: np.ndarray, tables: ChainTables, solution: SpadSolution
+) -> np.ndarray:
+    r"""(n_steps,) float: expected releases per step of the traps older than the last avalanche's.
+
+    Every avalanche fills a trap of class :math:`c` with probability
+    :math:`P_{ap} w_c` (the Monte-Carlo, ``detector._kernels.advance``), and a trap
+    stays pending whatever the SPAD does later. All traps together release
+    :math:`R_{all}(k) = \sum_c \pi_c A_c(k)` carriers in step :math:`k`, with
+    :math:`A_c(k) = \kappa_c \sum_{m \ge 0} \nu(k-1-m)\, e^{-m\delta_c}` (periodic
+    in the cycle; :math:`\nu` the avalanche probability per step,
+    :math:`\delta_c = \Delta/\tau_c`, :math:`\kappa_c = (1-e^{-\delta_c})/\delta_c`,
+    :math:`\pi_c` = ``ap_rate``, the release probability per step per unit trap
+    value). The chain holds the last avalanche's trap as an age hazard; its
+    releases are :math:`R_{last}(k) = \sum_c \pi_c E_c(k)`, :math:`E_c` the chain's
+    mean of the same trap value over the ages (the same discretisation, so that
+    :math:`R_{all} = R_{last}` when no avalanche followed). The difference is the
+    release rate of the traps a later avalanche left pending (an exact expectation:
+    traps are independent and memoryless); the chain takes them as Poisson carriers
+    (mean field: their timing independent of the SPAD's present age, the one
+    approximation). One cycle from ``solution`` (made with ``rk``), no feedback:
+    :func:`with_pending_traps` solves the fixed point.
+    """
+    t = tables
+    n = rk.shape[0]
+    out = np.zeros(n)
+    if t.ap_rate.shape[0] == 0:
+        return out
+    cell_v, kappa = t.trap_values
+    u, tail = (a.copy() for a in solution.state)
+    av, edge, high, mass = (np.empty(n) for _ in range(4))
+    e = np.empty((t.ap_rate.shape[0], n))
+    _kernels._advance_traps(
+        np.ascontiguousarray(rk, np.float64), t.cl, t.ea, t.ef, t.hf, t.ap_rate, t.ap_rho,
+        t.ap_cin, t.tail_kappa, t.tail_rho, t.tail_cin, cell_v, u, tail, av, edge, high, mass,
+        e, np.empty(t.n_cells), np.empty(t.n_cells),
+    )  # fmt: skip
+    _kernels._older_traps(av, e, t.ap_rate, t.ap_rho, kappa, out)
+    return out
+
+
+def with_pending_traps(
+    rk: np.ndarray,
+    tables: ChainTables,
+    start: tuple[np.ndarray, np.ndarray],
+    *,
+    tol: float,
+    max_cycles: int,
+    extra: np.ndarray | None = None,
+) -> SpadSolution:
+    """Periodic steady state with the releases of older traps fed back (fixed point).
+
+    From the state ``start``, every cycle runs with ``rk`` plus the
+    :func:`pending_trap_carriers` of the cycle before (``_kernels.steady_state_traps``)
+    until neither the state nor those carriers move by more than ``tol``; the
+    solution's ``trap_carriers`` are the last ones (the chain without traps:
+    ``_kernels.steady_state``, ``trap_carriers`` None). ``extra``: the first cycle's
+    older-trap carriers (e.g. those of the solution ``start`` came from; default 0).
+    """
+    t = tables
+    rk = np.ascontiguousarray(rk, dtype=np.float64)
+    n = rk.shape[0]
+    u, tail = start[0].copy(), start[1].copy()
+    av, edge, high, mass = (np.empty(n) for _ in range(4))
+    x0 = np.zeros(n) if extra is None else np.array(extra, dtype=np.float64)
+    if t.ap_rate.shape[0] == 0:
+        cycles = _kernels.steady_state(
+            rk, *_args(t), tol, max_cycles, u, tail, av, edge, high, mass
+        )
+        return SpadSolution(av, edge, high, (u, tail), int(cycles), float(rk[-1]))
+    cell_v, kappa = t.trap_values
+    cycles = _kernels.steady_state_traps(
+        rk, t.cl, t.ea, t.ef, t.hf, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
+        t.tail_cin, cell_v, kappa, tol, max_cycles, u, tail, av, edge, high, mass, x0,
+    )  # fmt: skip
+    return SpadSolution(av, edge, high, (u, tail), int(cycles), float(rk[-1] + x0[-1]), x0)

@@ -74,6 +74,35 @@ def test_afterpulse_excess_is_the_cascade_of_detector_afterpulse() -> None:
     assert excess == pytest.approx(afterpulse_cascade(p1), rel=0.02)
 
 
+@functools.cache
+def _pending_traps_run() -> tuple[np.ndarray, np.ndarray, int]:
+    # a trap lifetime longer than the period: most traps of one cycle's return are still
+    # pending when the SPAD fires on the next one
+    spad = _spad("nonparalyzable", afterpulse_prob=0.1, afterpulse_tau_s=100e-9)
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9,
+                         weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    n = 3000
+    mc = monte_carlo_batches(flux, spad, TDC, ["multi_event"], n_cycles=n, n_batches=20, seed=13)
+    ex = expected_histograms(flux, spad, TDC, ["multi_event"])["multi_event"]
+    return mc["multi_event"], ex, n
+
+
+def test_traps_left_pending_by_a_later_avalanche_release_as_in_the_monte_carlo() -> None:
+    """10 % afterpulsing with a 100 ns lifetime, 5 photons a cycle, dark: the afterpulse
+    tail after the return against the Monte-Carlo. The chain alone holds only the last
+    avalanche's trap; without ``spad_chain.pending_trap_carriers`` (main at 24ffd26)
+    the tail after 30 ns is measured 20 % low here (663 against 827 +- 7 counts a
+    batch) and chi2/dof 3.4, far outside both bounds; with it 838 and 1.09."""
+    mc, ex, n = _pending_traps_run()
+    c = compare(mc, ex, n, TDC.bin_s)
+    assert c.chi2_dof < 1.6, c
+    t = (np.arange(mc.shape[1]) + 0.5) * TDC.bin_s
+    late = t > 30e-9  # the return is at 20 ns, 1.7 ns rms
+    tot = mc[:, late].sum(axis=1)
+    se = tot.std(ddof=1) / np.sqrt(tot.size)
+    assert abs(tot.mean() - n * ex[late].sum()) < 4.0 * se, (tot.mean(), n * ex[late].sum(), se)
+
+
 def test_poisson_binomial_matches_enumeration() -> None:
     rng = np.random.default_rng(3)
     p = rng.uniform(0, 1, 6)
