@@ -63,6 +63,24 @@ reflectivity = 0.99
 architecture = "multi_event"
 """
 )
+# ``--plan sst``: the paper's architecture, the runs of PLAN (each once)
+PLAN_SST = """
+cycles = 10000
+architecture = "sst"
+[[runs]]
+name = "black_2m_dark"
+distance_m = 2.0
+reflectivity = 0.10
+[[runs]]
+name = "black_4m_room"
+distance_m = 4.0
+reflectivity = 0.10
+ambient_irradiance_w_m2 = 1.6
+[[runs]]
+name = "white_2m_dark"
+distance_m = 2.0
+reflectivity = 0.99
+"""
 # ``--plan bright``: two more bright multi_event runs; the Asimov delta statistic of a
 # dead-time swap to paralyzable grows from 18 (needed 17) to 176 (calibrate_asimov.py)
 # five runs: first_photon alone cannot see a dead-time model (one conversion a cycle, the
@@ -70,6 +88,18 @@ architecture = "multi_event"
 # saturates on a white target; the multi_event runs see the dead time and the pulse shape
 # (docs/calibration.md, Detection power)
 SETS = ["--set", "tdc.window_s=40e-9", "--set", "numerics.rays=50000"]
+# a phase skew of rms >= SKEW_LAB_MAX_S cannot be expressed on the lab bin (250 ps): a 500 ps
+# bin (a 125 MHz SST clock) for those runs
+SKEW_LAB_MAX_S = 112.5e-12
+SKEW_WIDE_SETS = ["--set", "tdc.bin_s=500e-12", "--set", "tdc.sst_clock_hz=125e6"]
+
+
+def _inject_value(v: object) -> str:
+    if isinstance(v, str):
+        return repr(v).replace("'", '"')
+    if isinstance(v, list):
+        return "[" + ",".join(f"{x:.6g}" for x in v) + "]"
+    return f"{v:.6g}"
 
 
 def _children_cpu() -> float:
@@ -89,9 +119,14 @@ def draw(effect: str, rng: np.random.Generator) -> dict[str, float | str]:
     if effect == "ghost":
         return {"delay_s": rng.uniform(0.5e-9, 10e-9), "ratio": lu(0.05, 1.0)}
     if effect == "tdc_phase_skew":
-        # 20-50 ps: the issue's 20-200 ps cannot be expressed, every offset must stay
-        # within +-tdc.bin_s / 2 = 125 ps (docs/measurement.md)
-        return {"sigma_s": rng.uniform(20e-12, 50e-12)}
+        # the issue's 20-200 ps rms: every offset +-sigma (8 of each sign, in a random
+        # order), the pattern of largest rms for its largest offset, which the simulator
+        # keeps within +-tdc.bin_s / 2 (docs/calibration.md, Phase skew range): on the
+        # lab bin (250 ps) up to 112 ps; above, the run is made on a 500 ps bin
+        # (SKEW_WIDE_SETS)
+        sigma = rng.uniform(20e-12, 200e-12)
+        signs = rng.permutation(np.repeat([1.0, -1.0], 8))
+        return {"offsets_s": [float(sigma * x) for x in signs], "sigma_s": sigma}
     if effect == "dead_time_model":
         return {"model": str(rng.choice(["nonparalyzable", "paralyzable"]))}
     raise ValueError(effect)
@@ -107,7 +142,7 @@ def main() -> int:
     ap.add_argument("--clean-seeds", type=int, default=None)
     ap.add_argument("--effects", default=",".join(cal.CANDIDATES))
     ap.add_argument("--max-effects", type=int, default=1)
-    ap.add_argument("--plan", default=None, help="a plan file, or 'bright' [PLAN]")
+    ap.add_argument("--plan", default=None, help="a plan file, 'bright' or 'sst' [PLAN]")
     ap.add_argument("--workers", type=int, default=2, help="processes per calibration [2]")
     ap.add_argument("--out", default=None, help="also write the JSON here (rows as they come)")
     ap.add_argument("--seed0", type=int, default=0, help="first seed [0]")
@@ -123,7 +158,7 @@ def main() -> int:
     effects = [e for e in args.effects.split(",") if e]
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        named_plan = {None: PLAN, "bright": PLAN_BRIGHT}
+        named_plan = {None: PLAN, "bright": PLAN_BRIGHT, "sst": PLAN_SST}
         plan = Path(d) / "plan.toml" if args.plan in named_plan else Path(args.plan)
         if args.plan in named_plan:
             plan.write_text(named_plan[args.plan])
@@ -136,13 +171,16 @@ def main() -> int:
         for effect, seed in jobs:
             rng = np.random.default_rng([seed, zlib.crc32(effect.encode())])
             params = {} if effect == "none" else draw(effect, rng)
-            inject = []
+            inject, sets = [], list(SETS)
             if params:
-                inject = ["--inject", effect + ":" + ",".join(f"{k}={v!r}" if isinstance(v, str)
-                          else f"{k}={v:.6g}" for k, v in params.items())]  # fmt: skip
-                inject[1] = inject[1].replace("'", '"')
+                given = {k: v for k, v in params.items()
+                         if not (k == "sigma_s" and "offsets_s" in params)}  # fmt: skip
+                inject = ["--inject", effect + ":" + ",".join(
+                    f"{k}={_inject_value(v)}" for k, v in given.items())]  # fmt: skip
+                if effect == "tdc_phase_skew" and float(params["sigma_s"]) >= SKEW_LAB_MAX_S:
+                    sets += SKEW_WIDE_SETS
             path = Path(d) / f"{effect}_{seed}.h5"
-            rc = cli(["synth-measurement", "--plan", str(plan), *SETS, *inject,
+            rc = cli(["synth-measurement", "--plan", str(plan), *sets, *inject,
                       "--seed", str(100 + seed), "--out", str(path), "-q"])  # fmt: skip
             if rc != 0:
                 rows.append({"truth": effect, "seed": seed, "params": params, "error": "synth"})
@@ -162,6 +200,7 @@ def main() -> int:
                 "cpu_s": round(time.process_time() + _children_cpu() - c0, 1),
                 "load_1min": round(os.getloadavg()[0], 2),
                 "baseline_p_value": r.baseline_gof["p_value"],
+                "extra_sets": sets[len(SETS) :],
             }
             hit = next((c for c in r.candidates if c.effect == effect), None)
             if hit is not None:

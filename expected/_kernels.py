@@ -527,9 +527,11 @@ def _advance_traps(
     (``cell_v[c, j]`` the step mean of ``exp(-age / tau_c)`` in cell ``j``)."""
     n_c = u.shape[0]
     n_tr = ap_rate.shape[0]
+    cv0 = cell_v[0]
     for k in range(rk.shape[0]):
         r = rk[k]
-        for c in range(n_tr):
+        out_e[0, k] = tail[0] * tail[2]  # class 0 completed in the cell loop below
+        for c in range(1, n_tr):
             s = tail[0] * tail[2 + c]
             for j in range(n_c):
                 s += u[j] * cell_v[c, j]
@@ -553,6 +555,7 @@ def _advance_traps(
         mass = tail[0]
         av = a_t
         edge = a_t
+        e0 = 0.0
         for j in range(n_c):
             m = u[j]
             a = m * (1.0 - surv[j])
@@ -560,7 +563,9 @@ def _advance_traps(
             mass += m
             av += a
             edge += a * ef[j]
+            e0 += m * cv0[j]
             nxt[j] = m - a
+        out_e[0, k] += e0
         in_t = nxt[n_c - 1]
         for j in range(n_c - 1, 0, -1):
             u[j] = nxt[j - 1]
@@ -683,3 +688,19 @@ def steady_state_traps(
                 continue
         have_old = True
     return max_cycles
+
+
+@njit(cache=True, nogil=True)
+def solve_rows_traps(
+    rows, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, cell_v,
+    kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra, cycles,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`steady_state_traps` of every row of ``rows`` (m, n) in one call, each from
+    its state ``u[r]``, ``tail[r]`` (e.g. :func:`solve_rows` run for 0 cycles) and
+    older-trap carriers ``out_extra[r]`` (``macro_pixel._solve_rows``)."""
+    for r in range(rows.shape[0]):
+        cycles[r] = steady_state_traps(
+            rows[r], cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
+            cell_v, kappa, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
+            out_mass[r], out_extra[r],
+        )  # fmt: skip

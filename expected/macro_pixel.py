@@ -45,7 +45,6 @@ from expected.spad_chain import (
     SpadSolution,
     chain_tables,
     first_edge_survival,
-    with_pending_traps,
 )
 
 if TYPE_CHECKING:
@@ -352,19 +351,38 @@ def _solve_rows(
     av, edge, high, mass = (np.empty((m, n)) for _ in range(4))
     cycles = np.empty(m, np.int64)
     traps = t.ap_rate.shape[0] > 0
+    extra = np.zeros((m, n) if traps else (0, n))
+    if traps and starts is not None:
+        for g, i in enumerate(uniq):
+            x = starts[i].trap_carriers
+            if x is not None:
+                extra[g] = x
+    # with traps, solve_rows only makes the start states (0 cycles), with the older-trap
+    # carriers of the start included in the carriers they are shifted to
     _kernels.solve_rows(
-        rows[uniq], t.cl, t.ea, t.ef, t.hf, t.gl, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa,
-        t.tail_rho, t.tail_cin, t.paralyzable, tol, 0 if traps else max_cycles,
-        starts is not None, u_s, t_s, last, u, tail, av, edge, high, mass, cycles,
+        rows[uniq] + extra if traps else rows[uniq], t.cl, t.ea, t.ef, t.hf, t.gl, t.ap_rate,
+        t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho, t.tail_cin, t.paralyzable, tol,
+        0 if traps else max_cycles, starts is not None, u_s, t_s, last, u, tail, av, edge, high,
+        mass, cycles,
     )  # fmt: skip
     if traps:
-        # with traps left pending by later avalanches (spad_chain.with_pending_traps),
-        # from the start state solve_rows made (it ran no cycle)
-        x0 = [None if starts is None else starts[i].trap_carriers for i in uniq]
+        # with the traps left pending by later avalanches (spad_chain.with_pending_traps)
+        cell_v, kappa = t.trap_values
+        _kernels.solve_rows_traps(
+            rows[uniq], t.cl, t.ea, t.ef, t.hf, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa,
+            t.tail_rho, t.tail_cin, cell_v, kappa, tol, max_cycles, u, tail, av, edge, high,
+            mass, extra, cycles,
+        )  # fmt: skip
         sols = [
-            with_pending_traps(
-                rows[uniq[g]], t, (u[g], tail[g]), tol=tol, max_cycles=max_cycles, extra=x0[g]
-            )
+            SpadSolution(
+                av[g],
+                edge[g],
+                high[g],
+                (u[g], tail[g]),
+                int(cycles[g]),
+                float(rows[uniq[g], -1] + extra[g, -1]),
+                extra[g],
+            )  # fmt: skip
             for g in range(m)
         ]
     else:

@@ -59,6 +59,7 @@ __all__ = [
     "build_models",
     "calibrate",
     "deviance",
+    "effect_limits",
     "effect_overrides",
     "fit",
     "predict",
@@ -133,7 +134,9 @@ CANDIDATES: dict[str, Candidate] = {
     "tdc_phase_skew": Candidate(
         "tdc_phase_skew",
         _skew_names(),
-        {n: (-125e-12, 125e-12) for n in _skew_names()},  # +-tdc.bin_s / 2 of the presets
+        # placeholder +-tdc.bin_s / 2 of the presets; a fit sizes them from the runs' bin
+        # (effect_limits)
+        {n: (-125e-12, 125e-12) for n in _skew_names()},
         dict.fromkeys(_skew_names(), 0.0),
     ),
     "dead_time_model": Candidate(
@@ -146,6 +149,22 @@ CANDIDATES: dict[str, Candidate] = {
 """The catalogue of issue 12, with the fit's parameterisation of each effect."""
 
 DEAD_TIME_MODELS = ("nonparalyzable", "paralyzable", "passive")
+
+
+def effect_limits(name: str, models: Sequence[RunModel]) -> dict[str, tuple[float, float]]:
+    """The fit limits of an effect's parameters on ``models``.
+
+    ``tdc_phase_skew``: every offset within +-b/2 of the runs' (smallest) ``tdc.bin_s``
+    b, less 1e-6 of it (open interval): the simulator's domain, where the SST's
+    samples stay in their own bins (``tdc.sst_skew_s``) and the converters' bins keep
+    a positive width (DNL > -1 LSB, ``tdc.dnl_lsb``). Beyond it the keys refuse the
+    value (docs/calibration.md, Phase skew range). Other effects: ``CANDIDATES``.
+    """
+    cand = CANDIDATES[name]
+    if name == "tdc_phase_skew" and models:
+        half = 0.5 * min(float(m.config.tdc.bin_s) for m in models) * (1.0 - 1e-6)
+        return dict.fromkeys(cand.params, (-half, half))
+    return dict(cand.limits)
 
 
 # ----------------------------------------------------------------------------- effect -> config
@@ -267,6 +286,27 @@ class RunModel:
     response: OpticalResponse
     macro: int
     cache: dict[Any, Any] = field(default_factory=dict, repr=False)
+    sst_whitener: np.ndarray | None = field(default=None, repr=False)
+
+    def prepare_sst(self) -> None:
+        r"""The fit's whitening of an ``sst`` run: Cholesky factor :math:`L` of the
+        covariance :math:`C` of the differenced level histogram
+        (``expected.noise.sst_difference_covariance``, the chain method) at the believed
+        config (nuisances 1, 1, 0, no effect). The fit's residuals are then
+        :math:`r = L^{-1} (D n - D \mu)`, :math:`\sum r^2` the generalised least-squares
+        statistic at a fixed covariance. The per-bin :math:`(n - \mu)/\sqrt{V}` it
+        replaced treated the SST's bins as independent, while one pulse covers some
+        40 samples: a candidate's improvement was then counted many times over (a clean
+        SST file named stray light at delta BIC 106; docs/calibration.md, SST).
+        A diagonal of ``n_cycles * 1e-12`` is added (the floor of the per-bin variance).
+        """
+        from expected.noise import sst_difference_covariance
+
+        self.expected(_NUISANCE_START)
+        sol, tdc = self.cache["last_sol"]
+        cov = sst_difference_covariance(sol, tdc, _grid(self), self.n_cycles)
+        cov = cov + np.eye(cov.shape[0]) * (self.n_cycles * 1e-12)
+        self.sst_whitener = np.linalg.cholesky(cov)
 
     @property
     def counts(self) -> np.ndarray:
@@ -497,6 +537,8 @@ def build_models(
         response = traced[key]
         macro = int(run.attrs.get("synth_macro_pixel", reported_macro_pixel(config, response)))
         models.append(RunModel(run=run, config=config, response=response, macro=macro))
+        if run.architecture == "sst":
+            models[-1].prepare_sst()
     return models
 
 
@@ -622,10 +664,11 @@ def fit(
     limits: dict[str, tuple[float | None, float | None]] = dict(_NUISANCE_LIMITS)
     for i, (name, vals) in enumerate(effects):
         cand = CANDIDATES[name]
+        lim = effect_limits(name, models)
         for p in cand.params:
             key = f"{i}.{name}.{p}"
             init[key] = float(vals.get(p, cand.start[p]))
-            limits[key] = cand.limits[p]
+            limits[key] = lim[p]
     init.update({k: float(v) for k, v in (start or {}).items() if k in init})
     scales: dict[str, float] = {}
     for k in init:

@@ -6,7 +6,10 @@ Every statistic of :func:`spadscan.calibrate.deviance` is a sum of squares
 - counts (Poisson, or multinomial with the no-conversion cell): the deviance
   residuals :math:`r_k = \mathrm{sign}(n_k - \mu_k)\sqrt{2[n_k \ln(n_k/\mu_k) - (n_k - \mu_k)]}`
   (McCullagh & Nelder, *Generalized Linear Models*, 2nd ed. 1989, sec. 2.4.3);
-- ``sst``: :math:`r_k = (n_k - \mu_k)/\sqrt{V_k}`.
+- ``sst``: :math:`r = L^{-1} (D n - D \mu)`, :math:`D` the differencing
+  (``expected.noise.sst_difference``) and :math:`L L^T` the chain covariance of the
+  differenced histogram at the believed config (``RunModel.prepare_sst``; a run
+  model without it: :math:`(n_k - \mu_k)/\sqrt{V_k}`).
 
 So the fit is a bounded non-linear least-squares problem, solved by
 ``scipy.optimize.least_squares`` (trust-region reflective, Branch, Coleman & Li,
@@ -83,6 +86,12 @@ def residuals(model: RunModel, mu: np.ndarray) -> np.ndarray:
     if custom is not None:
         return np.asarray((n - mu) / np.sqrt(custom(mu)), dtype=np.float64)
     if model.run.architecture == "sst":
+        white = getattr(model, "sst_whitener", None)
+        if white is not None:  # the differenced histogram, whitened (RunModel.prepare_sst)
+            from scipy.linalg import solve_triangular
+
+            d = np.diff(n - mu, prepend=0.0)
+            return np.asarray(solve_triangular(white, d, lower=True), dtype=np.float64)
         var = model.cache.get("sst_var")
         var = np.maximum(mu, 1.0) if var is None else var
         return np.asarray((n - mu) / np.sqrt(var), dtype=np.float64)

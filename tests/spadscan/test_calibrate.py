@@ -158,24 +158,51 @@ def test_bad_input_is_one_line_and_exit_2(files, tmp_path, capsys, argv, needle)
     assert not (tmp_path / "o" / "calibrated.toml").exists()
 
 
-def test_sst_runs_through_with_the_chain_covariance(tmp_path) -> None:
+SST_PLAN = (
+    'cycles = 5000\narchitecture = "sst"\n'
+    '[[runs]]\nname = "b2"\ndistance_m = 2.0\nreflectivity = 0.1\n'
+    '[[runs]]\nname = "b4"\ndistance_m = 4.0\nreflectivity = 0.1\n'
+    "ambient_irradiance_w_m2 = 1.6\n"
+)
+
+
+@pytest.fixture(scope="module")
+def sst_files(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("cal_sst")
+    plan = d / "plan.toml"
+    plan.write_text(SST_PLAN)
+    out = {}
+    for name, inject in (("clean", []), ("ghost", ["--inject", "ghost:delay_s=3e-9,ratio=0.3"])):
+        path = d / f"{name}.h5"
+        assert main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", "2",
+                     "--out", str(path), "-q"]) == 0  # fmt: skip
+        out[name] = path
+    return out
+
+
+def test_sst_runs_through_with_the_chain_covariance(sst_files) -> None:
     """The paper's architecture: Gaussian statistic, goodness of fit with issue 11's
     SST chain covariance (its null p-values are uniform: docs/expected.md)."""
-    plan = tmp_path / "plan.toml"
-    plan.write_text(
-        'cycles = 5000\narchitecture = "sst"\n'
-        '[[runs]]\nname = "b2"\ndistance_m = 2.0\nreflectivity = 0.1\n'
-        '[[runs]]\nname = "b4"\ndistance_m = 4.0\nreflectivity = 0.1\n'
-        "ambient_irradiance_w_m2 = 1.6\n"
-    )
-    path = tmp_path / "sst.h5"
-    assert main(["synth-measurement", "--plan", str(plan), *SETS, "--seed", "2",
-                 "--out", str(path), "-q"]) == 0  # fmt: skip
-    models = cal.build_models(read_measurement(path), seed=1)
+    models = cal.build_models(read_measurement(sst_files["clean"]), seed=1)
     r = cal.calibrate(models, max_effects=1, candidates=("ghost",))
     assert "chain covariance" in r.baseline_gof["p_value_method"]
     assert 0.0 <= r.baseline_gof["p_value"] <= 1.0 and r.baseline_gof["dof"] > 100
     assert len(r.candidates) == 1 and r.candidates[0].param_errors["ratio"] >= 0.0
+    assert r.named == ()
+
+
+def test_a_ghost_hidden_in_an_sst_file_is_named_and_recovered(sst_files) -> None:
+    """SST through calibrate: the hidden ghost is named (against stray light, the
+    candidate closest to it) at the SST threshold, its parameters within 4 reported
+    errors, and the held-out runs are predicted better."""
+    models = cal.build_models(read_measurement(sst_files["ghost"]), seed=1)
+    r = cal.calibrate(models, max_effects=1, candidates=("ghost", "stray_light"))
+    assert r.named == ("ghost",)
+    ghost = next(c for c in r.candidates if c.effect == "ghost")
+    for key, truth in GHOST.items():
+        err = ghost.param_errors[key]
+        assert err > 0 and abs(ghost.params[key] - truth) < 4 * err, (key, ghost.params, err)
+    assert r.gain["relative_gain"] > 0
 
 
 def test_the_fit_is_the_same_with_two_worker_processes(files) -> None:
