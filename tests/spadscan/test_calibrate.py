@@ -262,3 +262,32 @@ def test_residuals_square_to_the_deviance(files) -> None:
     textbook = float(2.0 * np.sum(n_ln - (n - mu_all)))
     assert float(np.sum(r**2)) == pytest.approx(textbook, rel=1e-12)
     assert cal.deviance(m, mu) == pytest.approx(textbook, rel=1e-12)
+
+
+def test_phase_skew_limits_are_the_domain_of_the_runs_bin() -> None:
+    """The fit's offset limits follow the runs' (smallest) bin, and the keys accept
+    offsets at the limits but refuse them at half a bin: SST samples leave their bins
+    (tdc.sst_skew_s) and converter bins reach zero width (tdc.dnl_lsb)."""
+    from types import SimpleNamespace
+
+    from spadbase.errors import ConfigError
+    from tdc import SstParams
+    from tdc.registry import check_dnl
+
+    config = resolve_config(load_config("lab"))
+    for bins in ((500e-12,), (500e-12, 250e-12)):
+        models = [SimpleNamespace(config=config.replace("tdc", bin_s=b, sst_clock_hz=1 / (16 * b)))
+                  for b in bins]  # fmt: skip
+        lo, hi = cal.effect_limits("tdc_phase_skew", models)["offset_0_s"]  # type: ignore[arg-type]
+        assert hi == -lo == pytest.approx(min(bins) / 2, rel=2e-6) and hi < min(bins) / 2
+    b = float(config.tdc.bin_s)
+    for amp, ok in ((0.5 * b * (1 - 1e-6), True), (0.5 * b, False)):
+        values = {f"offset_{p}_s": (amp if p % 2 == 0 else -amp) for p in range(15)}
+        tdc = cal.effect_overrides("tdc_phase_skew", values, config)["tdc"]
+        try:
+            SstParams.from_tdc(config.replace("tdc", sst_skew_s=tuple(tdc["sst_skew_s"])).tdc)
+            check_dnl(tuple(tdc["dnl_lsb"]), 160, 16)
+            accepted = True
+        except ConfigError:
+            accepted = False
+        assert accepted == ok, amp
