@@ -611,13 +611,15 @@ def _older_traps(av, e, ap_rate, ap_rho, kappa, out):  # pragma: no cover - numb
 
 @njit(cache=True, nogil=True)
 def steady_state_traps(
-    rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, cell_v,
-    kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra,
+    rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
+    cell_v, kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra,
 ):  # pragma: no cover - numba  # fmt: skip
     """:func:`steady_state` with the releases of older traps fed back as carriers.
 
     Each cycle runs with ``rk + out_extra`` and then sets ``out_extra`` from that
-    cycle's avalanches and trap values (:func:`_older_traps`): at the fixed point
+    cycle's avalanches (rising edges when ``paralyzable``: restarts fill no trap in the
+    Monte-Carlo; the chain's own hazard of the last one still counts them, which the
+    clip at 0 of :func:`_older_traps` bounds) and trap values (:func:`_older_traps`): at the fixed point
     the two agree. Stops when neither the state nor ``out_extra`` moves by more than
     ``tol`` over a cycle; the state and ``out_extra`` together are Aitken-accelerated
     as in :func:`steady_state`, the state then renormalised to mass 1 (an
@@ -647,7 +649,8 @@ def steady_state_traps(
         _advance_traps(r, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho,
                        tail_cin, cell_v, u, tail, out_av, out_edge, out_high, out_mass, e,
                        surv, nxt)  # fmt: skip
-        _older_traps(out_av, e, ap_rate, ap_rho, kappa, new_extra)
+        # the avalanches that fill traps: all, but paralyzable restarts fill none
+        _older_traps(out_edge if paralyzable else out_av, e, ap_rate, ap_rho, kappa, new_extra)
         dx = 0.0
         for k in range(n):
             dx = max(dx, abs(new_extra[k] - out_extra[k]))
@@ -692,8 +695,9 @@ def steady_state_traps(
 
 @njit(cache=True, nogil=True)
 def solve_rows_traps(
-    rows, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, cell_v,
-    kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra, cycles,
+    rows, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
+    cell_v, kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra,
+    cycles,
 ):  # pragma: no cover - numba  # fmt: skip
     """:func:`steady_state_traps` of every row of ``rows`` (m, n) in one call, each from
     its state ``u[r]``, ``tail[r]`` (e.g. :func:`solve_rows` run for 0 cycles) and
@@ -701,6 +705,6 @@ def solve_rows_traps(
     for r in range(rows.shape[0]):
         cycles[r] = steady_state_traps(
             rows[r], cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
-            cell_v, kappa, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
+            paralyzable, cell_v, kappa, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
             out_mass[r], out_extra[r],
         )  # fmt: skip

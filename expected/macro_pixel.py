@@ -370,8 +370,8 @@ def _solve_rows(
         cell_v, kappa = t.trap_values
         _kernels.solve_rows_traps(
             rows[uniq], t.cl, t.ea, t.ef, t.hf, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa,
-            t.tail_rho, t.tail_cin, cell_v, kappa, tol, max_cycles, u, tail, av, edge, high,
-            mass, extra, cycles,
+            t.tail_rho, t.tail_cin, t.paralyzable, cell_v, kappa, tol, max_cycles, u, tail, av,
+            edge, high, mass, extra, cycles,
         )  # fmt: skip
         sols = [
             SpadSolution(

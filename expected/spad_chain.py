@@ -406,7 +406,8 @@ def pending_trap_carriers(
         t.ap_cin, t.tail_kappa, t.tail_rho, t.tail_cin, cell_v, u, tail, av, edge, high, mass,
         e, np.empty(t.n_cells), np.empty(t.n_cells),
     )  # fmt: skip
-    _kernels._older_traps(av, e, t.ap_rate, t.ap_rho, kappa, out)
+    src = edge if t.paralyzable else av  # paralyzable restarts fill no trap
+    _kernels._older_traps(src, e, t.ap_rate, t.ap_rho, kappa, out)
     return out
 
 
@@ -442,6 +443,7 @@ def with_pending_traps(
     cell_v, kappa = t.trap_values
     cycles = _kernels.steady_state_traps(
         rk, t.cl, t.ea, t.ef, t.hf, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
-        t.tail_cin, cell_v, kappa, tol, max_cycles, u, tail, av, edge, high, mass, x0,
+        t.tail_cin, t.paralyzable, cell_v, kappa, tol, max_cycles, u, tail, av, edge, high,
+        mass, x0,
     )  # fmt: skip
     return SpadSolution(av, edge, high, (u, tail), int(cycles), float(rk[-1] + x0[-1]), x0)
