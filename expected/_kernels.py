@@ -619,12 +619,12 @@ def steady_state_traps(
     Each cycle runs with ``rk + out_extra`` and then sets ``out_extra`` from that
     cycle's avalanches (rising edges when ``paralyzable``: restarts fill no trap in the
     Monte-Carlo; the chain's own hazard of the last one still counts them, which the
-    clip at 0 of :func:`_older_traps` bounds) and trap values (:func:`_older_traps`): at the fixed point
-    the two agree. Stops when neither the state nor ``out_extra`` moves by more than
-    ``tol`` over a cycle; the state and ``out_extra`` together are Aitken-accelerated
-    as in :func:`steady_state`, the state then renormalised to mass 1 (an
-    extrapolated entry clipped at 0 would otherwise add mass that no later cycle
-    removes).
+    clip at 0 of :func:`_older_traps` bounds) and trap values (:func:`_older_traps`):
+    at the fixed point the two agree. Stops when neither the state nor ``out_extra``
+    moves by more than ``tol`` over a cycle; the state and ``out_extra`` together are
+    Aitken-accelerated as in :func:`steady_state`, the state then renormalised to
+    mass 1 (an extrapolated entry clipped at 0 would otherwise add mass that no later
+    cycle removes).
     """
     n = rk.shape[0]
     n_c = u.shape[0]
@@ -705,6 +705,6 @@ def solve_rows_traps(
     for r in range(rows.shape[0]):
         cycles[r] = steady_state_traps(
             rows[r], cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
-            paralyzable, cell_v, kappa, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
-            out_mass[r], out_extra[r],
+            paralyzable, cell_v, kappa, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r],
+            out_high[r], out_mass[r], out_extra[r],
         )  # fmt: skip
