@@ -20,8 +20,9 @@ gl[j]`` with ``gl[j]`` the step-averaged relative trigger probability ``g``;
 
 Speed: the survival of a cell over a step is ``exp(-r gl) = exp(-r) exp(r cl)``;
 for ``r < 0.05`` (every background step) ``exp(r cl)`` is its Taylor
-polynomial of degree 6 (error below ``0.05**7 / 7! = 1.6e-13``), so the cell
-loop has no transcendental function and vectorises.
+polynomial of degree 6 (error below ``0.05**7 / 7! = 1.6e-13``; degree 4 below
+``r = 1e-3``, error below 8e-18), so the cell loop has no transcendental function
+and vectorises; the survivals are recomputed only when ``r`` changes.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ __all__ = [
 ]
 
 _SMALL = 0.05
+_TINY = 1e-3
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -59,50 +61,72 @@ def advance_cycle(
     mode the probability of no edge so far). ``absorb``: edges leave the chain
     (first-passage survival) instead of restarting it; re-triggers and
     restarts stay.
+
+    The cells' survivals over a step depend on the step only through ``rk[k]``: they
+    are recomputed only when it changes (a constant background repeats them), and
+    ``exp(r cl)`` is a Taylor polynomial of degree 4 below ``r = 1e-3`` (error below
+    ``1e-3**5 / 5! = 8e-18``), of degree 6 below 0.05. The cells move one age on
+    into the other of two buffers (swapped: no copy, no loop-carried dependence).
     """
     n_c = u.shape[0]
     n_tr = ap_rate.shape[0]
     surv = np.empty(n_c)
-    nxt = np.empty(n_c)
+    cur = np.empty(n_c + 1)
+    nxt = np.empty(n_c + 1)
+    cur[:n_c] = u
+    r_prev = -1.0  # carriers are >= 0: the first step computes the survivals
     for k in range(rk.shape[0]):
         r = rk[k]
-        # survival of each cell over the step (light, dark and trap releases)
-        if r < _SMALL:
-            er = math.exp(-r)
-            for j in range(n_c):
-                y = r * cl[j]
-                p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
-                    1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
-                surv[j] = er * p * ea[j]
-        else:
-            for j in range(n_c):
-                surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
-        # the tail: armed, triggering with 1 - c (passive recovery) on light and releases
+        if r != r_prev:
+            r_prev = r
+            if r < _TINY:
+                er = math.exp(-r)
+                for j in range(n_c):
+                    y = r * cl[j]
+                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0))))
+                    surv[j] = er * p * ea[j]
+            elif r < _SMALL:
+                er = math.exp(-r)
+                for j in range(n_c):
+                    y = r * cl[j]
+                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
+                        1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
+                    surv[j] = er * p * ea[j]
+            else:
+                for j in range(n_c):
+                    surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
         g_t = 1.0 - tail[1] * tail_kappa
         h_t = r * g_t
         for c in range(n_tr):
             h_t += g_t * ap_rate[c] * tail[2 + c]
-        a_t = tail[0] * -math.expm1(-h_t)
-        # the cells: observables at the start of the step, then every cell moves one
-        # age on (into the other buffer: no loop-carried dependence, the loops vectorise)
+        if h_t < _TINY:
+            # -expm1(-h) to degree 5 (error below 1e-3**6 / 6! = 1.4e-21)
+            a_t = tail[0] * (h_t * (1.0 - h_t * (0.5 - h_t * (1.0 / 6.0 - h_t * (
+                1.0 / 24.0 - h_t * (1.0 / 120.0))))))  # fmt: skip
+        else:
+            a_t = tail[0] * -math.expm1(-h_t)
+        # the cells: observables at the start of the step, then every cell moves one age on
         high = 0.0
-        mass = tail[0]
         av = a_t
         edge = a_t
         for j in range(n_c):
-            m = u[j]
-            a = m * (1.0 - surv[j])
+            m = cur[j]
+            s = m * surv[j]
+            a = m - s
             high += m * hf[j]
-            mass += m
             av += a
             edge += a * ef[j]
-            nxt[j] = m - a
-        in_t = nxt[n_c - 1]
-        for j in range(n_c - 1, 0, -1):
-            u[j] = nxt[j - 1]
+            nxt[j + 1] = s
+        if absorb:
+            mass = tail[0]
+            for j in range(n_c):
+                mass += cur[j]
+            out_mass[k] = mass
+        else:
+            out_mass[k] = 1.0
+        in_t = nxt[n_c]
         tail[0] -= a_t
         out_high[k] = high
-        out_mass[k] = mass
         tot = tail[0] + in_t
         if tot > 0.0:
             tail[1] = (tail[0] * tail[1] + in_t * tail_cin) / tot
@@ -113,9 +137,11 @@ def advance_cycle(
         for c in range(n_tr):
             tail[2 + c] *= ap_rho[c]
         # every avalanche restarts the age (paralyzable: every arrival, edge or restart)
-        u[0] = (av - edge) if absorb else av
+        nxt[0] = (av - edge) if absorb else av
         out_av[k] = av
         out_edge[k] = edge
+        cur, nxt = nxt, cur
+    u[:] = cur[:n_c]
 
 
 @njit(cache=True, nogil=True)
