@@ -426,7 +426,7 @@ def solve_rows(
         )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _remove_one(dist, length, qi, out, upto):  # pragma: no cover - numba
     """Poisson-binomial ``dist[:length]`` without one Bernoulli(qi) member, into
     ``out[:length - 1]`` (forward for qi <= 0.5, only the first ``upto`` entries; from
@@ -466,38 +466,48 @@ def coincidence_crosstalk(pa, pb, y, z, open_prob, edge, k_need):  # pragma: no 
     n_p = pa.shape[0]
     d_rate = np.zeros(ns)
     d_low = np.zeros(ns)
-    dist = np.empty(n + 1)
-    s1 = np.empty(n + 1)
-    s2 = np.empty(n + 1)
+    # per step: the Poisson-binomial of all open windows, the removals' extent, all edges
+    dist = np.empty((ns, n + 1))
+    upto = np.empty(ns, np.int64)
+    e_tot = np.zeros(ns)
     q = np.empty(n)
     for k in range(ns):
         qmax = 0.0
         for j in range(n):
             q[j] = open_prob[j, k]
             qmax = max(qmax, q[j])
-        poisson_binomial(q, dist)
+            e_tot[k] += edge[j, k]
+        poisson_binomial(q, dist[k])
         # partial forward removals suffice unless one goes from the top (q > 0.5)
-        upto = n + 1 if qmax > 0.5 else k_need + 1
-        e_tot = 0.0
-        for j in range(n):
-            e_tot += edge[j, k]
-        last_a = -1
-        for m in range(n_p):
-            if y[m, k] <= 0.0 and z[m, k] <= 0.0:
-                continue
-            a = pa[m]
+        upto[k] = n + 1 if qmax > 0.5 else k_need + 1
+    # the pairs come sorted by source: per source, its removal at every step, then its
+    # pairs step by step (the same sums, in the same order per step, as pair by pair)
+    s1 = np.empty((ns, n + 1))
+    s2 = np.empty(n + 1)
+    m0 = 0
+    while m0 < n_p:
+        a = pa[m0]
+        m1 = m0
+        while m1 < n_p and pa[m1] == a:
+            m1 += 1
+        for k in range(ns):
+            _remove_one(dist[k], n + 1, open_prob[a, k], s1[k], upto[k])
+        for m in range(m0, m1):
             b = pb[m]
-            if a != last_a:  # the pairs come sorted by source: one removal per source
-                _remove_one(dist, n + 1, q[a], s1, upto)
-                last_a = a
-            _remove_one(s1, n, q[b], s2, k_need)
-            p_k1 = max(s2[k_need - 1], 0.0) if k_need - 1 <= n - 2 else 0.0
-            p_k2 = max(s2[k_need - 2], 0.0) if k_need >= 2 else 0.0
-            p_k3 = max(s2[k_need - 3], 0.0) if k_need >= 3 else 0.0
-            others = e_tot - edge[a, k] - edge[b, k]
-            d_rate[k] += y[m, k] * (1.0 - open_prob[a, k]) * (p_k2 - p_k1)
-            d_rate[k] += z[m, k] * others * (p_k3 - 2.0 * p_k2 + p_k1)
-            d_low[k] += z[m, k] * (p_k1 - p_k2)
+            for k in range(ns):
+                ym = y[m, k]
+                zm = z[m, k]
+                if ym <= 0.0 and zm <= 0.0:
+                    continue
+                _remove_one(s1[k], n, open_prob[b, k], s2, k_need)
+                p_k1 = max(s2[k_need - 1], 0.0) if k_need - 1 <= n - 2 else 0.0
+                p_k2 = max(s2[k_need - 2], 0.0) if k_need >= 2 else 0.0
+                p_k3 = max(s2[k_need - 3], 0.0) if k_need >= 3 else 0.0
+                others = e_tot[k] - edge[a, k] - edge[b, k]
+                d_rate[k] += ym * (1.0 - open_prob[a, k]) * (p_k2 - p_k1)
+                d_rate[k] += zm * others * (p_k3 - 2.0 * p_k2 + p_k1)
+                d_low[k] += zm * (p_k1 - p_k2)
+        m0 = m1
     return d_rate, d_low
 
 
@@ -509,18 +519,26 @@ def window_sums(x, width_steps):  # pragma: no cover - numba
     m, n = x.shape
     out = np.empty((m, n))
     cum = np.empty(n + 1)
+    # the window's lower end, the same for every row: its step, share and wraps
+    lo_i = np.empty(n, np.int64)
+    lo_f = np.empty(n)
+    lo_w = np.empty(n)
+    for k in range(n):
+        lo = k + 0.5 - width_steps
+        w = math.floor(lo / n)
+        rr = lo - w * n
+        i = min(int(rr), n - 1)
+        lo_i[k] = i
+        lo_f[k] = rr - i
+        lo_w[k] = w
     for r in range(m):
         cum[0] = 0.0
         for k in range(n):
             cum[k + 1] = cum[k] + x[r, k]
         total = cum[n]
         for k in range(n):
-            hi = k + 0.5
-            lo = hi - width_steps
-            w = math.floor(lo / n)
-            rr = lo - w * n
-            i = min(int(rr), n - 1)
-            c_lo = cum[i] + (rr - i) * (cum[i + 1] - cum[i]) + w * total
+            i = lo_i[k]
+            c_lo = cum[i] + lo_f[k] * (cum[i + 1] - cum[i]) + lo_w[k] * total
             c_hi = cum[k] + 0.5 * x[r, k]
             out[r, k] = min(max(c_hi - c_lo, 0.0), 1.0)
     return out
@@ -540,3 +558,161 @@ def two_state_first_crossing(p_up, p_dn, low0, inside, conv):  # pragma: no cove
         conv[k] = up
         lo = lo - up + dn
         hi = hi - dn
+
+
+@njit(cache=True, nogil=True)
+def _pchip_edge(m0, m1):  # pragma: no cover - numba
+    """End derivative of PCHIP on unit spacing (scipy's ``PchipInterpolator._edge_case``:
+    the one-sided three-point estimate, kept shape-preserving; Moler, *Numerical
+    Computing with MATLAB*, 3.6)."""
+    d = (3.0 * m0 - m1) / 2.0
+    if np.sign(d) != np.sign(m0):
+        return 0.0
+    if np.sign(m0) != np.sign(m1) and abs(d) > 3.0 * abs(m0):
+        return 3.0 * m0
+    return d
+
+
+@njit(cache=True, nogil=True)
+def pchip_cumulative(per_step, x):  # pragma: no cover - numba
+    """The cumulative sum of ``per_step`` (its value ``c_i`` at the integer ``i``, ``c_0 = 0``)
+    interpolated at ``x`` (in steps, inside ``[0, n]``) by the monotone piecewise cubic
+    Hermite interpolant (PCHIP: Fritsch and Carlson, SIAM J. Numer. Anal. 17, 238
+    (1980); derivatives the weighted harmonic mean of the neighbouring slopes, zero at
+    a change of sign, as ``scipy.interpolate.PchipInterpolator`` on unit spacing)."""
+    n = per_step.shape[0]
+    cum = np.empty(n + 1)
+    cum[0] = 0.0
+    for i in range(n):
+        cum[i + 1] = cum[i] + per_step[i]
+    d = np.zeros(n + 1)
+    if n == 1:
+        d[0] = d[1] = per_step[0]
+    else:
+        for i in range(1, n):
+            m0 = per_step[i - 1]
+            m1 = per_step[i]
+            if np.sign(m0) != np.sign(m1) or m0 == 0.0 or m1 == 0.0:
+                d[i] = 0.0
+            else:
+                d[i] = 1.0 / ((3.0 / m0 + 3.0 / m1) / 6.0)
+        d[0] = _pchip_edge(per_step[0], per_step[1])
+        d[n] = _pchip_edge(per_step[n - 1], per_step[n - 2])
+    out = np.empty(x.shape[0])
+    for q in range(x.shape[0]):
+        xi = x[q]
+        i = min(max(int(math.floor(xi)), 0), n - 1)
+        s = xi - i
+        m = per_step[i]
+        t = d[i] + d[i + 1] - 2.0 * m
+        out[q] = ((t * s + (m - d[i] - t)) * s + d[i]) * s + cum[i]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def add_signal_rows(rates, spads, nodes, t0, flux_dt, period, m_lo, m_hi, out):  # pragma: no cover
+    """Add to ``out[spads[r]]`` the signal of each row of ``rates`` (m, n_t) integrated over the
+    steps between ``nodes`` (``expected.rates.signal_counts``): the row's cumulative signal
+    (piecewise linear) at the nodes of every winding ``m_lo..m_hi``, differenced."""
+    n_rows, n_t = rates.shape
+    n_nodes = nodes.shape[0]
+    cum = np.empty(n_t + 1)
+    acc = np.empty(n_nodes)
+    n_w = m_hi - m_lo + 1
+    ii = np.empty((n_w, n_nodes), np.int64)
+    ff = np.empty((n_w, n_nodes))
+    for w in range(n_w):
+        for q in range(n_nodes):
+            x = min(max((nodes[q] + (m_lo + w) * period - t0) / flux_dt, 0.0), float(n_t))
+            i = min(int(x), n_t - 1)
+            ii[w, q] = i
+            ff[w, q] = x - i
+    for r in range(n_rows):
+        cum[0] = 0.0
+        for i in range(n_t):
+            cum[i + 1] = cum[i] + rates[r, i] * flux_dt
+        acc[:] = 0.0
+        for w in range(n_w):
+            for q in range(n_nodes):
+                i = ii[w, q]
+                f = ff[w, q]
+                acc[q] += cum[i] * (1.0 - f) + cum[i + 1] * f
+        row = out[spads[r]]
+        for q in range(n_nodes - 1):
+            row[q] += acc[q + 1] - acc[q]
+
+
+@njit(cache=True, nogil=True)
+def periodic_convolve(x, shift, weight):  # pragma: no cover - numba
+    """(m, n): each row of ``x`` (m, n) convolved periodically with the weights ``weight[s]``
+    at the shifts ``shift[s]`` (a value at ``k`` moves to ``k + shift[s]``), the shifts
+    summed in their order (``expected.macro_pixel._convolve``)."""
+    m, n = x.shape
+    out = np.zeros((m, n))
+    for s in range(shift.shape[0]):
+        sh = shift[s] % n
+        w = weight[s]
+        for r in range(m):
+            for k in range(n - sh):
+                out[r, k + sh] += w * x[r, k]
+            for k in range(n - sh, n):
+                out[r, k + sh - n] += w * x[r, k]
+    return out
+
+
+_SPLINE_R = math.sqrt(3.0) - 2.0  # root of r^2 + 4 r + 1 = 0 inside the unit circle
+
+
+@njit(cache=True, nogil=True)
+def periodic_spline(y, x):  # pragma: no cover - numba
+    r"""(m, q): the periodic cubic spline through ``y[r, i]`` at the integers ``i = 0..n-1``
+    (period ``n``) evaluated at ``x`` (q,) in ``[0, n]``.
+
+    Its second derivatives solve the cyclic system
+    :math:`M_{i-1} + 4 M_i + M_{i+1} = 6 (y_{i+1} - 2 y_i + y_{i-1})` (de Boor, *A
+    Practical Guide to Splines*, ch. IV), whose circulant matrix factors as
+    :math:`-\tfrac{1}{\rho}(1 - \rho S)(1 - \rho S^{-1})`, :math:`\rho = \sqrt3 - 2`, ``S``
+    the cyclic shift: two first-order periodic recursions, each started from its
+    geometric series (``|rho|^k`` below 1e-34 after 60 terms); then the usual form
+    :math:`(1-s) y_i + s y_{i+1} + ((1-s)^3 - (1-s)) M_i / 6 + (s^3 - s) M_{i+1} / 6`.
+    """
+    m, n = y.shape
+    q = x.shape[0]
+    out = np.empty((m, q))
+    rho = _SPLINE_R
+    n_geo = min(n, 60)
+    scale = 1.0 / (1.0 - rho**n)
+    d = np.empty(n)
+    w = np.empty(n)
+    mm = np.empty(n)
+    for r in range(m):
+        for i in range(n):
+            d[i] = 6.0 * (y[r, (i + 1) % n] - 2.0 * y[r, i] + y[r, (i - 1) % n])
+        # (1 - rho S) w = d: w_i = d_i + rho w_{i-1}
+        acc = 0.0
+        pw = 1.0
+        for k in range(n_geo):
+            acc += pw * d[(n - k) % n]
+            pw *= rho
+        w[0] = acc * scale
+        for i in range(1, n):
+            w[i] = d[i] + rho * w[i - 1]
+        # (1 - rho S^-1) v = w: v_i = w_i + rho v_{i+1}; M = -rho v
+        acc = 0.0
+        pw = 1.0
+        for k in range(n_geo):
+            acc += pw * w[(n - 1 + k) % n]
+            pw *= rho
+        mm[n - 1] = acc * scale
+        for i in range(n - 2, -1, -1):
+            mm[i] = w[i] + rho * mm[i + 1]
+        for i in range(n):
+            mm[i] *= -rho / 6.0
+        for p in range(q):
+            xi = x[p]
+            i = min(max(int(math.floor(xi)), 0), n - 1)
+            s = xi - i
+            i1 = i + 1 if i + 1 < n else 0
+            t = 1.0 - s
+            out[r, p] = t * y[r, i] + s * y[r, i1] + (t * t * t - t) * mm[i] + (s * s * s - s) * mm[i1]
+    return out

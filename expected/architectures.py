@@ -53,7 +53,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import special
-from scipy.interpolate import PchipInterpolator
 
 from expected import _kernels
 from expected.macro_pixel import (
@@ -197,9 +196,8 @@ def _plain_cumulative(
     if valid_steps is not None and 0 < valid_steps < per_step.shape[0]:
         per_step = per_step.copy()
         per_step[valid_steps:] = per_step[valid_steps - 1]
-    cum = np.concatenate([[0.0], np.cumsum(per_step)])
-    x = np.clip(np.asarray(times) / dt, 0.0, per_step.shape[0])
-    return PchipInterpolator(np.arange(cum.size), cum)(x)
+    x = np.clip(np.asarray(times, dtype=np.float64) / dt, 0.0, per_step.shape[0])
+    return _kernels.pchip_cumulative(np.ascontiguousarray(per_step, dtype=np.float64), x)
 
 
 def _or_open_at_start(sol: MacroPixelSolution, width_s: float) -> np.ndarray:

@@ -34,7 +34,6 @@ from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from detector.crosstalk import neighbour_indices, neighbour_probabilities
 from detector.jitter import jitter_cdf
@@ -102,17 +101,19 @@ def _jitter_weights(
 def _convolve(x: np.ndarray, shift: np.ndarray, weight: np.ndarray) -> np.ndarray:
     if shift.size == 1 and shift[0] == 0:
         return x
-    out = np.zeros_like(x)
-    for s, w in zip(shift, weight, strict=True):
-        out += w * np.roll(x, int(s), axis=-1)
-    return out
+    x2 = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, x.shape[-1])
+    out = _kernels.periodic_convolve(x2, np.asarray(shift, np.int64), np.asarray(weight))
+    return out.reshape(x.shape)
 
 
-def _periodic_spline(values: np.ndarray, dt_s: float) -> CubicSpline:
-    """Periodic cubic spline through ``values`` (..., n) at the instants ``k dt`` (k = 0..n)."""
+def _periodic_spline(values: np.ndarray, dt_s: float, times_s: np.ndarray) -> np.ndarray:
+    """The periodic cubic spline through ``values`` (..., n) at the instants ``k dt`` (period
+    ``n dt``) at ``times_s`` in ``[0, n dt]`` (``_kernels.periodic_spline``): (..., len(times))."""
     n = values.shape[-1]
-    y = np.concatenate([values, values[..., :1]], axis=-1)
-    return CubicSpline(dt_s * np.arange(n + 1), y, axis=-1, bc_type="periodic")
+    y = np.ascontiguousarray(values, dtype=np.float64).reshape(-1, n)
+    x = np.ascontiguousarray(np.asarray(times_s, dtype=np.float64).ravel() / dt_s)
+    t = np.shape(times_s)
+    return _kernels.periodic_spline(y, x).reshape(*values.shape[:-1], *t)
 
 
 def periodic_cumulative(
@@ -142,7 +143,7 @@ def periodic_cumulative(
         i = np.minimum(x.astype(np.int64), n - 1)
         f = x - i
         return cum[..., i] + f * (cum[..., i + 1] - cum[..., i]) + wraps * total
-    return _periodic_spline(dev, dt_s)(r) + total * (r / period + wraps)
+    return _periodic_spline(dev, dt_s, r) + total * (r / period + wraps)
 
 
 def periodic_interp(at_instants: np.ndarray, dt_s: float, times_s: np.ndarray) -> np.ndarray:
@@ -150,7 +151,7 @@ def periodic_interp(at_instants: np.ndarray, dt_s: float, times_s: np.ndarray) -
     n = at_instants.shape[-1]
     t = np.asarray(times_s, dtype=np.float64)
     r = t - np.floor(t / (n * dt_s)) * (n * dt_s)
-    return _periodic_spline(at_instants, dt_s)(r)
+    return _periodic_spline(at_instants, dt_s, r)
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from expected import _kernels
+
 if TYPE_CHECKING:
     from detector.params import SpadParams
     from optics.flux import PhotonFlux
@@ -63,18 +65,13 @@ def signal_counts(flux: PhotonFlux, n_steps: int, origin_s: float = 0.0) -> np.n
         sel = np.flatnonzero((t0s == t0) & np.any(rates > 0.0, axis=1))
         if sel.size == 0:
             continue
-        cum = np.zeros((sel.size, n_t + 1))
-        np.cumsum(rates[sel] * flux.dt_s, axis=1, out=cum[:, 1:])
         end = t0 + n_t * flux.dt_s
         m_lo = int(np.floor((t0 - nodes[-1]) / period))
         m_hi = int(np.ceil((end - nodes[0]) / period))
-        acc = np.zeros((sel.size, n_steps + 1))
-        for m in range(m_lo, m_hi + 1):
-            x = np.clip((nodes + m * period - t0) / flux.dt_s, 0.0, float(n_t))
-            i = np.minimum(x.astype(np.int64), n_t - 1)
-            f = x - i
-            acc += cum[:, i] * (1.0 - f) + cum[:, i + 1] * f
-        np.add.at(out, spads[sel], np.diff(acc, axis=1))
+        _kernels.add_signal_rows(
+            np.ascontiguousarray(rates[sel]), np.ascontiguousarray(spads[sel], dtype=np.int64),
+            nodes, float(t0), float(flux.dt_s), period, m_lo, m_hi, out,
+        )  # fmt: skip
     return out
 
 
