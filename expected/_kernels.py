@@ -714,5 +714,6 @@ def periodic_spline(y, x):  # pragma: no cover - numba
             s = xi - i
             i1 = i + 1 if i + 1 < n else 0
             t = 1.0 - s
-            out[r, p] = t * y[r, i] + s * y[r, i1] + (t * t * t - t) * mm[i] + (s * s * s - s) * mm[i1]
+            cub = (t * t * t - t) * mm[i] + (s * s * s - s) * mm[i1]
+            out[r, p] = t * y[r, i] + s * y[r, i1] + cub
     return out
