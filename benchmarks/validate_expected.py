@@ -31,6 +31,7 @@ def main() -> None:
     ap.add_argument("--batches", type=int, default=20)
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--only", default="", help="run the cases whose label contains this")
     args = ap.parse_args()
     from detector.params import SpadParams
     from expected.histograms import expected_histograms
@@ -73,12 +74,24 @@ def main() -> None:
     )
     cases.append(("passive+skew 10klux mu=5", {"dead_time_model": "passive"}, 1.8e6, 5.0,
                   dataclasses.replace(tdc, sst_skew_s=skew)))  # fmt: skip
+    # a fixed output pulse (pulse_width_s <= dead time) after each rising edge
+    for model in ("paralyzable", "passive"):
+        for bg_label, bg, mu in (("dark", 0.0, 50.0), ("10klux", 1.8e6, 5.0),
+                                 ("100klux", 1.8e7, 5.0)):  # fmt: skip
+            extra = {"dead_time_model": model, "pulse_width_s": 4e-9}
+            cases.append((f"{model}+pulse 4ns {bg_label} mu={mu:g}", extra, bg, mu, tdc))
+    cases.append(("passive+pulse 10ns+TableII 10klux mu=5",
+                  {"dead_time_model": "passive", "pulse_width_s": 10e-9, **table_ii}, 1.8e6, 5.0,
+                  tdc))  # fmt: skip
+    labels = [c[0] for c in cases]  # the seed of a case is its place in the whole grid
+    cases = [c for c in cases if args.only in c[0]]
     print(f"{args.batches} batches x {args.cycles} cycles per case; chi2/dof (null mean 1), "
           "centroid (sigma), total (model/MC - 1)")  # fmt: skip
     head = "case".ljust(34) + "".join(f"{n:>28s}" for n in NAMES)
     print(head)
     t0 = time.perf_counter()
-    for k, (label, extra, bg, mu, tdc_case) in enumerate(cases):
+    for label, extra, bg, mu, tdc_case in cases:
+        k = labels.index(label)
         spad = SpadParams(**{**base, **extra})
         flux = gaussian_flux(layout, spad, period_s=1 / 12e6, signal_photons=mu, delay_s=20e-9,
                              background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip

@@ -36,7 +36,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["diag_log_survival", "read_high", "term1", "term2"]
+__all__ = ["diag_log_survival", "read_high", "term1", "term1_fixed", "term2", "term2_fixed"]
 
 
 @njit(cache=True, nogil=True)
@@ -406,3 +406,197 @@ def crosstalk_pairs_cov(s, cyc, x_tot, hc, d):  # pragma: no cover - numba
                         v += x_tot[i % n] * ov
             out[a, b] = v
     return out
+
+
+@njit(cache=True, nogil=True)
+def _cum_at(cum, x):  # pragma: no cover - numba
+    """Periodic cumulative (``cum`` (n + 1,), ``cum[0] = 0``) at the absolute step time ``x``,
+    linear within a step (the density uniform in it)."""
+    n = cum.shape[0] - 1
+    w = math.floor(x / n)
+    r = x - w * n
+    i = min(int(r), n - 1)
+    return w * cum[n] + cum[i] + (r - i) * (cum[i + 1] - cum[i])
+
+
+@njit(cache=True, nogil=True)
+def term1_fixed(s, cyc, edge_j, wc):  # pragma: no cover - numba
+    r"""Term 1 of fixed-width pulses (``ChainTables.fixed_width``): the same pulse covers
+    sample ``a`` (cycle 0) and ``b`` (cycle ``cyc``) later, iff its rising edge (time stamp,
+    jittered: the jitter moves the whole pulse) is in :math:`(t_b - w, s_a]`:
+    :math:`T_1 = \int_{t_b - w}^{s_a} \epsilon_J`, ``edge_j`` (n,) the jittered edges per
+    step, ``wc`` the width in steps (no other edge fits: edges are a dead time apart)."""
+    ns = s.shape[0]
+    n = edge_j.shape[0]
+    cum = np.zeros(n + 1)
+    for k in range(n):
+        cum[k + 1] = cum[k] + edge_j[k]
+    out = np.zeros((ns, ns))
+    for a in range(ns):
+        ca = _cum_at(cum, s[a])
+        for b in range(ns):
+            tb = s[b] + cyc * n
+            if tb < s[a] or (cyc == 0 and tb == s[a] and b != a):
+                continue
+            if tb - s[a] >= wc:
+                continue
+            out[a, b] = max(ca - _cum_at(cum, tb - wc), 0.0)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def term2_fixed(
+    rk, cl, ea, ef, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0,
+    edge_j, s, wc, n_lag, tol,
+):  # pragma: no cover - numba  # fmt: skip
+    r"""Term 2 of fixed-width pulses and the chain's read-out ``p_c`` (true time).
+
+    A fixed-width output is high at :math:`s` iff a rising edge is in :math:`(s - w, s]`
+    (at most one: :func:`expected.spad_chain.fixed_pulse_high`), and a rising edge is a
+    renewal of the chain (age 0). So :math:`P(X_s X_t)` for another pulse at :math:`t` is
+    :math:`\int_{s-w}^{s} \epsilon(e)\,E[N_\epsilon((t-w, t]) \mid \text{edge at } e]\,de`:
+    per sample ``a`` one column, into whose cell 0 the unconditional edges of the steps in :math:`(s_a - w, s_a]` are injected (their share of the step), is
+    propagated through the chain (re-triggers and restarts restart its age, its rising
+    edges are recorded) and its edges after :math:`s_a` in :math:`(t_b - w, t_b]` are
+    read out at every later sample (this cycle and ``n_lag`` more). A column that has
+    relaxed to its mass times the unconditional state (relative ``tol``) gives
+    ``mass * p_c`` from a pulse width after that on. Returns ``(t2, p_c)`` as :func:`term2`.
+
+    Jitter (first order, as in :func:`term2`): ``p_c`` is the read-out of the jittered
+    edges ``edge_j`` (the mean model's level, the marginal of :func:`term1_fixed`), and
+    the columns are injected with the jittered edges (the first pulse is where its time
+    stamp is; the chain restarts there, the later pulses are read without a jitter of
+    their own), so that a column's mass is ``p_c`` of its sample, a relaxed column gives
+    ``p_c(s) p_c(t)`` and far samples are uncorrelated exactly.
+    """
+    n = rk.shape[0]
+    n_c = u0.shape[0]
+    n_tl = tail0.shape[0]
+    n_tr = ap_rho.shape[0]
+    ns = s.shape[0]
+    # the unconditional state at every instant and the survivals of every step
+    us = np.empty((n + 1, n_c))
+    ts = np.empty((n + 1, n_tl))
+    cu = np.empty((n_c, 1))
+    ct = np.empty((n_tl, 1))
+    cu[:, 0] = u0
+    ct[:, 0] = tail0
+    surv_all = np.empty((n, n_c))
+    for k in range(n):
+        us[k] = cu[:, 0]
+        ts[k] = ct[:, 0]
+        _survival(rk[k], cl, ea, surv_all[k])
+        q = _tail_hazard(rk[k], ct, 0, tail_kappa, ap_rate)
+        _advance(rk[k], cu, ct, 0, surv_all[k], q, tail_cin, tail_rho, ap_cin, ap_rho, cu)
+    cum = np.zeros(n + 1)
+    for k in range(n):
+        cum[k + 1] = cum[k] + edge_j[k]
+    p_c = np.empty(ns)
+    for b in range(ns):
+        p_c[b] = _cum_at(cum, s[b]) - _cum_at(cum, s[b] - wc)
+    first = np.full(n + 1, ns, np.int64)
+    for b in range(ns - 1, -1, -1):
+        first[int(math.floor(s[b]))] = b
+    for k in range(n - 1, -1, -1):
+        first[k] = min(first[k], first[k + 1])
+    n_abs = (n_lag + 1) * n
+    t2 = np.zeros((n_lag + 1, ns, ns))
+    u = np.zeros(n_c)
+    tl = np.zeros(n_tl)
+    # the column's rising edges per absolute step (from its sample's step on)
+    ecol = np.zeros(n_abs + 1)
+    for a in range(ns):
+        sa = s[a]
+        m_a = int(math.floor(sa))
+        g0 = int(math.floor(sa - wc))
+        u[:] = 0.0
+        tl[:] = 0.0
+        mass = 0.0
+        g_rel = -1
+        relaxed = False
+        g = g0
+        while g < n_abs:
+            k = g % n
+            # relaxed to its mass times the unconditional state: the rest is mass x p_c,
+            # once the pulse width after it has passed (a read-out looks back that far)
+            if g_rel < 0 and g > m_a + 1 and (g - m_a) % 4 == 0 and mass > 0.0:
+                d = abs(tl[0] - mass * ts[k, 0]) + abs(tl[0] * tl[1] - mass * ts[k, 0] * ts[k, 1])
+                for j in range(n_c):
+                    d += abs(u[j] - mass * us[k, j])
+                if d <= tol * mass:
+                    g_rel = g
+            relaxed = g_rel >= 0 and g >= g_rel + wc + 1.0
+            sv = surv_all[k]
+            # read the samples of this step later than s[a]: the column's edges in
+            # (t_b - w, t_b] after s[a]; those of this step up to t_b from its state now
+            if g >= m_a:
+                cyc = g // n
+                e_g = 0.0
+                if g > m_a and not relaxed:
+                    g_t = 1.0 - tl[1] * tail_kappa
+                    h_t = rk[k] * g_t
+                    for c in range(n_tr):
+                        h_t += g_t * ap_rate[c] * tl[2 + c]
+                    e_g = tl[0] * -math.expm1(-h_t)
+                    for j in range(n_c):
+                        e_g += u[j] * (1.0 - sv[j]) * ef[j]
+                for b in range(first[k], first[k + 1]):
+                    tb = s[b] + cyc * n
+                    if tb <= sa:
+                        continue
+                    if relaxed:
+                        t2[cyc, a, b] = mass * p_c[b]
+                        continue
+                    lo = max(tb - wc, float(m_a + 1))
+                    v = 0.0
+                    for i in range(int(math.floor(lo)), g):
+                        ov = min(tb, i + 1.0) - max(lo, float(i))
+                        if ov > 0.0:
+                            v += ecol[i - m_a] * ov
+                    if g > m_a:
+                        v += e_g * (tb - g)
+                    t2[cyc, a, b] = v
+            if relaxed:
+                g += 1
+                continue
+            # one step of the column (as _advance), recording its rising edges
+            g_t = 1.0 - tl[1] * tail_kappa
+            h_t = rk[k] * g_t
+            for c in range(n_tr):
+                h_t += g_t * ap_rate[c] * tl[2 + c]
+            a_t = tl[0] * -math.expm1(-h_t)
+            av = a_t
+            ed = a_t
+            t0 = tl[0] - a_t
+            mm = u[n_c - 1]
+            x = mm * (1.0 - sv[n_c - 1])
+            av += x
+            ed += x * ef[n_c - 1]
+            in_t = mm - x
+            for j in range(n_c - 2, -1, -1):
+                mm = u[j]
+                x = mm * (1.0 - sv[j])
+                av += x
+                ed += x * ef[j]
+                u[j + 1] = mm - x
+            tot = t0 + in_t
+            if tot > 0.0:
+                tl[1] = (t0 * tl[1] + in_t * tail_cin) / tot
+                for c in range(n_tr):
+                    tl[2 + c] = (t0 * tl[2 + c] + in_t * ap_cin[c]) / tot
+            tl[0] = tot
+            tl[1] *= tail_rho
+            for c in range(n_tr):
+                tl[2 + c] *= ap_rho[c]
+            # the sample's own pulse: the unconditional edges of the steps in (s_a - w, s_a]
+            inj = 0.0
+            if g <= m_a:
+                ov = min(sa, g + 1.0) - max(sa - wc, float(g))
+                if ov > 0.0:
+                    inj = edge_j[k] * ov
+                    mass += inj
+            u[0] = av + inj
+            if g >= m_a:
+                ecol[g - m_a] = ed if g > m_a else 0.0
+            g += 1
+    return t2, p_c

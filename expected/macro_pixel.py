@@ -44,6 +44,7 @@ from expected.spad_chain import (
     SpadSolution,
     chain_tables,
     first_edge_survival,
+    fixed_pulse_high,
 )
 
 if TYPE_CHECKING:
@@ -356,6 +357,8 @@ def _solve_rows(
         t.tail_rho, t.tail_cin, t.paralyzable, tol, max_cycles, starts is not None, u_s, t_s,
         last, u, tail, av, edge, high, mass, cycles,
     )  # fmt: skip
+    if t.fixed_width:  # the level of fixed-width pulses, from the edges
+        high = fixed_pulse_high(edge, t)
     sols = [
         SpadSolution(
             av[g], edge[g], high[g], (u[g], tail[g]), int(cycles[g]), float(rows[uniq[g], -1])

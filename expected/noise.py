@@ -165,6 +165,8 @@ def sst_difference_covariance(
     # by an amount the model does not carry; their ends are taken as uncorrelated
     av, ed = float(sol.avalanche.sum()), float(sol.edge.sum())
     fixed = math.exp(-max(av - ed, 0.0) / ed) if ed > 0.0 else 1.0
+    if sol.tables.fixed_width:  # a fixed pulse after each edge: re-triggers do not extend it
+        fixed = 1.0
     c = np.zeros((n, n))
     for j, w in ((lo, 1.0 - (lag - lo)), (lo + 1, lag - lo)):
         if w <= 0.0:
@@ -281,6 +283,19 @@ def sst_level_covariance(
     for i in range(sol.n_spad):
         rk = np.ascontiguousarray(sol.carriers[i], dtype=np.float64)
         key = rk.tobytes()
+        if key not in cache and t.fixed_width:
+            # fixed-width pulses: the level is the edges in the pulse width before
+            u0, tail0 = sol.solutions[i].state
+            t2, p_c = _sst_cov.term2_fixed(
+                rk, t.cl, t.ea, t.ef, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
+                t.tail_cin, np.ascontiguousarray(u0), np.ascontiguousarray(tail0),
+                np.ascontiguousarray(sol.edge[i]), s, hc, n_lag, tol,
+            )  # fmt: skip
+            edge_j = np.ascontiguousarray(sol.edge[i])
+            joint = np.empty_like(t2)
+            for c in range(n_lag + 1):
+                joint[c] = _sst_cov.term1_fixed(s, c, edge_j, hc) + t2[c]
+            cache[key] = (joint, p_c)
         if key not in cache:
             u0, tail0 = sol.solutions[i].state
             t2, p_c, _ = _sst_cov.term2(
@@ -310,7 +325,8 @@ def sst_level_covariance(
     if keep:
         _saturate(c_lag, np.stack(p11_rows), np.stack(marg), sat, p.max_level)
     # crosstalk: a source's pulse and its target's, ~simultaneous (first order, unsaturated)
-    _, _, x = sol.crosstalk_pairs()
+    # (fixed-width pulses: those of the pairs' rising edges)
+    _, _, x = sol.crosstalk_pairs("edge" if t.fixed_width else "avalanche")
     if x.shape[0]:
         x_tot = np.ascontiguousarray(x.sum(axis=0))
         d = sol.crosstalk_delay_s / dt

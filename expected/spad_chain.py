@@ -83,6 +83,8 @@ __all__ = [
     "SpadSolution",
     "chain_tables",
     "first_edge_survival",
+    "fixed_pulse_high",
+    "fixed_width",
     "initial_state",
     "solve_spad",
 ]
@@ -112,6 +114,10 @@ class ChainTables:
         Passive tail: step mean of exp(-s/tau_r), its decay per step, and the
         mean exp(-a/tau_r) of mass entering the tail (0 for the ideal models).
     paralyzable : bool
+    fixed_width : bool
+        The output is a pulse of ``high_s`` after each rising edge (passive, paralyzable
+        with ``pulse_width_s > 0``): the chain's cell read-out of the level does not
+        apply, the level is :func:`fixed_pulse_high` of the edges (``hf`` its weights).
     """
 
     dt_s: float
@@ -127,6 +133,7 @@ class ChainTables:
     tail_rho: float
     tail_cin: float
     paralyzable: bool
+    fixed_width: bool = False
 
     @property
     def n_cells(self) -> int:
@@ -144,19 +151,46 @@ def output_high_s(spad: SpadParams) -> float:
     Raises
     ------
     ParameterError
-        For ``pulse_width_s > 0`` with the paralyzable or passive model (the
-        output then follows the last rising edge, not the last avalanche:
-        a second age the chain does not carry).
+        For ``pulse_width_s`` longer than the dead time with the paralyzable or passive
+        model (the output then follows the last rising edge, and a rising edge can come
+        while the previous pulse is still high: a second age the chain does not carry).
     """
     if spad.pulse_width_s > 0.0:
-        if spad.dead_time_model != "nonparalyzable":
+        if spad.dead_time_model != "nonparalyzable" and spad.pulse_width_s > spad.dead_time_s:
             raise ParameterError(
                 "spad.pulse_width_s",
                 spad.pulse_width_s,
-                reason="> 0 is modelled for dead_time_model = 'nonparalyzable' only",
+                reason=f"> dead_time_s = {spad.dead_time_s:g} is modelled for "
+                "dead_time_model = 'nonparalyzable' only",
             )
         return spad.pulse_width_s
     return spad.dead_time_s
+
+
+def fixed_width(spad: SpadParams) -> bool:
+    """Whether the output is a pulse of fixed width ``pulse_width_s`` after each rising edge
+    that the age since the last avalanche does not follow (passive and paralyzable models
+    with ``pulse_width_s > 0``; :func:`fixed_pulse_high`)."""
+    return spad.pulse_width_s > 0.0 and spad.dead_time_model != "nonparalyzable"
+
+
+def fixed_pulse_high(edge: np.ndarray, tables: ChainTables) -> np.ndarray:
+    r"""(..., n_steps): probability that a fixed-width output is high at each step instant,
+    from the rising-edge probability per step ``edge`` (..., n_steps), periodic.
+
+    With ``pulse_width_s = w`` no longer than the dead time, a SPAD's rising edges are at
+    least :math:`t_d \ge w` apart (an edge needs the age :math:`\ge t_d` since the last
+    avalanche or restart, every edge is one), so at most one pulse covers an instant and
+    :math:`P(	ext{high at } t) = \int_{t-w}^{t} \epsilon(u)\,du`, the expected edges in
+    the pulse width before :math:`t` (exact). On the step grid, with the edges uniform
+    within a step, an edge of step :math:`k-1-j` covers the instant :math:`k` with the
+    share ``hf[j]`` :math:`= \min(\max((w - j\Delta)/\Delta, 0), 1)` of the chain's table.
+    """
+    hf = tables.hf
+    j = np.flatnonzero(hf > 0.0)
+    e = np.ascontiguousarray(edge, dtype=np.float64).reshape(-1, edge.shape[-1])
+    out = _kernels.periodic_convolve(e, (j + 1).astype(np.int64), np.ascontiguousarray(hf[j]))
+    return out.reshape(edge.shape)
 
 
 def _g(spad: SpadParams, age_s: np.ndarray) -> np.ndarray:
@@ -186,6 +220,10 @@ def chain_tables(spad: SpadParams, dt_s: float, tail_k: float = 1.5) -> ChainTab
     t_d = spad.dead_time_s
     passive = spad.dead_time_model == "passive"
     paralyzable = spad.dead_time_model == "paralyzable"
+    fixed = fixed_width(spad)
+    # rising edges: avalanches (arrivals, paralyzable) at ages >= h_edge; with a fixed
+    # output width (passive, paralyzable) that is the dead time, the width only sets hf
+    h_edge = t_d if fixed else h
     reach = max(t_d, h) + (tail_k * spad.recharge_tau_s if passive and t_d > 0 else 0.0)
     n_c = int(math.ceil(reach / dt_s)) + 2
     # triangle of the ages a cell sweeps in one step: s in [0, 2 dt), peak at dt
@@ -194,7 +232,7 @@ def chain_tables(spad: SpadParams, dt_s: float, tail_k: float = 1.5) -> ChainTab
     ages = (np.arange(n_c)[:, None] + x[None, :]) * dt_s
     g = _g(spad, ages)
     gl = g @ w
-    edge = (ages >= h).astype(np.float64)
+    edge = (ages >= h_edge).astype(np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         ef = np.where(gl > 0.0, (g * edge) @ w / gl, 1.0)
     if paralyzable:
@@ -237,6 +275,7 @@ def chain_tables(spad: SpadParams, dt_s: float, tail_k: float = 1.5) -> ChainTab
         tail_rho=rho,
         tail_cin=cin,
         paralyzable=paralyzable,
+        fixed_width=fixed,
     )
 
 
@@ -329,6 +368,8 @@ def solve_spad(
     cycles = _kernels.steady_state(
         rk, *_args(tables), tol, max_cycles, u, tail, av, edge, high, mass
     )
+    if tables.fixed_width:
+        high = fixed_pulse_high(edge, tables)
     return SpadSolution(av, edge, high, (u, tail), int(cycles), float(rk[-1]))
 
 
