@@ -449,18 +449,20 @@ def term2_fixed(
     rk, cl, ea, ef, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0,
     edge_j, s, wc, n_lag, tol,
 ):  # pragma: no cover - numba  # fmt: skip
-    r"""Term 2 of fixed-width pulses and the chain's read-out ``p_c`` (true time).
+    r"""Term 2 of fixed-width pulses (``ChainTables.fixed_width``) and the read-out ``p_c``.
 
     A fixed-width output is high at :math:`s` iff a rising edge is in :math:`(s - w, s]`
     (at most one: :func:`expected.spad_chain.fixed_pulse_high`), and a rising edge is a
     renewal of the chain (age 0). So :math:`P(X_s X_t)` for another pulse at :math:`t` is
     :math:`\int_{s-w}^{s} \epsilon(e)\,E[N_\epsilon((t-w, t]) \mid \text{edge at } e]\,de`:
-    per sample ``a`` one column, into whose cell 0 the unconditional edges of the steps in :math:`(s_a - w, s_a]` are injected (their share of the step), is
-    propagated through the chain (re-triggers and restarts restart its age, its rising
+    per sample ``a`` one column, into whose cell 0 the unconditional edges of the steps
+    in :math:`(s_a - w, s_a]` are injected (their share of the step), is propagated
+    through the chain (re-triggers and restarts restart its age, its rising
     edges are recorded) and its edges after :math:`s_a` in :math:`(t_b - w, t_b]` are
     read out at every later sample (this cycle and ``n_lag`` more). A column that has
     relaxed to its mass times the unconditional state (relative ``tol``) gives
-    ``mass * p_c`` from a pulse width after that on. Returns ``(t2, p_c)`` as :func:`term2`.
+    ``mass * p_c`` from a pulse width after that on. Returns ``(t2, p_c)`` as
+    :func:`term2`.
 
     Jitter (first order, as in :func:`term2`): ``p_c`` is the read-out of the jittered
     edges ``edge_j`` (the mean model's level, the marginal of :func:`term1_fixed`), and
