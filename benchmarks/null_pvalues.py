@@ -10,8 +10,7 @@ probabilities, and, for reference, the older ``method="pulses"``); multi_event
 ``architecture_gof``. Cases: dark, room
 light, 10 klux and 100 klux; the three dead-time models; a saturating return
 (50 photons: all 16 SPADs high is likely); afterpulsing; Table II crosstalk (SPADs
-not independent: approximate); a fixed output pulse (``pulse_width_s`` 4-10 ns,
-passive and paralyzable). Prints, per case and statistic, the mean chi2/dof
+not independent: approximate). Prints, per case and statistic, the mean chi2/dof
 (null: 1 +- sqrt(2/(dof seeds))), the Kolmogorov-Smirnov p-value of the p-values
 against the uniform distribution, and the CPU time of the covariance (JSON lines).
 
@@ -48,10 +47,6 @@ CASES = {
             "crosstalk_d": 0.00725,
         },
     ),  # fmt: skip
-    # a fixed output pulse after each rising edge (pulse_width_s <= the dead time)
-    "passive_10klux_5_pulse4ns": ("passive", 1.8e6, 5.0, {"pulse_width_s": 4e-9}),
-    "paralyzable_dark_5_pulse4ns": ("paralyzable", 0.0, 5.0, {"pulse_width_s": 4e-9}),
-    "passive_dark_50_pulse10ns_saturating": ("passive", 0.0, 50.0, {"pulse_width_s": 10e-9}),
 }
 
 

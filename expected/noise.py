@@ -43,6 +43,7 @@ from scipy import linalg, stats
 from expected import _kernels, _sst_cov
 from expected.architectures import BinGrid, _sample_times, sst_moments
 from expected.macro_pixel import MacroPixelSolution, periodic_cumulative
+from spadbase.errors import ParameterError
 from tdc.params import CoincidenceParams, SstParams, TdcParams
 
 if TYPE_CHECKING:
@@ -262,6 +263,13 @@ def sst_level_covariance(
     p = p if isinstance(p, SstParams) else SstParams.from_tdc(p)
     if p.mode != "level":
         raise ValueError("sst_level_covariance: the level mode only (edge mode is Poisson-like)")
+    if sol.tables.fixed_width:
+        raise ParameterError(
+            "spad.pulse_width_s",
+            sol.tables.high_s,
+            reason="> 0 with the passive or paralyzable model: the SST level covariance of "
+            "a fixed output pulse is not modelled (docs/expected.md 6)",
+        )
     dt = sol.dt_s
     s_abs = _sample_times(grid, p) / dt
     order = np.argsort(s_abs, kind="stable")
@@ -283,19 +291,6 @@ def sst_level_covariance(
     for i in range(sol.n_spad):
         rk = np.ascontiguousarray(sol.carriers[i], dtype=np.float64)
         key = rk.tobytes()
-        if key not in cache and t.fixed_width:
-            # fixed-width pulses: the level is the edges in the pulse width before
-            u0, tail0 = sol.solutions[i].state
-            t2, p_c = _sst_cov.term2_fixed(
-                rk, t.cl, t.ea, t.ef, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
-                t.tail_cin, np.ascontiguousarray(u0), np.ascontiguousarray(tail0),
-                np.ascontiguousarray(sol.edge[i]), s, hc, n_lag, tol,
-            )  # fmt: skip
-            edge_j = np.ascontiguousarray(sol.edge[i])
-            joint = np.empty_like(t2)
-            for c in range(n_lag + 1):
-                joint[c] = _sst_cov.term1_fixed(s, c, edge_j, hc) + t2[c]
-            cache[key] = (joint, p_c)
         if key not in cache:
             u0, tail0 = sol.solutions[i].state
             t2, p_c, _ = _sst_cov.term2(
@@ -325,8 +320,7 @@ def sst_level_covariance(
     if keep:
         _saturate(c_lag, np.stack(p11_rows), np.stack(marg), sat, p.max_level)
     # crosstalk: a source's pulse and its target's, ~simultaneous (first order, unsaturated)
-    # (fixed-width pulses: those of the pairs' rising edges)
-    _, _, x = sol.crosstalk_pairs("edge" if t.fixed_width else "avalanche")
+    _, _, x = sol.crosstalk_pairs()
     if x.shape[0]:
         x_tot = np.ascontiguousarray(x.sum(axis=0))
         d = sol.crosstalk_delay_s / dt

@@ -62,6 +62,41 @@ def test_constant_light_count_rate_is_the_renewal_formula(model: str, rate: floa
         assert sol.high.mean() == pytest.approx(m * 10e-9, rel=1e-6)
 
 
+@pytest.mark.parametrize("model", ["paralyzable", "passive"])
+def test_a_fixed_output_pulse_is_high_rate_times_width(model: str) -> None:
+    """``pulse_width_s = w <= t_d`` (passive, paralyzable): the rising edges are those of
+    ``w = 0`` (the renewal count rate), and no two pulses overlap, so the output is high
+    the fraction ``m w`` of the time (``m`` the edge rate)."""
+    spad = _spad(model, pdp=1.0, fill_factor=1.0, dcr_cps=0.0, pulse_width_s=4e-9)
+    n, rate = 333, 1.8e7
+    dt = PERIOD / n
+    sol = solve_spad(np.full(n, rate * dt), chain_tables(spad, dt))
+    m = sol.edge.sum() / PERIOD
+    assert m / float(RATE_FORMULA[model](rate)) - 1 == pytest.approx(0.0, abs=2e-4)
+    assert sol.high.mean() == pytest.approx(m * 4e-9, rel=1e-9)
+
+
+@pytest.mark.parametrize("model", ["paralyzable", "passive"])
+def test_a_pulse_longer_than_the_dead_time_is_refused(model: str) -> None:
+    from spadbase.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="pulse_width_s"):
+        chain_tables(_spad(model, pulse_width_s=12e-9), 250e-12)
+
+
+def test_the_sst_covariance_of_a_fixed_output_pulse_is_refused() -> None:
+    """Its mean is modelled (above, and against the Monte-Carlo); its SST level covariance
+    is not (docs/expected.md, section 6): a one-line error naming the key."""
+    from expected.noise import sst_level_covariance
+    from spadbase.errors import ParameterError
+
+    spad = _spad("passive", pulse_width_s=4e-9)
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9)
+    sol = solve_macro_pixel(flux, spad)
+    with pytest.raises(ParameterError, match="spad.pulse_width_s"):
+        sst_level_covariance(sol, TDC, BinGrid.from_tdc(TDC), 1000)
+
+
 def test_afterpulse_excess_is_the_cascade_of_detector_afterpulse() -> None:
     spad = _spad("nonparalyzable", pdp=1.0, fill_factor=1.0, dcr_cps=0.0,
                  afterpulse_prob=0.05, afterpulse_tau_s=50e-9)  # fmt: skip
@@ -146,6 +181,13 @@ CASES = {
     "np_10klux_jitter": (_spad("nonparalyzable", jitter_fwhm_s=150e-12), 1.8e6, 5.0),
     "passive_10klux_table_ii": (_spad("passive", **TABLE_II), 1.8e6, 5.0),
     "passive_dark_bright": (_spad("passive", afterpulse_prob=0.002), 0.0, 30.0),
+    # a fixed output pulse after each rising edge (pulse_width_s <= dead time)
+    "passive_pulse_10klux": (
+        _spad("passive", pulse_width_s=4e-9, jitter_fwhm_s=150e-12),
+        1.8e6,
+        5.0,
+    ),  # fmt: skip
+    "paralyzable_pulse_dark": (_spad("paralyzable", pulse_width_s=4e-9), 0.0, 5.0),
 }
 NAMES = ["first_photon", "coincidence", "multi_event", "sst"]
 
