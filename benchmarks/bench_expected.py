@@ -192,8 +192,13 @@ def fit(n_cycles: int) -> None:
                                  xtol=1e-6, ftol=1e-8)  # fmt: skip
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     jac = res.jac
-    cov = np.linalg.inv(jac.T @ jac) * scale[:, None] * scale[None, :]
-    err = np.sqrt(np.diag(cov))
+    # a parameter the histograms do not move (its Jacobian column exactly 0: the jitter
+    # FWHM once the trust region has taken it below a tenth of the 250 ps step, where
+    # the jitter weights are one shift) is unconstrained: no error, the others without it
+    free = np.any(jac != 0.0, axis=0)
+    err = np.full(len(scale), np.nan)
+    cov = np.linalg.inv(jac[:, free].T @ jac[:, free])
+    err[free] = np.sqrt(np.diag(cov)) * scale[free]
     xf = res.x * scale
     hists, sols = model(xf)
     c1 = time.process_time()
@@ -203,12 +208,13 @@ def fit(n_cycles: int) -> None:
            for d, h, c in zip(d_data, hists, covs, strict=True)]  # fmt: skip
     # the errors with the exact covariance of the weighted residuals (the fit's weights
     # are diagonal, so its own (J^T J)^-1 is not the parameters' covariance): sandwich
-    jw = jac / scale[None, :]
+    jw = (jac / scale[None, :])[:, free]
     cw = linalg.block_diag(*[c / np.outer(sg, sg) for c, sg in zip(covs, sig, strict=True)])
     bread = np.linalg.inv(jw.T @ jw)
-    err_exact = np.sqrt(np.diag(bread @ jw.T @ cw @ jw @ bread))
+    err_exact = np.full(len(scale), np.nan)
+    err_exact[free] = np.sqrt(np.diag(bread @ jw.T @ cw @ jw @ bread))
     chi2 = sum(g.chi2 for g in gof)
-    dof = sum(g.dof for g in gof) - len(xf)
+    dof = sum(g.dof for g in gof) - int(free.sum())
     from scipy import stats
 
     out = {
@@ -218,9 +224,10 @@ def fit(n_cycles: int) -> None:
         "residual_evaluations": evals[0], "jacobian_evaluations": int(res.njev or 0),
         "status": res.message,
         "parameters": {
-            n: {"start": float(a), "fit": float(b), "error_diag_weights": float(e),
-                "error": float(ee), "true": float(t),
-                "pull": float((b - t) / ee) if ee > 0 else None}
+            n: {"start": float(a), "fit": float(b),
+                "error_diag_weights": float(e) if np.isfinite(e) else None,
+                "error": float(ee) if np.isfinite(ee) else None, "true": float(t),
+                "pull": float((b - t) / ee) if np.isfinite(ee) and ee > 0 else None}
             for n, a, b, e, ee, t in zip(FIT_NAMES, start, xf, err, err_exact, truth,
                                          strict=True)
         },
