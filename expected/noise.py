@@ -43,6 +43,7 @@ from scipy import linalg, stats
 from expected import _kernels, _sst_cov
 from expected.architectures import BinGrid, _sample_times, sst_moments
 from expected.macro_pixel import MacroPixelSolution, periodic_cumulative
+from spadbase.errors import ParameterError
 from tdc.params import CoincidenceParams, SstParams, TdcParams
 
 if TYPE_CHECKING:
@@ -165,6 +166,8 @@ def sst_difference_covariance(
     # by an amount the model does not carry; their ends are taken as uncorrelated
     av, ed = float(sol.avalanche.sum()), float(sol.edge.sum())
     fixed = math.exp(-max(av - ed, 0.0) / ed) if ed > 0.0 else 1.0
+    if sol.tables.fixed_width:  # a fixed pulse after each edge: re-triggers do not extend it
+        fixed = 1.0
     c = np.zeros((n, n))
     for j, w in ((lo, 1.0 - (lag - lo)), (lo + 1, lag - lo)):
         if w <= 0.0:
@@ -260,6 +263,13 @@ def sst_level_covariance(
     p = p if isinstance(p, SstParams) else SstParams.from_tdc(p)
     if p.mode != "level":
         raise ValueError("sst_level_covariance: the level mode only (edge mode is Poisson-like)")
+    if sol.tables.fixed_width:
+        raise ParameterError(
+            "spad.pulse_width_s",
+            sol.tables.high_s,
+            reason="> 0 with the passive or paralyzable model: the SST level covariance of "
+            "a fixed output pulse is not modelled (docs/expected.md 6)",
+        )
     dt = sol.dt_s
     s_abs = _sample_times(grid, p) / dt
     order = np.argsort(s_abs, kind="stable")
