@@ -564,58 +564,72 @@ def two_state_first_crossing(p_up, p_dn, low0, inside, conv):  # pragma: no cove
 @njit(cache=True, nogil=True, fastmath=True)
 def _advance_traps(
     rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, cell_v,
-    u, tail, out_av, out_edge, out_high, out_mass, out_e, surv, nxt,
+    u, tail, out_av, out_edge, out_high, out_mass, out_e, surv,
 ):  # pragma: no cover - numba  # fmt: skip
-    """:func:`advance_cycle` (not absorbing), also writing the last avalanche's trap value
-    ``out_e[c, k] = sum_j u[j] cell_v[c, j] + tail[0] tail[2 + c]`` at each step's start
-    (``cell_v[c, j]`` the step mean of ``exp(-age / tau_c)`` in cell ``j``)."""
+    """:func:`advance_cycle` (not absorbing, the same arithmetic), also writing the last
+    avalanche's trap value ``out_e[c, k] = sum_j u[j] cell_v[c, j] + tail[0] tail[2 + c]``
+    at each step's start (``cell_v[c, j]`` the step mean of ``exp(-age / tau_c)`` in
+    cell ``j``; class 0 inside the cell loop)."""
     n_c = u.shape[0]
     n_tr = ap_rate.shape[0]
+    cur = np.empty(n_c + 1)
+    nxt = np.empty(n_c + 1)
+    cur[:n_c] = u
     cv0 = cell_v[0]
+    r_prev = -1.0  # carriers are >= 0: the first step computes the survivals
     for k in range(rk.shape[0]):
         r = rk[k]
         out_e[0, k] = tail[0] * tail[2]  # class 0 completed in the cell loop below
         for c in range(1, n_tr):
-            s = tail[0] * tail[2 + c]
+            e = tail[0] * tail[2 + c]
             for j in range(n_c):
-                s += u[j] * cell_v[c, j]
-            out_e[c, k] = s
-        if r < _SMALL:
-            er = math.exp(-r)
-            for j in range(n_c):
-                y = r * cl[j]
-                p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
-                    1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
-                surv[j] = er * p * ea[j]
-        else:
-            for j in range(n_c):
-                surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
+                e += cur[j] * cell_v[c, j]
+            out_e[c, k] = e
+        if r != r_prev:
+            r_prev = r
+            if r < _TINY:
+                er = math.exp(-r)
+                for j in range(n_c):
+                    y = r * cl[j]
+                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0))))
+                    surv[j] = er * p * ea[j]
+            elif r < _SMALL:
+                er = math.exp(-r)
+                for j in range(n_c):
+                    y = r * cl[j]
+                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
+                        1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
+                    surv[j] = er * p * ea[j]
+            else:
+                for j in range(n_c):
+                    surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
         g_t = 1.0 - tail[1] * tail_kappa
         h_t = r * g_t
         for c in range(n_tr):
             h_t += g_t * ap_rate[c] * tail[2 + c]
-        a_t = tail[0] * -math.expm1(-h_t)
+        if h_t < _TINY:
+            a_t = tail[0] * (h_t * (1.0 - h_t * (0.5 - h_t * (1.0 / 6.0 - h_t * (
+                1.0 / 24.0 - h_t * (1.0 / 120.0))))))  # fmt: skip
+        else:
+            a_t = tail[0] * -math.expm1(-h_t)
         high = 0.0
-        mass = tail[0]
         av = a_t
         edge = a_t
         e0 = 0.0
         for j in range(n_c):
-            m = u[j]
-            a = m * (1.0 - surv[j])
+            m = cur[j]
+            s = m * surv[j]
+            a = m - s
             high += m * hf[j]
-            mass += m
             av += a
             edge += a * ef[j]
             e0 += m * cv0[j]
-            nxt[j] = m - a
+            nxt[j + 1] = s
         out_e[0, k] += e0
-        in_t = nxt[n_c - 1]
-        for j in range(n_c - 1, 0, -1):
-            u[j] = nxt[j - 1]
+        out_mass[k] = 1.0
+        in_t = nxt[n_c]
         tail[0] -= a_t
         out_high[k] = high
-        out_mass[k] = mass
         tot = tail[0] + in_t
         if tot > 0.0:
             tail[1] = (tail[0] * tail[1] + in_t * tail_cin) / tot
@@ -625,9 +639,11 @@ def _advance_traps(
         tail[1] *= tail_rho
         for c in range(n_tr):
             tail[2 + c] *= ap_rho[c]
-        u[0] = av
+        nxt[0] = av
         out_av[k] = av
         out_edge[k] = edge
+        cur, nxt = nxt, cur
+    u[:] = cur[:n_c]
 
 
 @njit(cache=True, nogil=True)
@@ -679,7 +695,6 @@ def steady_state_traps(
     prev = np.empty(n_x)
     d_old = np.zeros(n_x)
     surv = np.empty(n_c)
-    nxt = np.empty(n_c)
     e = np.empty((n_tr, n))
     r = np.empty(n)
     new_extra = np.empty(n)
@@ -692,7 +707,7 @@ def steady_state_traps(
             r[k] = rk[k] + out_extra[k]
         _advance_traps(r, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho,
                        tail_cin, cell_v, u, tail, out_av, out_edge, out_high, out_mass, e,
-                       surv, nxt)  # fmt: skip
+                       surv)  # fmt: skip
         # the avalanches that fill traps: all, but paralyzable restarts fill none
         _older_traps(out_edge if paralyzable else out_av, e, ap_rate, ap_rho, kappa, new_extra)
         dx = 0.0

@@ -445,7 +445,7 @@ def pending_trap_carriers(
     _kernels._advance_traps(
         np.ascontiguousarray(rk, np.float64), t.cl, t.ea, t.ef, t.hf, t.ap_rate, t.ap_rho,
         t.ap_cin, t.tail_kappa, t.tail_rho, t.tail_cin, cell_v, u, tail, av, edge, high, mass,
-        e, np.empty(t.n_cells), np.empty(t.n_cells),
+        e, np.empty(t.n_cells),
     )  # fmt: skip
     src = edge if t.paralyzable else av  # paralyzable restarts fill no trap
     _kernels._older_traps(src, e, t.ap_rate, t.ap_rho, kappa, out)
