@@ -30,6 +30,8 @@ from typing import Any, cast
 import numpy as np
 from numpy.random.bit_generator import ISeedSequence
 
+from detector import _sfc64
+
 __all__ = [
     "ChildGenerators",
     "Producer",
@@ -89,6 +91,10 @@ class ChildGenerators:
         entropy = rng.bit_generator.random_raw(4).view(np.uint32)
         self._words = np.random.SeedSequence(entropy).generate_state(4 * n, np.uint64)
         self._gens: list[np.random.Generator | None] = [None] * n
+        # the generators' states for detector._sfc64.fill, 16 words (128 bytes) apart:
+        # two threads advancing two of them never share a cache line
+        self._states = np.zeros(16 * n, np.uint64)
+        self._made = [False] * n
         self._spans: list[tuple[int, int]] = []
         self._spacers: list[object] = []
         self._lock = threading.Lock()
@@ -115,6 +121,24 @@ class ChildGenerators:
                 self._gens[i] = gen
         assert gen is not None
         return gen
+
+    def state(self, i: int) -> np.ndarray:
+        """Generator ``i``'s SFC64 state ``(a, b, c, w)`` for ``detector._sfc64.fill``.
+
+        The same stream as ``self[i]`` (the same seed), kept apart from it: a
+        block filled by ``fill(self.state(i), u, e)`` holds the values of
+        ``self[i].random(out=u)`` and then ``.standard_exponential(out=e)``
+        of a fresh ``self[i]``; a run uses one of the two forms per generator.
+        The array is advanced in place by every fill.
+        """
+        st = self._states[16 * i : 16 * i + 4]
+        if not self._made[i]:
+            with self._lock:
+                if not self._made[i]:
+                    seed = _Words(self._words[4 * i : 4 * i + 4])
+                    st[:] = _sfc64.state_of(np.random.SFC64(cast(Any, seed)))
+                    self._made[i] = True
+        return st
 
 
 class _Failed:

@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from detector import _kernels as K
-from detector import _streams, effects
+from detector import _sfc64, _streams, effects
 from detector.crosstalk import neighbour_indices, neighbour_probabilities
 from detector.dead_time import get_dead_time_model
 from detector.events import EVENT_DTYPE, Events
@@ -320,7 +320,8 @@ class _Run:
 
         # --- variate streams (detector._streams): three generators from rng ------
         # background blocks alternate between generators 0 and 1; the other
-        # variates (ux, ex, jz) come in blocks of generator 2
+        # variates (ux, ex, jz) come in blocks of generator 2; numpy's values,
+        # made by detector._sfc64.fill
         gens = _streams.ChildGenerators(rng, 3)
         inv_rate = 1.0 / total if total > 0.0 else 0.0
         sigma = spad.jitter_sigma_s
@@ -333,11 +334,14 @@ class _Run:
 
         def make_background(k: int, g: int) -> _Background:
             size = _block_size(BG_BLOCKS, k)
-            gen = gens[g]
+            state = gens.state(g)
             bufs = _streams.scratch(4, BG_BLOCKS[-1])  # the maker thread's own
-            ua = gen.random(out=bufs[0][:size])
-            ea = gen.standard_exponential(out=bufs[1][:size])
-            et = gen.standard_exponential(out=bufs[2][:size]) if tail_f > 0.0 else empty
+            # numpy's gen.random, gen.standard_exponential (x 2 with a tail), in numba
+            ua, ea = bufs[0][:size], bufs[1][:size]
+            _sfc64.fill(state, ua, ea)
+            et = bufs[2][:size] if tail_f > 0.0 else empty
+            if tail_f > 0.0:
+                _sfc64.fill(state, empty, et)
             batch = _streams.buffer(size, K.BATCH_DTYPE)
             dur = K.background_batch(ua, ea, et, inv_rate, sigma, tail_f, tail_tau, src,
                                      src_alias, stage, jit_zd, jit_tail, bufs[3][:size],
@@ -363,16 +367,16 @@ class _Run:
         def make_aux(k: int, g: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             # uniforms, exponentials, then the jitter offsets, each after a head
             n_u, n_e, n_j = first if k == 0 else AUX_BLOCKS[min(k, len(AUX_BLOCKS) - 1)]
-            gen = gens[2]
+            state = gens.state(2)
             ux = _streams.buffer(K.STREAM_HEAD + n_u)
             ex = _streams.buffer(K.STREAM_HEAD + n_e)
             jz = _streams.buffer(K.STREAM_HEAD + n_j)
-            gen.random(out=ux[K.STREAM_HEAD :])
-            gen.standard_exponential(out=ex[K.STREAM_HEAD :])
+            _sfc64.fill(state, ux[K.STREAM_HEAD :], ex[K.STREAM_HEAD :])
             if sigma > 0.0 or tail_f > 0.0:
                 bufs = _streams.scratch(4, BG_BLOCKS[-1])
-                uj = gen.random(out=bufs[0][:n_j])
-                ej = gen.standard_exponential(out=bufs[1][:n_j]) if tail_f > 0.0 else empty
+                uj = bufs[0][:n_j]
+                ej = bufs[1][:n_j] if tail_f > 0.0 else empty
+                _sfc64.fill(state, uj, ej)
                 K.jitter_block(uj, ej, sigma, tail_f, tail_tau, jit_zd, jit_tail,
                                jz[K.STREAM_HEAD :])  # fmt: skip
             else:
