@@ -42,9 +42,12 @@ RAY_KERNELS = tuple(
         "trace_step",
     )
 )
-SPAD_KERNELS = tuple(
-    f"detector._kernels.{k}"
-    for k in ("advance", "background_batch", "jitter_block", "source_table")
+SPAD_KERNELS = (
+    *(
+        f"detector._kernels.{k}"
+        for k in ("advance", "background_batch", "jitter_block", "source_table")
+    ),
+    "detector._sfc64.fill",
 )  # laser off (spadscan spad); a laser's pulse adds fold_signal
 SCAN_KERNELS = (
     *RAY_KERNELS,

@@ -77,13 +77,15 @@ def test_the_detector_helper_compiles_what_a_column_calls():
         jit_cache._compile_detector(0, ctx.chain_params.spad, ctx.instrument.layout,
                                     1.0 / config.laser.rep_rate_hz)
         names = ("source_table", "fold_signal", "background_batch", "jitter_block", "advance")
-        assert all(len(getattr(K, n).signatures) == 1 for n in names), "helper missed one"
+        from detector import _sfc64
+        kernels = {n: getattr(K, n) for n in names} | {"fill": _sfc64.fill}
+        assert all(len(k.signatures) == 1 for k in kernels.values()), "helper missed one"
         simulate_column(ctx, 0, column_seeds(0, ctx.plan.n_cols)[0])
-        print(json.dumps({n: len(getattr(K, n).signatures) for n in names}))
+        print(json.dumps({n: len(k.signatures) for n, k in kernels.items()}))
         """
     )
     out = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=600
     )
     counts = json.loads(out.stdout.strip().splitlines()[-1])
-    assert len(counts) == 5 and counts == dict.fromkeys(counts, 1)
+    assert len(counts) == 6 and counts == dict.fromkeys(counts, 1)
