@@ -198,29 +198,37 @@ def _check_response(response: OpticalResponse) -> tuple[np.ndarray, np.ndarray, 
     return spad.astype(np.intp), delay, fraction
 
 
+def _sample_order(spad: np.ndarray, node: np.ndarray, macro_of_spad: np.ndarray) -> np.ndarray:
+    """The order of the samples by macro-pixel, then node, ties in input order (stable).
+
+    numpy's stable argsort, outside the kernel: numba's ``argsort(kind="mergesort")``
+    costs ~3.5 s of compilation on a cold cache (issue 15) for a sort numpy does at
+    once; a stable sort's permutation is unique, so the order is the kernel's of old.
+    """
+    if not node.size:
+        return np.empty(0, np.int64)
+    n_lo = node.min()
+    span = node.max() - n_lo + 1
+    key = macro_of_spad[spad] * span + (node - n_lo)
+    return np.argsort(key, kind="stable").astype(np.int64, copy=False)
+
+
 @njit(cache=True, nogil=True)
-def _rows(spad, node, macro_of_spad, gap, max_span):  # pragma: no cover - numba
+def _rows(spad, node, macro_of_spad, order, gap, max_span):  # pragma: no cover - numba
     """Clusters and rows of the samples.
 
-    Samples are ordered by macro-pixel, then node; a new cluster starts at a new
+    Samples are taken in ``order`` (by macro-pixel, then node: :func:`_sample_order`);
+    a new cluster starts at a new
     macro-pixel, after a gap of more than ``gap`` nodes, or where the cluster
     would span more than ``max_span`` nodes. Every (SPAD, cluster) pair is a row,
     numbered here in order of first appearance.
 
-    Returns ``(order, cid, c_lo, c_hi, row, row_spad, row_cluster)``: the sample
-    order, each ordered sample's cluster, each cluster's first and last node,
+    Returns ``(cid, c_lo, c_hi, row, row_spad, row_cluster)``: each ordered
+    sample's cluster, each cluster's first and last node,
     each ordered sample's row, and each row's SPAD and cluster.
     """
     n = node.shape[0]
     n_spad = macro_of_spad.shape[0]
-    order = np.empty(n, np.int64)
-    if n:
-        n_lo = node.min()
-        span = node.max() - n_lo + 1
-        key = np.empty(n, np.int64)
-        for k in range(n):
-            key[k] = macro_of_spad[spad[k]] * span + (node[k] - n_lo)
-        order = np.argsort(key, kind="mergesort")
     cid = np.empty(n, np.int64)
     lo = np.empty(n, np.int64)
     hi = np.empty(n, np.int64)
@@ -252,7 +260,7 @@ def _rows(spad, node, macro_of_spad, gap, max_span):  # pragma: no cover - numba
             row_cluster[n_rows] = c
             n_rows += 1
         row[q] = row_of[s]
-    return (order, cid, lo[: c + 1].copy(), hi[: c + 1].copy(), row,
+    return (cid, lo[: c + 1].copy(), hi[: c + 1].copy(), row,
             row_spad[:n_rows].copy(), row_cluster[:n_rows].copy())  # fmt: skip
 
 
@@ -404,10 +412,12 @@ def photon_flux(
     j_lo, kernel = pulse_kernel(laser, dt)
     x = delay_s / dt
     node = np.floor(x).astype(np.int64)
-    order, cid, c_lo, c_hi, row, row_spad, row_cluster = _rows(
-        spad.astype(np.int64), node, np.asarray(layout.macro_of_spad, dtype=np.int64),
-        kernel.size, kernel.size,
-    )  # fmt: skip
+    spad64 = spad.astype(np.int64)
+    macro_of_spad = np.asarray(layout.macro_of_spad, dtype=np.int64)
+    order = _sample_order(spad64, node, macro_of_spad)
+    cid, c_lo, c_hi, row, row_spad, row_cluster = _rows(
+        spad64, node, macro_of_spad, order, kernel.size, kernel.size
+    )
     node, x, fraction = node[order], x[order], fraction[order]
     # rows grouped by SPAD, each SPAD's clusters in time order
     by_spad = np.lexsort((row_cluster, row_spad))
