@@ -12,10 +12,18 @@ run's own ru_maxrss) and prints one JSON document:
   threads; the frame's avalanche count beside it.
 - ``scaling``: ``columns_s`` for several columns x cycles, and the fitted cost
   per (column x cycle) and per column.
+- ``one_process``: the frame's columns one after the other in one process
+  (``threads=1``): CPU seconds (``time.process_time``) of the whole, wall time per
+  stage, and CPU seconds per numba entry kernel (the rest of a stage is numpy
+  and Python around them); the least CPU of ``--repeat`` runs.
+
+Every run records the load average before and after it (the machine may be
+shared: compare CPU seconds, not walls, under load) and the CPU seconds of
+``run_scan`` in the parent and in its worker processes.
 
 Numba's cache is warmed by a first, small run that is not reported.
 
-    python benchmarks/bench_frame.py [--repeat 3] [--workers N] [--no-scaling]
+    python benchmarks/bench_frame.py [--repeat 3] [--workers N] [--no-scaling] [--no-kernels]
 """
 
 from __future__ import annotations
@@ -26,8 +34,9 @@ import subprocess
 import sys
 
 _CHILD = r"""
-import json, sys, time, tempfile
+import json, os, resource, sys, time, tempfile
 t0 = time.perf_counter()
+load0 = os.getloadavg()[0]
 from spadscan.config import load_config, resolve_config
 from spadscan.pipeline import run_scan
 from spadscan.scenes import load_scene
@@ -37,13 +46,21 @@ t1 = time.perf_counter()
 bundle = load_scene("street", threads=1)
 _ = bundle.scene.embree  # build the Embree scene now, not inside the first column
 t2 = time.perf_counter()
+def _cpu():
+    r, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime, c.ru_utime + c.ru_stime
+c2 = _cpu()
 with tempfile.TemporaryDirectory() as out:
     result = run_scan(config, bundle, out_dir=out, seed=0, workers=workers, progress=False,
                       preview=preview)
 t3 = time.perf_counter()
+c3 = _cpu()
 m = result.metrics
 print(json.dumps({
     "import_s": t1 - t0, "scene_s": t2 - t1, "total_s": t3 - t2,
+    # CPU of run_scan (columns and files): this process and its (reaped) worker processes
+    "run_scan_cpu_s": {"parent": c3[0] - c2[0], "workers": c3[1] - c2[1]},
+    "load_average": [load0, os.getloadavg()[0]],
     "columns_s": m["columns_elapsed_s"], "outputs_s": (t3 - t2) - m["columns_elapsed_s"],
     "stage_thread_s": m["stage_thread_s"], "avalanches": m["avalanches"],
     "rays_traced": m["rays_traced"], "frame_shape": m["frame_shape"],
@@ -55,6 +72,69 @@ print(json.dumps({
                               for a, v in m["architectures"].items()},
 }))
 """
+
+
+# The frame's columns one after the other in one process (threads=1): CPU time per
+# stage and per kernel (time.process_time around every call of the numba entry kernels
+# the chain calls from Python; the rest of a stage is numpy and Python around them).
+_KERNELS = r"""
+import collections, json, os, sys, time
+from spadscan.config import load_config, resolve_config
+from spadscan.scenes import load_scene
+from spadscan import scan as S
+import detector._kernels as DK, detector._sfc64 as DR, tdc._kernels as TK
+acc, calls = collections.defaultdict(float), collections.Counter()
+def wrap(mod, name, label):
+    f = getattr(mod, name)
+    def timed(*a, **k):
+        t = time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            acc[label] += time.process_time() - t
+            calls[label] += 1
+    setattr(mod, name, timed)
+for n in ("advance", "background_batch", "jitter_block", "fold_signal", "source_table"):
+    wrap(DK, n, "detector." + n)
+wrap(DR, "fill", "detector.sfc64_fill (the variates)")
+for n in ("group_edges", "or_rising_edges", "first_photon_hist", "coincidence_hist",
+          "multi_event_hist", "sst_level_hist", "sst_edge_hist", "peak_rows"):
+    wrap(TK, n, "tdc." + n)
+config = resolve_config(load_config("automotive", None, json.loads(sys.argv[1])))
+bundle = load_scene("street", threads=1)
+_ = bundle.scene.embree
+ctx = S.ScanContext.build(config, bundle)
+seeds = S.column_seeds(0, ctx.plan.n_cols)
+S.simulate_column(ctx, 0, seeds[0])  # numba's kernels loaded, buffers made
+acc.clear(); calls.clear()
+stage = collections.defaultdict(float)
+load0 = os.getloadavg()[0]
+c0, w0 = time.process_time(), time.perf_counter()
+avalanches = 0
+for j in range(ctx.plan.n_cols):
+    col = S.simulate_column(ctx, j, seeds[j])
+    avalanches += col.avalanches
+    for k, v in col.elapsed_s.items():
+        stage[k] += v
+cpu = time.process_time() - c0
+print(json.dumps({
+    "columns": ctx.plan.n_cols, "cpu_s": cpu, "wall_s": time.perf_counter() - w0,
+    "load_average": [load0, os.getloadavg()[0]], "avalanches": avalanches,
+    "stage_wall_s": dict(stage),
+    "kernel_cpu_s": dict(sorted(acc.items(), key=lambda kv: -kv[1])),
+    "kernel_calls": dict(calls),
+}))
+"""
+
+
+def _kernel_split(sets: list[str]) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", _KERNELS, json.dumps(sets)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _run(sets: list[str], workers: int | None, preview: bool = True) -> dict:
@@ -72,6 +152,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="runs of the full frame [3]")
     ap.add_argument("--workers", type=int, default=None, help="column threads [one per core]")
     ap.add_argument("--no-scaling", action="store_true", help="only the full frame")
+    ap.add_argument(
+        "--no-kernels", action="store_true", help="skip the per-kernel CPU split (one process)"
+    )
     args = ap.parse_args()
 
     _run(["scan.fov_x_deg=2"], args.workers, preview=False)  # warm numba's cache
@@ -82,8 +165,12 @@ def main() -> None:
         "frame": best,
         "frame_columns_s_all_runs": [r["columns_s"] for r in runs],
         "frame_total_s_all_runs": [r["total_s"] for r in runs],
-        "targets": {"frame_s": 3.0, "memory_mb": 2048},
+        "targets": {"frame_s": 1.0, "memory_mb": 2048},
     }
+    if not args.no_kernels:
+        split = [_kernel_split([]) for _ in range(max(1, args.repeat))]
+        doc["one_process"] = min(split, key=lambda r: r["cpu_s"])
+        doc["one_process_cpu_s_all_runs"] = [r["cpu_s"] for r in split]
     if not args.no_scaling:
         sizes = [(48, 100), (96, 100), (192, 100), (192, 50), (192, 200)]
         rows = []
