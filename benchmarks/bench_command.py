@@ -15,6 +15,10 @@ Prints one JSON document (issue 15). Every figure is named for what it is:
   each PLY, preview, metrics JSON), in one warm process.
 - ``import``: ``python -X importtime -c "import spadscan.cli"`` and, for a whole
   warm ``spadscan scan``, the import time per top-level package it loads.
+- ``compile_one_column`` (with ``--compile-profile``): one column of the default
+  scan in one process on another empty cache: CPU seconds of numba's
+  compilation per entry kernel (``numba.core.event``'s compile events; the
+  helpers a kernel calls are inside its figure) and of the column in all.
 - ``cli_rates``: the rates ``spadscan spad`` (5e7 cps on 4 x 4 SPADs) and
   ``spadscan power-ratio`` print, warm, beside the kernel benchmarks
   (``bench_detector.py``, ``bench_raytrace.py``) with ``--kernel-benchmarks``.
@@ -23,6 +27,7 @@ The machine may be shared: every timed figure is the minimum of ``--repeat``
 runs and ``load_average`` is recorded before and after.
 
     python benchmarks/bench_command.py [--repeat 3] [--no-cold] [--kernel-benchmarks]
+        [--compile-profile]
 """
 
 from __future__ import annotations
@@ -79,6 +84,41 @@ with tempfile.TemporaryDirectory() as out:
     write_json(r.metrics, str(out / "metrics.json"))
     t["metrics_json"] = time.perf_counter() - t0
 print(json.dumps(t))
+"""
+
+
+# One column of the default scan in one process on an empty cache: the CPU seconds of
+# numba's compilation of each entry kernel (its helpers included), from numba's
+# "numba:compile" events (numba.core.event), and the column's CPU seconds in all.
+_COMPILE = r"""
+import json, os, sys, time
+import numba.core.event as ev
+rec, stack = {}, []
+class Timer(ev.Listener):
+    def on_start(self, event):
+        stack.append(time.process_time())
+    def on_end(self, event):
+        c0 = stack.pop()
+        if not stack:  # an entry kernel: the helpers it compiles are inside its time
+            d = event.data["dispatcher"].py_func
+            name = f"{d.__module__}.{d.__name__}"
+            rec[name] = rec.get(name, 0.0) + time.process_time() - c0
+ev.register("numba:compile", Timer())
+c0, w0, load0 = time.process_time(), time.perf_counter(), os.getloadavg()[0]
+from spadscan.config import load_config, resolve_config
+from spadscan.scenes import load_scene
+from spadscan import scan as S
+config = resolve_config(load_config("automotive", None, []))
+ctx = S.ScanContext.build(config, load_scene("street", threads=1))
+c1 = time.process_time()
+S.simulate_column(ctx, 96, S.column_seeds(0, ctx.plan.n_cols)[96])
+c2 = time.process_time()
+print(json.dumps({
+    "imports_setup_cpu_s": c1 - c0, "column_cpu_s": c2 - c1, "total_cpu_s": c2 - c0,
+    "total_wall_s": time.perf_counter() - w0, "load_average": [load0, os.getloadavg()[0]],
+    "compile_cpu_s_sum": sum(rec.values()),
+    "compile_cpu_s": {k: round(v, 3) for k, v in sorted(rec.items(), key=lambda kv: -kv[1])},
+}))
 """
 
 
@@ -150,12 +190,30 @@ def main() -> None:
         action="store_true",
         help="also run bench_detector.py and bench_raytrace.py for the rates the CLIs are held to",
     )
+    ap.add_argument(
+        "--compile-profile",
+        action="store_true",
+        help="also compile one column in one process on another empty cache: CPU per kernel",
+    )
     args = ap.parse_args()
     n = max(1, args.repeat)
     doc: dict = {
         "machine_cores": len(os.sched_getaffinity(0)),
         "load_average_before": list(os.getloadavg()),
     }
+    if args.compile_profile:
+        fresh = tempfile.mkdtemp(prefix="spadscan-numba-")
+        try:
+            proc = subprocess.run(
+                [sys.executable, "-c", _COMPILE],
+                env=_env(fresh),
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            doc["compile_one_column"] = json.loads(proc.stdout.strip().splitlines()[-1])
+        finally:
+            shutil.rmtree(fresh, ignore_errors=True)
     cache = tempfile.mkdtemp(prefix="spadscan-numba-")
     try:
         if not args.no_cold:
