@@ -99,27 +99,13 @@ def group_edges(
     n_spad = macro_of_spad.shape[0]
     below = np.nextafter(period, 0.0)
     near = 0.999999 * period  # below this, floor(t / period) is 0 whatever the rounding
-    ordered = True
     counts = np.zeros(n_macro, np.int64)
-    c_prev = np.int64(0)
-    t_prev = 0.0
-    for i in range(n):  # check and count (the normalised times are remade below, not stored)
+    for i in range(n):  # check and count: the SPADs only (the times are read once, below)
         s = spad[i]
         if s < 0 or s >= n_spad:
             e = np.empty(0, np.int64)
             f = np.empty(0)
             return 2, e, e, f, f, f
-        c = cycle[i] - first_cycle
-        t = ts_in[i]
-        if t < 0.0 or t >= near:  # as numpy: shift = floor(t / period), then clip
-            sh = np.int64(np.floor(t / period))
-            if sh != 0:
-                c += sh
-                t = min(max(t - sh * period, 0.0), below)
-        if i > 0 and (c < c_prev or (c == c_prev and t < t_prev)):
-            ordered = False
-        c_prev = c
-        t_prev = t
         counts[macro_of_spad[s]] += 1
     pos = np.empty(n_macro, np.int64)
     acc = np.int64(0)
@@ -141,15 +127,22 @@ def group_edges(
     pos_u = np.empty(n_macro, np.uint64)
     for m in range(n_macro):
         pos_u[m] = pos[m]
+    ordered = True
+    c_prev = np.int64(0)
+    t_prev = 0.0
     for i in range(n):  # stable scatter: the (cycle, t_s) order is kept inside each macro-pixel
         s = spad[i]
         c = cycle[i] - first_cycle
         t = ts_in[i]
-        if t < 0.0 or t >= near:
+        if t < 0.0 or t >= near:  # as numpy: shift = floor(t / period), then clip
             sh = np.int64(np.floor(t / period))
             if sh != 0:
                 c += sh
                 t = min(max(t - sh * period, 0.0), below)
+        if i > 0 and (c < c_prev or (c == c_prev and t < t_prev)):
+            ordered = False
+        c_prev = c
+        t_prev = t
         mu = np.uint64(macro_of_spad[np.uint64(s)])  # s >= 0: checked in the first pass
         j = pos_u[mu]
         pos_u[mu] = j + _U1
