@@ -7,7 +7,8 @@ make the next blocks on a helper thread while :func:`advance` runs.
 
 Randomness. The kernels never touch numba's internal generator. Every random
 number comes from arrays that the Python driver fills from ``numpy.random``
-generators derived from the caller's generator (``detector._streams``), one
+generators derived from the caller's generator (``detector._streams``; the
+values of numpy's SFC64 generators, made by ``detector._sfc64.fill``), one
 generator per *stream*, each stream read strictly in order:
 
 - the background + dark arrivals of the whole array, in blocks: per arrival a
