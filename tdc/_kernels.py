@@ -301,16 +301,20 @@ def coincidence_hist(
     """
     n_macro = starts.shape[0] - 1
     for m in range(n_macro):
-        lo = starts[m]
+        # unsigned indices in the loop over the edges (no negative-index wrap-around)
+        first = np.uint64(starts[m])
+        lo = first
+        row = counts[m]
         last_c = -1
         n_conv = 0
-        for i in range(starts[m], starts[m + 1]):
-            while t_abs[lo] <= t_abs[i] - tau:
-                lo += 1
-            n_open = i - lo + 1
-            if lo == starts[m]:  # windows of the previous chunk's edges may still be open
+        for i in range(first, np.uint64(starts[m + 1])):
+            early = t_abs[i] - tau
+            while t_abs[lo] <= early:
+                lo += _U1
+            n_open = np.int64(i) - np.int64(lo) + 1
+            if lo == first:  # windows of the previous chunk's edges may still be open
                 for j in range(k):
-                    if prev[m, j] > t_abs[i] - tau:
+                    if prev[m, j] > early:
                         n_open += 1
             if n_open != k:  # below threshold, or the comparator was already high
                 continue
@@ -325,7 +329,7 @@ def coincidence_hist(
             n_conv += 1
             b = convert_bin(ts[i], edges)
             if b < n_bins:
-                counts[m, b] += 1
+                row[np.uint64(b)] += 1  # b >= 0: ts >= 0
         # keep the last k edge times for the next chunk
         n_new = starts[m + 1] - starts[m]
         keep = np.empty(k)
