@@ -580,13 +580,14 @@ def _level_unsaturated(
                 n_out += 1
     if cnt > lim:
         return False, n_out
-    for i in range(lo, hi):
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wrap-around checks
         base, g0, g1 = _global_run(cyc[i], k0[i], k1[i], n_bins)
         if g1 <= g0:
             continue  # the pulse falls between two samples
         if g1 - base <= n_bins and base >= 0 and base < g_max:
-            diff[g0 - base] += 1  # the common case: inside one cycle of this chunk
-            diff[g1 - base] -= 1
+            # the common case: inside one cycle of this chunk (g - base = k0, k1 >= 0)
+            diff[np.uint64(g0 - base)] += 1
+            diff[np.uint64(g1 - base)] -= 1
         else:
             _add_range(diff, g0, g1, 1, n_bins, n_cycles)
             if g1 > g_max:
@@ -595,9 +596,9 @@ def _level_unsaturated(
                 carry_out[n_out] = g1 - g_max
                 n_out += 1
         d_max = max(d_max, g1 - g0)
-        if cnt >= lim and g0 - ring[(cnt - lim) & mask] < d_max:
+        if cnt >= lim and g0 - ring[np.uint64((cnt - lim) & mask)] < d_max:
             return False, n_out
-        ring[cnt & mask] = g0
+        ring[np.uint64(cnt & mask)] = g0
         cnt += 1
     return True, n_out
 
@@ -706,10 +707,11 @@ def sst_level_hist(
             diff[:] = 0
             _level_swept(lo, hi, cyc, k0, k1, n_cycles, n_bins, max_level, carry[m], diff, active)
         acc = np.int64(0)
-        for k in range(n_bins):
+        row = counts[m]
+        for k in range(np.uint64(n_bins)):  # unsigned: no wrap-around checks
             acc += diff[k]
             diff[k] = 0
-            counts[m, k] += acc
+            row[k] += acc
         diff[n_bins] = 0
     return counts
 
