@@ -804,56 +804,61 @@ def pairwise_sum(a, lo, n):  # pragma: no cover - numba
 def _window_peak_int(row, n_w):  # pragma: no cover - numba
     """First start of the largest sum of ``n_w`` consecutive integer counts (np.argmax of
     the window sums; integers are exact, so running sums give the same comparisons)."""
+    # unsigned indices (no wrap-around checks); 1 <= n_w <= n
     n = row.shape[0]
+    w = np.uint64(n_w)
     s = row[0] - row[0]
-    for k in range(n_w):
+    for k in range(w):
         s += row[k]
     best = s
-    for j in range(1, n - n_w + 1):
-        s += row[j + n_w - 1] - row[j - 1]
+    for j in range(_U1, np.uint64(n - n_w + 1)):
+        s += row[j + w - _U1] - row[j - _U1]
         best = max(best, s)
     s = row[0] - row[0]
-    for k in range(n_w):
+    for k in range(w):
         s += row[k]
-    j0 = 0
+    j0 = np.uint64(0)
     while s != best:
-        s += row[j0 + n_w] - row[j0]
-        j0 += 1
-    return j0
+        s += row[j0 + w] - row[j0]
+        j0 += _U1
+    return np.int64(j0)
 
 
 @njit(cache=True, nogil=True)
 def _window_peak_float(row, n_w, cs, sums):  # pragma: no cover - numba
     """The same for float counts from sequential prefix sums ``cs`` (as np.cumsum)."""
+    # unsigned indices (no wrap-around checks); 1 <= n_w <= n
     n = row.shape[0]
+    w = np.uint64(n_w)
     acc = 0.0
     cs[0] = 0.0
-    for k in range(n):
+    for k in range(np.uint64(n)):
         acc += row[k]
-        cs[k + 1] = acc
-    for j in range(n - n_w + 1):
-        sums[j] = cs[j + n_w] - cs[j]
+        cs[k + _U1] = acc
+    m = np.uint64(n - n_w + 1)
+    for j in range(m):
+        sums[j] = cs[j + w] - cs[j]
     j0 = 0
     best = sums[0]
-    for j in range(1, n - n_w + 1):
+    for j in range(_U1, m):
         if sums[j] > best:
             best = sums[j]
-            j0 = j
+            j0 = np.int64(j)
     return j0
 
 
 @njit(cache=True, nogil=True)
 def _run_sum(a, lo, hi, acc):  # pragma: no cover - numba
-    """``acc + a[lo] + ... + a[hi - 1]``, added in order."""
-    for k in range(lo, hi):
+    """``acc + a[lo] + ... + a[hi - 1]``, added in order (0 <= lo)."""
+    for k in range(np.uint64(lo), np.uint64(max(hi, lo))):  # unsigned: no wrap-around checks
         acc += a[k]
     return acc
 
 
 @njit(cache=True, nogil=True)
 def _run_sum_div(a, lo, hi, acc, div):  # pragma: no cover - numba
-    """``acc + a[lo] / div + ... + a[hi - 1] / div``, added in order."""
-    for k in range(lo, hi):
+    """``acc + a[lo] / div + ... + a[hi - 1] / div``, added in order (0 <= lo)."""
+    for k in range(np.uint64(lo), np.uint64(max(hi, lo))):  # unsigned: no wrap-around checks
         acc += np.float64(a[k]) / div
     return acc
 
