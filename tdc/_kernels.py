@@ -418,7 +418,7 @@ def _runs_uniform(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: 
     nb = np.float64(n_bins)
     per_lo = period - _EPS_BIN / inv_b
     n_bad = 0
-    for i in range(ts.shape[0]):
+    for i in range(np.uint64(ts.shape[0])):  # unsigned: no wrap-around checks
         y0, y1, te, sh = _pulse_ends(ts[i], dur[i], period, inv_b)
         a0 = np.floor(y0)
         f0 = y0 - a0
@@ -442,7 +442,7 @@ def _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: n
     nb = np.int64(n_bins)
     per_lo = period - _EPS_BIN / inv_b
     n_bad = 0
-    for i in range(ts.shape[0]):
+    for i in range(np.uint64(ts.shape[0])):  # unsigned: no wrap-around checks
         y0, y1, te, sh = _pulse_ends(ts[i], dur[i], period, inv_b)
         if y0 < 0.0 or te >= per_lo:
             bad[i] = True
