@@ -71,7 +71,7 @@ SCAN_KERNELS = (
 # (tdc._kernels.pairwise_sum has an explicit signature: it compiles, or loads, on import)
 _COMPILE_S = {
     "raycast._kernels": 10.0,
-    "optics.photon_flux": 7.0,
+    "optics.photon_flux": 5.0,  # _rows without numba's mergesort (issue 15, second pass)
     "detector._kernels": 15.0,
     "tdc._kernels": 20.0,
 }
