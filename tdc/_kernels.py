@@ -99,27 +99,13 @@ def group_edges(
     n_spad = macro_of_spad.shape[0]
     below = np.nextafter(period, 0.0)
     near = 0.999999 * period  # below this, floor(t / period) is 0 whatever the rounding
-    ordered = True
     counts = np.zeros(n_macro, np.int64)
-    c_prev = np.int64(0)
-    t_prev = 0.0
-    for i in range(n):  # check and count (the normalised times are remade below, not stored)
+    for i in range(n):  # check and count: the SPADs only (the times are read once, below)
         s = spad[i]
         if s < 0 or s >= n_spad:
             e = np.empty(0, np.int64)
             f = np.empty(0)
             return 2, e, e, f, f, f
-        c = cycle[i] - first_cycle
-        t = ts_in[i]
-        if t < 0.0 or t >= near:  # as numpy: shift = floor(t / period), then clip
-            sh = np.int64(np.floor(t / period))
-            if sh != 0:
-                c += sh
-                t = min(max(t - sh * period, 0.0), below)
-        if i > 0 and (c < c_prev or (c == c_prev and t < t_prev)):
-            ordered = False
-        c_prev = c
-        t_prev = t
         counts[macro_of_spad[s]] += 1
     pos = np.empty(n_macro, np.int64)
     acc = np.int64(0)
@@ -141,15 +127,22 @@ def group_edges(
     pos_u = np.empty(n_macro, np.uint64)
     for m in range(n_macro):
         pos_u[m] = pos[m]
+    ordered = True
+    c_prev = np.int64(0)
+    t_prev = 0.0
     for i in range(n):  # stable scatter: the (cycle, t_s) order is kept inside each macro-pixel
         s = spad[i]
         c = cycle[i] - first_cycle
         t = ts_in[i]
-        if t < 0.0 or t >= near:
+        if t < 0.0 or t >= near:  # as numpy: shift = floor(t / period), then clip
             sh = np.int64(np.floor(t / period))
             if sh != 0:
                 c += sh
                 t = min(max(t - sh * period, 0.0), below)
+        if i > 0 and (c < c_prev or (c == c_prev and t < t_prev)):
+            ordered = False
+        c_prev = c
+        t_prev = t
         mu = np.uint64(macro_of_spad[np.uint64(s)])  # s >= 0: checked in the first pass
         j = pos_u[mu]
         pos_u[mu] = j + _U1
@@ -308,16 +301,20 @@ def coincidence_hist(
     """
     n_macro = starts.shape[0] - 1
     for m in range(n_macro):
-        lo = starts[m]
+        # unsigned indices in the loop over the edges (no negative-index wrap-around)
+        first = np.uint64(starts[m])
+        lo = first
+        row = counts[m]
         last_c = -1
         n_conv = 0
-        for i in range(starts[m], starts[m + 1]):
-            while t_abs[lo] <= t_abs[i] - tau:
-                lo += 1
-            n_open = i - lo + 1
-            if lo == starts[m]:  # windows of the previous chunk's edges may still be open
+        for i in range(first, np.uint64(starts[m + 1])):
+            early = t_abs[i] - tau
+            while t_abs[lo] <= early:
+                lo += _U1
+            n_open = np.int64(i) - np.int64(lo) + 1
+            if lo == first:  # windows of the previous chunk's edges may still be open
                 for j in range(k):
-                    if prev[m, j] > t_abs[i] - tau:
+                    if prev[m, j] > early:
                         n_open += 1
             if n_open != k:  # below threshold, or the comparator was already high
                 continue
@@ -332,7 +329,7 @@ def coincidence_hist(
             n_conv += 1
             b = convert_bin(ts[i], edges)
             if b < n_bins:
-                counts[m, b] += 1
+                row[np.uint64(b)] += 1  # b >= 0: ts >= 0
         # keep the last k edge times for the next chunk
         n_new = starts[m + 1] - starts[m]
         keep = np.empty(k)
@@ -421,7 +418,7 @@ def _runs_uniform(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: 
     nb = np.float64(n_bins)
     per_lo = period - _EPS_BIN / inv_b
     n_bad = 0
-    for i in range(ts.shape[0]):
+    for i in range(np.uint64(ts.shape[0])):  # unsigned: no wrap-around checks
         y0, y1, te, sh = _pulse_ends(ts[i], dur[i], period, inv_b)
         a0 = np.floor(y0)
         f0 = y0 - a0
@@ -445,7 +442,7 @@ def _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: n
     nb = np.int64(n_bins)
     per_lo = period - _EPS_BIN / inv_b
     n_bad = 0
-    for i in range(ts.shape[0]):
+    for i in range(np.uint64(ts.shape[0])):  # unsigned: no wrap-around checks
         y0, y1, te, sh = _pulse_ends(ts[i], dur[i], period, inv_b)
         if y0 < 0.0 or te >= per_lo:
             bad[i] = True
@@ -583,13 +580,14 @@ def _level_unsaturated(
                 n_out += 1
     if cnt > lim:
         return False, n_out
-    for i in range(lo, hi):
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wrap-around checks
         base, g0, g1 = _global_run(cyc[i], k0[i], k1[i], n_bins)
         if g1 <= g0:
             continue  # the pulse falls between two samples
         if g1 - base <= n_bins and base >= 0 and base < g_max:
-            diff[g0 - base] += 1  # the common case: inside one cycle of this chunk
-            diff[g1 - base] -= 1
+            # the common case: inside one cycle of this chunk (g - base = k0, k1 >= 0)
+            diff[np.uint64(g0 - base)] += 1
+            diff[np.uint64(g1 - base)] -= 1
         else:
             _add_range(diff, g0, g1, 1, n_bins, n_cycles)
             if g1 > g_max:
@@ -598,9 +596,9 @@ def _level_unsaturated(
                 carry_out[n_out] = g1 - g_max
                 n_out += 1
         d_max = max(d_max, g1 - g0)
-        if cnt >= lim and g0 - ring[(cnt - lim) & mask] < d_max:
+        if cnt >= lim and g0 - ring[np.uint64((cnt - lim) & mask)] < d_max:
             return False, n_out
-        ring[cnt & mask] = g0
+        ring[np.uint64(cnt & mask)] = g0
         cnt += 1
     return True, n_out
 
@@ -709,10 +707,11 @@ def sst_level_hist(
             diff[:] = 0
             _level_swept(lo, hi, cyc, k0, k1, n_cycles, n_bins, max_level, carry[m], diff, active)
         acc = np.int64(0)
-        for k in range(n_bins):
+        row = counts[m]
+        for k in range(np.uint64(n_bins)):  # unsigned: no wrap-around checks
             acc += diff[k]
             diff[k] = 0
-            counts[m, k] += acc
+            row[k] += acc
         diff[n_bins] = 0
     return counts
 
@@ -805,56 +804,61 @@ def pairwise_sum(a, lo, n):  # pragma: no cover - numba
 def _window_peak_int(row, n_w):  # pragma: no cover - numba
     """First start of the largest sum of ``n_w`` consecutive integer counts (np.argmax of
     the window sums; integers are exact, so running sums give the same comparisons)."""
+    # unsigned indices (no wrap-around checks); 1 <= n_w <= n
     n = row.shape[0]
+    w = np.uint64(n_w)
     s = row[0] - row[0]
-    for k in range(n_w):
+    for k in range(w):
         s += row[k]
     best = s
-    for j in range(1, n - n_w + 1):
-        s += row[j + n_w - 1] - row[j - 1]
+    for j in range(_U1, np.uint64(n - n_w + 1)):
+        s += row[j + w - _U1] - row[j - _U1]
         best = max(best, s)
     s = row[0] - row[0]
-    for k in range(n_w):
+    for k in range(w):
         s += row[k]
-    j0 = 0
+    j0 = np.uint64(0)
     while s != best:
-        s += row[j0 + n_w] - row[j0]
-        j0 += 1
-    return j0
+        s += row[j0 + w] - row[j0]
+        j0 += _U1
+    return np.int64(j0)
 
 
 @njit(cache=True, nogil=True)
 def _window_peak_float(row, n_w, cs, sums):  # pragma: no cover - numba
     """The same for float counts from sequential prefix sums ``cs`` (as np.cumsum)."""
+    # unsigned indices (no wrap-around checks); 1 <= n_w <= n
     n = row.shape[0]
+    w = np.uint64(n_w)
     acc = 0.0
     cs[0] = 0.0
-    for k in range(n):
+    for k in range(np.uint64(n)):
         acc += row[k]
-        cs[k + 1] = acc
-    for j in range(n - n_w + 1):
-        sums[j] = cs[j + n_w] - cs[j]
+        cs[k + _U1] = acc
+    m = np.uint64(n - n_w + 1)
+    for j in range(m):
+        sums[j] = cs[j + w] - cs[j]
     j0 = 0
     best = sums[0]
-    for j in range(1, n - n_w + 1):
+    for j in range(_U1, m):
         if sums[j] > best:
             best = sums[j]
-            j0 = j
+            j0 = np.int64(j)
     return j0
 
 
 @njit(cache=True, nogil=True)
 def _run_sum(a, lo, hi, acc):  # pragma: no cover - numba
-    """``acc + a[lo] + ... + a[hi - 1]``, added in order."""
-    for k in range(lo, hi):
+    """``acc + a[lo] + ... + a[hi - 1]``, added in order (0 <= lo)."""
+    for k in range(np.uint64(lo), np.uint64(max(hi, lo))):  # unsigned: no wrap-around checks
         acc += a[k]
     return acc
 
 
 @njit(cache=True, nogil=True)
 def _run_sum_div(a, lo, hi, acc, div):  # pragma: no cover - numba
-    """``acc + a[lo] / div + ... + a[hi - 1] / div``, added in order."""
-    for k in range(lo, hi):
+    """``acc + a[lo] / div + ... + a[hi - 1] / div``, added in order (0 <= lo)."""
+    for k in range(np.uint64(lo), np.uint64(max(hi, lo))):  # unsigned: no wrap-around checks
         acc += np.float64(a[k]) / div
     return acc
 
