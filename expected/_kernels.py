@@ -160,7 +160,8 @@ def steady_state(
     error decays geometrically with the second eigenvalue ``lambda``; when two
     consecutive changes are close to parallel, the state is moved to the
     limit of the geometric series, ``x + d lambda / (1 - lambda)`` (Aitken's
-    delta-squared on the dominant mode), and the next cycle checks it.
+    delta-squared on the dominant mode), and the next cycle checks it; the state is
+    then renormalised to mass 1 (an extrapolated entry clipped at 0 adds mass).
     """
     n_c = u.shape[0]
     n_s = n_c + tail.shape[0]
@@ -196,6 +197,14 @@ def steady_state(
                     u[j] = max(u[j] + f * d_old[j], 0.0)
                 for j in range(tail.shape[0]):
                     tail[j] = max(tail[j] + f * d_old[n_c + j], 0.0)
+                # the cycle map keeps the mass (u and tail[0]; tail[1:] are means over the
+                # tail): undo what the clipping at 0 added, which no later cycle removes
+                tot = tail[0]
+                for j in range(n_c):
+                    tot += u[j]
+                for j in range(n_c):
+                    u[j] /= tot
+                tail[0] /= tot
                 have_old = False
                 continue
         have_old = True
