@@ -737,7 +737,11 @@ def residual_structure(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     r"""Where the residuals sit: five summaries of the normalised residuals :math:`z_{rk}`.
 
     - ``relative_to_return``: :math:`Z_j = \sum_r z_{r,k_r+j} / \sqrt{R_j}` over the runs,
-      aligned on each run's return bin :math:`k_r` (timing tail, ghost, afterpulsing);
+      aligned on each run's return bin :math:`k_r` (timing tail, ghost, afterpulsing), over
+      lags :math:`j` from -16 bins to the ghost's longest delay (15 ns) or 80 bins, whichever
+      is longer: sized in time, so an 8 ps bin sees a ghost 10 ns out; its
+      ``ghost_peak_time_s`` is the lag of the largest :math:`Z_j` inside the ghost's delay
+      limits (the ghost's start scan adds it);
     - ``fixed_time``: the same at fixed bin across runs (stray light);
     - ``phase``: folded modulo the 16 phases (phase skew);
     - ``signal_scaling`` / ``background_scaling``: Spearman correlation of each run's
@@ -760,8 +764,12 @@ def residual_structure(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     b = float(models[0].run.bin_s)
     t0 = float(models[0].run.t0_s)
     out["fixed_time"] = _stack_summary(stack, t0 + (np.arange(n_max) + 0.5) * b)
-    # relative to the return
-    lo, hi = -16, 80
+    # relative to the return: sized in time, not bins (issue 13: at 8 ps bins 80 bins are
+    # 0.64 ns, short of a ghost 0.5-10 ns after its return), to the ghost's longest delay or
+    # 80 bins, whichever is longer (so bins of >= 188 ps keep their 80)
+    lo = -16
+    b = float(models[0].run.bin_s)
+    hi = max(80, math.ceil(CANDIDATES["ghost"].limits["delay_s"][1] / b) + 1)
     acc, cnt = np.zeros(hi - lo), np.zeros(hi - lo)
     for m, z in zip(models, zs, strict=True):
         k_r = int(round((m.return_s - m.run.t0_s) / m.run.bin_s))
@@ -770,7 +778,15 @@ def residual_structure(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
                 acc[j - lo] += z[k_r + j]
                 cnt[j - lo] += 1
     stack = np.where(cnt > 0, acc / np.sqrt(np.maximum(cnt, 1)), 0.0)
-    out["relative_to_return"] = _stack_summary(stack, (np.arange(lo, hi)) * b)
+    lags = np.arange(lo, hi)
+    keep = (cnt > 0) | (lags < 80)  # lags no run reaches beyond the first 80 bins: not counted
+    out["relative_to_return"] = _stack_summary(stack[keep], (lags * b)[keep])
+    # where a ghost would sit: the largest Z_j at a lag inside the ghost's delay limits
+    g_lo, g_hi = CANDIDATES["ghost"].limits["delay_s"]
+    inside = (lags * b > g_lo) & (lags * b < g_hi) & (cnt > 0)
+    out["relative_to_return"]["ghost_peak_time_s"] = (
+        float(lags[inside][int(np.argmax(stack[inside]))] * b) if np.any(inside) else None
+    )
     # phases
     acc, cnt = np.zeros(_N_PHASES), np.zeros(_N_PHASES)
     for z in zs:

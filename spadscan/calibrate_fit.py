@@ -424,8 +424,9 @@ def _shape_grid(name: str, structure: Mapping[str, Any]) -> list[dict[str, float
     """The shape parameter's scan of a candidate (seconds), with where the residuals point."""
     if name == "ghost":
         grid = [0.4e-9, 0.7e-9, 1.1e-9, 1.6e-9, 2.3e-9, 3.2e-9, 4.5e-9, 6.3e-9, 8.8e-9, 12e-9]
-        t = float(structure["relative_to_return"]["peak_time_s"])
-        grid += [t] if 0.2e-9 < t < 15e-9 else []
+        # the residual stack's peak at lags a ghost can have (the stack is sized in time)
+        t = structure["relative_to_return"].get("ghost_peak_time_s")
+        grid += [float(t)] if t is not None else []
         return [{"delay_s": d} for d in grid]
     if name == "stray_light":
         grid = [i * 1.5e-9 for i in range(20)]  # 0-28.5 ns: a third of the 4 ns pulse apart
