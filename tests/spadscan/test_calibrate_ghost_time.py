@@ -6,7 +6,9 @@ out (the WISC ``irf`` files' second peak) got no start near it, and a 60 ps wide
 invisible to a local fit started on the coarse delay grid (1.1 or 1.6 ns). Two synthetic
 processed records of the ``tcspc`` preset's own model, ``g x Poisson(mu / g)``: one with a
 ghost 1.26 ns after the return (named, its delay recovered within 4 of its errors) and one
-without (nothing named). Fails on the bin-sized stack (the ghost is then missed).
+without (nothing named). Fails on the bin-sized stack (the ghost is then missed). The
+preset's 100 ns cycle and 50 ns dead time are shortened to 10 ns (the ``tlen-10000ps``
+record's period) and 5 ns: the same first-photon physics at 1/75 of the cost.
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ PRE = 64
 DELAY_S = 1.26e-9
 S_SIG = 0.1  # the single SPAD below pile-up, so the ghost's lobe shows (first photon)
 GAIN = 0.02  # processed value per count: a peak of ~2000 counts
+SETS = ["laser.rep_rate_hz=1e8", "spad.dead_time_s=5e-9"]
 
 
 def _run(histogram: np.ndarray, name: str) -> Run:
-    cfg = resolve_config(load_config("tcspc", None, []))
+    cfg = resolve_config(load_config("tcspc", None, SETS))
     d = float(cfg.target.distance_m)
     return Run(
         name=name,
@@ -46,7 +49,9 @@ def _run(histogram: np.ndarray, name: str) -> Run:
 
 
 def _models(histogram: np.ndarray) -> list[cal.RunModel]:
-    m = Measurement(config_toml=instrument_config_toml("tcspc"), runs=(_run(histogram, "r"),))
+    m = Measurement(
+        config_toml=instrument_config_toml("tcspc", None, SETS), runs=(_run(histogram, "r"),)
+    )
     return list(cal.build_models(m, seed=0, rays=2000))
 
 
