@@ -264,6 +264,23 @@ def tmf8829() -> dict:
             best is None or fit["residual_rms_bins"] < best[1]["residual_rms_bins"]
         ):
             best = (c, fit)
+    # the other reading (issue 13): histogram i is zone (row R, column i) for one zone row R
+    per_zone_row = {}
+    best_row = None
+    for zr in range(16):
+        depths = dist[:, zr, :][:, None, :]  # (frames, 1, histogram index = column)
+        bg = np.median(h[:, :, 30:50], axis=2)
+        fit = bin_width_fit(h, depths, bg, 0.12, 3.0)
+        per_zone_row[zr] = {
+            "rms_bins": round(fit["residual_rms_bins"], 3),
+            "matches": fit["matched_peaks"],
+            "bin_m": round(fit["bin_m"], 5),
+            "zero_bin": round(fit["zero_distance_bin"], 3),
+        }
+        if fit["matched_peaks"] >= 300 and (
+            best_row is None or fit["residual_rms_bins"] < best_row[1]["residual_rms_bins"]
+        ):
+            best_row = (zr, fit)
     # the zones' directions: the reported positions are a pinhole projection of each zone
     xyz = np.stack([f.xyz_m[..., 0, :] for f in log.frames])  # (frames, rows, cols, 3)
     tx = np.nanmedian(xyz[..., 0] / xyz[..., 2], axis=(0, 1))  # per column
@@ -294,6 +311,11 @@ def tmf8829() -> dict:
         "best_column": best[0] if best else None,
         "bin_fit_best_column": best[1] if best else None,
         "fit_per_column": per_col,
+        "histogram_i_is_zone_row_R_column_i": {
+            "best_zone_row": best_row[0] if best_row else None,
+            "bin_fit_best_zone_row": best_row[1] if best_row else None,
+            "fit_per_zone_row": per_zone_row,
+        },
         "near_object_m": float(np.nanmedian(dist[dist < 0.5])),
         "near_object_zones_per_frame": float(np.mean(np.sum(dist < 0.5, axis=(1, 2)))),
         "wall_m_range": [float(np.nanmin(dist[dist > 0.5])), float(np.nanmax(dist))],
