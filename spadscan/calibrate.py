@@ -455,6 +455,18 @@ def _geometry_key(config: Config) -> str:
     return json.dumps(trace_key(config), sort_keys=True, default=str)
 
 
+def macro_of(run: Run, config: Config, response: OpticalResponse) -> int:
+    """The macro-pixel a one-dimensional run was measured on: its ``macro_pixel`` attribute
+    (an importer's, e.g. a TMF8829 zone), else ``synth_macro_pixel`` (synth-measurement),
+    else the one the instrument reports (:func:`spadscan.histogram.reported_macro_pixel`)."""
+    from spadscan.histogram import reported_macro_pixel
+
+    for key in ("macro_pixel", "synth_macro_pixel"):
+        if key in run.attrs:
+            return int(run.attrs[key])
+    return int(reported_macro_pixel(config, response))
+
+
 def build_models(
     measurement: Measurement, *, seed: int = 0, rays: int | None = None
 ) -> list[RunModel]:
@@ -475,7 +487,7 @@ def build_models(
     Scene runs, several macro-pixels and processed values are modelled by
     :func:`spadscan.calibrate_scene.run_models` (one model per macro-pixel).
     """
-    from spadscan.histogram import reported_macro_pixel, trace_plane_response
+    from spadscan.histogram import trace_plane_response
 
     models: list[RunModel] = []
     traced: dict[str, Any] = {}
@@ -495,7 +507,7 @@ def build_models(
             rng = np.random.default_rng(np.random.SeedSequence([seed, len(traced)]))
             traced[key] = trace_plane_response(config, rng=rng)
         response = traced[key]
-        macro = int(run.attrs.get("synth_macro_pixel", reported_macro_pixel(config, response)))
+        macro = macro_of(run, config, response)
         models.append(RunModel(run=run, config=config, response=response, macro=macro))
     return models
 

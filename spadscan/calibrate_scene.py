@@ -153,7 +153,8 @@ def run_models(
     import json
 
     from spadscan.build import trace_key
-    from spadscan.histogram import reported_macro_pixel, trace_plane_response
+    from spadscan.calibrate import macro_of
+    from spadscan.histogram import trace_plane_response
 
     geometry = json.dumps(trace_key(config), sort_keys=True, default=str)  # as build_models
 
@@ -175,7 +176,7 @@ def run_models(
         cls = SceneRunModel
     hist = np.asarray(run.histogram)
     if hist.ndim == 1:
-        macro = int(run.attrs.get("synth_macro_pixel", reported_macro_pixel(config, response)))
+        macro = macro_of(run, config, response)
         return [cls(run=run, config=config, response=response, macro=macro)]
     n_macro = int(response.power_ratio_per_macro_pixel().size)
     if hist.shape[0] != n_macro:

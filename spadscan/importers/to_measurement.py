@@ -31,6 +31,8 @@ __all__ = [
     "TMF8820_ZONE_OF_MACRO",
     "subbin_peak",
     "tmf8820_measurement",
+    "ZONE_ROW_OF_TMF8829_HISTOGRAMS",
+    "nearest_macro_pixel",
     "tmf8829_measurement",
     "tcspc_irf_measurement",
     "irf_pre_bins",
@@ -165,6 +167,50 @@ def tmf8820_measurement(
     )
 
 
+ZONE_ROW_OF_TMF8829_HISTOGRAMS = 0
+"""[inferred] The log's ``mp_histo[i][*]`` is the histogram of zone (row 0, column i).
+
+The log repeats one histogram over the 16 entries of each of its rows; read as zone (row 0,
+column i) for log row i, the histograms' returns match the reported distances of zone row 0
+in all 416 (frame, histogram) pairs to 0.024 bins rms (the next best reading, 0.42 bins;
+``benchmarks/real_data_stats.py``, key ``histogram_i_is_zone_row_R_column_i``). Why the
+logger files them so is not documented: the log holds zone row 0's 16 histograms a frame."""
+
+
+def nearest_macro_pixel(config: Config, tan_x: float, tan_y: float) -> tuple[int, float, float]:
+    r"""The preset's macro-pixel looking nearest a direction, up to the grid's mirror symmetry.
+
+    A lens over a grid of macro-pixels of pitch :math:`p = m\,a / f` (``macro_size`` SPADs of
+    pitch :math:`a` behind focal length :math:`f`) puts macro-pixel (row :math:`i`, column
+    :math:`j`) of an :math:`n_r \times n_c` grid at the tangents
+    :math:`((j - (n_c - 1)/2)\,p,\ (i - (n_r - 1)/2)\,p)` from the axis (pinhole model; exact
+    for the macro-pixels' centre rays of ``receiver.type = "lens"``, tested). The row and
+    column nearest ``|tan_y|`` and ``|tan_x|`` are taken: a plane perpendicular to the axis
+    under a flash symmetric about it looks the same from the 4 mirror images, so the signs
+    (which way the sensor's rows run) do not matter.
+
+    Returns
+    -------
+    (int, float, float)
+        The row-major macro-pixel index and its tangents (x, y).
+
+    >>> from spadscan.config import load_config, resolve_config
+    >>> cfg = resolve_config(load_config("tmf8829", None, []))
+    >>> k, tx, ty = nearest_macro_pixel(cfg, -7.5 / 12, -7.5 / 16)  # zone (0, 0) of the log
+    >>> k, round(tx, 4), round(ty, 4)  # row 13 (tan 5.5 / 12), column 15
+    (223, 0.625, 0.4583)
+    """
+    rec = config.receiver
+    n_r, n_c = rec.sensor_rows // rec.macro_size, rec.sensor_cols // rec.macro_size
+    pitch = rec.macro_size * config.spad.pitch_m / rec.lens_focal_length_m
+    t_r = (np.arange(n_r) - (n_r - 1) / 2) * pitch
+    t_c = (np.arange(n_c) - (n_c - 1) / 2) * pitch
+    # of two equally near (mirror) rows or columns the later one: the positive tangent
+    i = int(n_r - 1 - np.argmin(np.abs(t_r - abs(tan_y))[::-1]))
+    j = int(n_c - 1 - np.argmin(np.abs(t_c - abs(tan_x))[::-1]))
+    return i * n_c + j, float(t_c[j]), float(t_r[i])
+
+
 def tmf8829_measurement(
     log: Tmf8829Log,
     config: Config,
@@ -173,19 +219,23 @@ def tmf8829_measurement(
     description: str,
     attrs: dict[str, Any] | None = None,
 ) -> Measurement:
-    """The TMF8829 log as one run per frame and zone row.
+    """The TMF8829 log as one run per frame and zone of zone row 0.
 
-    The log repeats one histogram across the 16 zones of each row (docs/real_data.md): it
-    holds 16 distinct histograms a frame, and which zone of its row each one is is not in the
-    log. Stored as 256 macro-pixels they would be 16 copies that a fit counts 16 times; so
-    each row's histogram is stored once, as a one-dimensional run (``frame_FFF_row_RR``).
+    The log repeats one histogram across the 16 entries of each row: it holds 16 distinct
+    histograms a frame, those of zone row 0 (:data:`ZONE_ROW_OF_TMF8829_HISTOGRAMS`,
+    inferred). Each becomes a one-dimensional run ``frame_FFF_zone_r00_cCC`` of a plane
+    perpendicular to the axis seen by the preset's macro-pixel nearest the zone's direction
+    (:func:`nearest_macro_pixel`, run attribute ``macro_pixel``), at the depth that puts that
+    macro-pixel's centre ray at the zone's reported distance: ``d / sqrt(1 + tx^2 + ty^2)``
+    with the macro-pixel's tangents. The log's scene (an oblique wall, an object at 0.25 m
+    over rows 1-15) is not documented; a plane per zone is the geometry the log gives.
 
     Parameters
     ----------
     log : Tmf8829Log
     config : Config
         The instrument resolved (``tdc.bin_s``, ``scan.cycles_per_position``,
-        ``ambient.irradiance_w_m2``, ``target.reflectivity``).
+        ``ambient.irradiance_w_m2``, ``target.reflectivity``, the receiver's grid).
     config_toml : str
     description : str
     attrs : dict, optional
@@ -194,50 +244,65 @@ def tmf8829_measurement(
     -------
     Measurement
         Runs of a ``histogram`` [64] and the sum of the frame's 8 reference histograms as
-        ``reference_histogram`` (the 8 kept in ``reference_histograms``); ``distance_m``
-        the median of the row's reported distances (a stand-in: the scene is undocumented).
+        ``reference_histogram`` (the 8 kept in ``reference_histograms``).
     """
     bin_s = float(config.tdc.bin_s)
+    zr = ZONE_ROW_OF_TMF8829_HISTOGRAMS
     runs = []
     for f in log.frames:
         ref = f.reference_histograms.sum(axis=0)
         peak = subbin_peak(ref.astype(np.float64), float(np.median(ref[40:55])))
         t0 = _t0_from_peak(peak, bin_s)
-        for r in range(f.zone_histograms.shape[0]):
-            row_d = f.distances_m[r, :, 0]
-            finite = row_d[np.isfinite(row_d)]
-            # a planar target is what the format needs without a scene; the row's own
-            # reported distances are the only geometry the log has
-            distance = float(np.median(finite)) if finite.size else 1.0
+        for c in range(f.zone_histograms.shape[0]):
+            d = float(f.distances_m[zr, c, 0])
+            x, y, z = (float(v) for v in f.xyz_m[zr, c, 0])
+            reported = np.isfinite(d) and np.isfinite(z) and z > 0
+            # the zone's direction from its reported position (a pinhole projection, [log]);
+            # none reported: the pinhole pitches of the log (1/12, 1/16 per zone)
+            tx, ty = (x / z, y / z) if reported else ((c - 7.5) / 12.0, (zr - 7.5) / 16.0)
+            k, px, py = nearest_macro_pixel(config, tx, ty)
+            depth = d / float(np.sqrt(1.0 + px**2 + py**2)) if reported else None
             runs.append(
                 Run(
-                    name=f"frame_{f.frame_number:03d}_row_{r:02d}",
+                    name=f"frame_{f.frame_number:03d}_zone_r{zr:02d}_c{c:02d}",
                     architecture="multi_event",
                     n_cycles=int(config.scan.cycles_per_position),
                     bin_s=bin_s,
-                    histogram=f.zone_histograms[r, 0],
+                    histogram=f.zone_histograms[c, 0],
                     t0_s=t0,
                     ambient_irradiance_w_m2=float(config.ambient.irradiance_w_m2),
-                    distance_m=distance,
+                    distance_m=depth if depth is not None else float(config.target.distance_m),
                     reflectivity=float(config.target.reflectivity),
                     reference_histogram=ref,
                     attrs={
                         "frame_number": f.frame_number,
-                        "zone_row": r,
-                        "zone_column": "unknown: the log repeats this histogram over the row",
-                        "sensor_distances_m": np.where(np.isfinite(row_d), row_d, 0.0),
-                        "sensor_signal": np.nan_to_num(f.signal[r, :, 0]),
-                        "sensor_xtalk": np.asarray(f.xtalk[r]),
-                        "sensor_noise": np.asarray(f.noise[r]),
+                        "zone_row": zr,
+                        "zone_column": c,
+                        "log_row_index": c,
+                        "zone_source": "[inferred] the log's mp_histo[i][*] is zone (row 0, "
+                        "column i): its returns match zone row 0's reported distances "
+                        "(docs/real_data.md)",
+                        "macro_pixel": k,
+                        "macro_pixel_source": (
+                            "the preset's macro-pixel nearest the zone's direction "
+                            f"(tan {tx:.4f}, {ty:.4f}; the macro-pixel's {px:.4f}, {py:.4f}), "
+                            "up to the mirror symmetry of a perpendicular plane"
+                        ),
+                        "sensor_distance_m": d if reported else 0.0,
+                        "sensor_xyz_m": np.array([x, y, z]) if reported else np.zeros(3),
+                        "sensor_signal": float(np.nan_to_num(f.signal[zr, c, 0])),
+                        "sensor_xtalk": float(f.xtalk[zr, c]),
+                        "sensor_noise": float(f.noise[zr, c]),
                         "sensor_temperature_c": f.temperature_c,
                         "reference_histograms": f.reference_histograms,
                         "reference_peak_bin": peak,
                         "distance_source": (
-                            "stand-in: median of the sensor's reported distances over the "
-                            "row's 16 zones (0 = none reported); the scene (an object at "
-                            "~0.25 m before an oblique wall) is undocumented"
-                            if finite.size
-                            else "stand-in: 1 m, no zone of the row reported a distance"
+                            "a plane perpendicular to the axis at the depth that puts the "
+                            "macro-pixel's centre ray at the zone's reported distance "
+                            "(sensor_distance_m); the log's scene is undocumented"
+                            if reported
+                            else "[assumed] the preset's target.distance_m: the zone "
+                            "reported no distance"
                         ),
                         "reflectivity_source": "[assumed] the preset's target.reflectivity",
                         "cycles_source": _CYCLES_SOURCE,

@@ -15,12 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from spadbase.constants import C_M_S
 from spadscan.cli import main
 from spadscan.config import load_config, resolve_config
 from spadscan.importers.tcspc_irf import read_tcspc_irf
 from spadscan.importers.tmf8820 import read_tmf8820
 from spadscan.importers.tmf8829 import read_tmf8829
-from spadscan.importers.to_measurement import TMF8820_ZONE_OF_MACRO
+from spadscan.importers.to_measurement import TMF8820_ZONE_OF_MACRO, nearest_macro_pixel
 from spadscan.measurement import read_measurement
 from spadscan.scenes import load_scene
 
@@ -108,7 +109,9 @@ def test_tmf8820_captures_become_scene_runs(captures: str, stl: str, tmp_path: P
     assert m.instrument_config().receiver.sensor_rows == 12
 
 
-def test_tmf8829_log_becomes_one_run_per_frame_and_row(log_slice: Path, tmp_path: Path) -> None:
+def test_tmf8829_log_becomes_one_run_per_frame_and_zone_of_row_0(
+    log_slice: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "log.h5"
     assert main(["import", "tmf8829", str(log_slice), "--out", str(out), "-q"]) == 0
     m = read_measurement(out)
@@ -117,19 +120,53 @@ def test_tmf8829_log_becomes_one_run_per_frame_and_row(log_slice: Path, tmp_path
     by_name = {r.name: r for r in m.runs}
     for f in log.frames:
         ref = f.reference_histograms.sum(axis=0)
-        for row in range(16):
-            r = by_name[f"frame_{f.frame_number:03d}_row_{row:02d}"]
+        for c in range(16):
+            r = by_name[f"frame_{f.frame_number:03d}_zone_r00_c{c:02d}"]
             assert r.histogram.shape == (64,) and r.architecture == "multi_event"
-            np.testing.assert_array_equal(r.histogram, f.zone_histograms[row, 0])
+            np.testing.assert_array_equal(r.histogram, f.zone_histograms[c, 0])
             np.testing.assert_array_equal(r.reference_histogram, ref)
             np.testing.assert_array_equal(r.attrs["reference_histograms"], f.reference_histograms)
-            assert r.bin_s == pytest.approx(787e-12) and r.n_cycles == 1_800_000
+            assert r.bin_s == pytest.approx(816e-12) and r.n_cycles == 1_800_000
             # the reference peak (sub-bin 3.09 +- 0.04) at time zero
             assert 2.95 < -r.t0_s / r.bin_s - 0.5 < 3.25
-            reported = r.attrs["sensor_distances_m"]
-            assert reported.shape == (16,) and r.attrs["zone_row"] == row
-            assert r.distance_m == pytest.approx(np.median(reported[reported > 0]))
+            assert (r.attrs["zone_row"], r.attrs["zone_column"]) == (0, c)
+            d = float(f.distances_m[0, c, 0])
+            assert r.attrs["sensor_distance_m"] == d
+            # the inferred key: a return of the histogram is where zone (0, c) reports one,
+            # 2 d / c after the reference peak, within a quarter bin (the fit: 0.024 rms)
+            h = r.histogram.astype(float) - np.median(r.histogram[40:54])
+            ks = [k for k in range(4, 54) if h[k] >= max(h[k - 1], h[k + 1]) and h[k] > 50]
+            peaks_s = []
+            for k in ks:
+                a, b, e = np.log(np.maximum(h[k - 1 : k + 2], 1.0))
+                peaks_s.append(r.t0_s + (k + 0.5 + 0.5 * (a - e) / (a - 2 * b + e)) * r.bin_s)
+            miss = np.min(np.abs(np.array(peaks_s) - 2 * d / C_M_S))
+            assert miss < 0.25 * r.bin_s, (r.name, d, miss / r.bin_s)
+            # the plane puts the macro-pixel's centre ray at the reported distance
+            k_mp = r.attrs["macro_pixel"]
+            x, y, z = r.attrs["sensor_xyz_m"]
+            assert nearest_macro_pixel(m.instrument_config(), x / z, y / z)[0] == k_mp
+            _, px, py = nearest_macro_pixel(m.instrument_config(), x / z, y / z)
+            assert r.distance_m * np.sqrt(1 + px**2 + py**2) == pytest.approx(d, rel=1e-12)
+            assert 0 <= k_mp < 256
     assert json.loads(m.attrs["device_configuration"])["nr_peaks"] == 1
+
+
+def test_nearest_macro_pixel_is_the_lens_centre_rays() -> None:
+    """The pinhole tangents of nearest_macro_pixel against the instrument's centre rays."""
+    from spadscan.build import instrument_from_config
+    from spadscan.config import load_config, resolve_config
+
+    cfg = resolve_config(load_config("tmf8829"))
+    _o, d = instrument_from_config(cfg).macro_centre_rays
+    tan_abs = np.abs(d[:, :2] / d[:, 2:3])  # |tangents| about the +z axis (the preset's)
+    for tx, ty in ((0.0, 0.0), (-0.625, -0.469), (0.31, 0.05), (-0.2, 0.6)):
+        k, px, py = nearest_macro_pixel(cfg, tx, ty)
+        # the returned tangents are macro-pixel k's own (columns along x, rows along y)
+        np.testing.assert_allclose(tan_abs[k], [abs(px), abs(py)], atol=1e-12)
+        # and no macro-pixel is nearer the direction's mirror image in the first quadrant
+        dist = np.hypot(tan_abs[:, 0] - abs(tx), tan_abs[:, 1] - abs(ty))
+        assert dist[k] == pytest.approx(dist.min(), abs=1e-12)
 
 
 def test_tcspc_irfs_become_processed_runs(tmp_path: Path) -> None:
