@@ -5,8 +5,8 @@ calibration is fitted on and a file of held-out runs it never sees, calibrated w
 (``spadscan calibrate TRAIN.h5 --out OUT/NAME``) and then judged on the held-out file:
 
 - ``predict``: ``spadscan predict HELD.h5 --config OUT/NAME/calibrated.toml`` as a user would
-  run it (the file's instrument with the calibrated keys; nothing refitted; ``s_bg`` and
-  ``t_off`` are not carried by the config yet, docs/calibration.md);
+  run it (the file's instrument with the calibrated keys, ``instrument.background_scale``
+  and ``instrument.time_offset_s`` among them; nothing refitted);
 - ``held_out``: the statistic of the held-out runs under the baseline fit (nuisances only)
   and under the extended fit (nuisances and named effects), both fitted on the training file
   and taken from its ``calibration.json`` (all three nuisances applied), and their relative
@@ -19,10 +19,9 @@ of a 36-zone file):
 
 - ``tmf8820``: the pyramid scene, captures 0, 40, 80 (fit) and 1, 41, 81 (held out): one
   trace per capture (20 000 rays), 9 zones each, nuisances shared;
-- ``tmf8829``: rows 0-7 of frames 111 and 117 (fit) and 120 (held out), each row's plane at the
-  distance column 0 reports (``--levels`` shows it is the column whose distance matches the
-  row histogram's return in every frame for these rows; the importer's median over the row
-  does not);
+- ``tmf8829``: the 16 zones of zone row 0 (the zones the logged histograms are,
+  docs/real_data.md) of frames 111 and 117 (fit) and of frame 120 (held out), each a plane
+  at the zone's reported distance seen by the preset's nearest macro-pixel (the importer);
 - ``wisc_irf`` and ``wisc_unimodal``: face_scanning, free-running; the ``tlen-10000ps`` record
   (fit) and the other record lengths of the same IRF (held out).
 
@@ -72,7 +71,6 @@ TMF8820_FIT = (0, 40, 80)
 TMF8820_HELD = (1, 41, 81)
 TMF8829_FIT_FRAMES = (111, 117)
 TMF8829_HELD_FRAMES = (120,)
-TMF8829_ROWS = tuple(range(8))
 WISC = "20190207_face_scanning_low_mu__free__"
 EFFECTS = {  # the candidates that can answer the data set's question (module notes)
     "tmf8820": "timing_tail,ghost,stray_light",
@@ -154,20 +152,12 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
         )
         m = read_measurement(full)
 
-        def rows(frames: tuple[int, ...]) -> list[Any]:
-            sel = []
-            for r in m.runs:
-                if int(r.attrs["frame_number"]) in frames and int(r.attrs["zone_row"]) in (
-                    TMF8829_ROWS
-                ):
-                    d0 = float(np.asarray(r.attrs["sensor_distances_m"])[0])
-                    attrs = {**r.attrs, "distance_source": "column 0's reported distance"}
-                    sel.append(dataclasses.replace(r, distance_m=d0, attrs=attrs))
-            return sel
+        def zones(frames: tuple[int, ...]) -> list[Any]:
+            return [r for r in m.runs if int(r.attrs["frame_number"]) in frames]
 
         files["tmf8829"] = (
-            subset(m, rows(TMF8829_FIT_FRAMES), out / "tmf8829_fit.h5"),
-            subset(m, rows(TMF8829_HELD_FRAMES), out / "tmf8829_held.h5"),
+            subset(m, zones(TMF8829_FIT_FRAMES), out / "tmf8829_fit.h5"),
+            subset(m, zones(TMF8829_HELD_FRAMES), out / "tmf8829_held.h5"),
         )
     for name, kind in (("wisc_irf", "irf"), ("wisc_unimodal", "unimodal-irf")):
         if name not in only:
@@ -284,52 +274,18 @@ def judge(name: str, held: Path, calib: Path) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- levels
-def row_columns(m: Measurement, w_m: float = 0.118) -> dict[str, Any]:
-    """Which column's reported distance the TMF8829 row histograms show, row by row.
-
-    For every row histogram and every column c of its row, whether a return of the histogram
-    (a local maximum 5 Poisson deviations above the background of bins 40-53) lies within one
-    bin of ``b0 + d_c / w`` (``b0`` the run's reference peak, ``w`` 118 mm per bin:
-    docs/real_data.md); the fraction of the frames in which it does, per row and column.
-    """
-    hits = np.zeros((16, 16))
-    seen = np.zeros((16, 16))
-    for r in m.runs:
-        h = np.asarray(r.histogram, dtype=np.float64)
-        row = int(r.attrs["zone_row"])
-        d = np.asarray(r.attrs["sensor_distances_m"], dtype=np.float64)
-        b0 = -r.t0_s / r.bin_s - 0.5
-        bg = float(np.median(h[40:54]))
-        k = np.arange(1, 54)
-        peaks = k[(h[k] >= h[k - 1]) & (h[k] > h[k + 1]) & (h[k] > bg + 5 * np.sqrt(bg))]
-        for c in np.flatnonzero(d > 0):
-            seen[row, c] += 1
-            if peaks.size and np.min(np.abs(peaks - (b0 + d[c] / w_m))) <= 1.0:
-                hits[row, c] += 1
-    frac = hits / np.maximum(seen, 1)
-    return {
-        "fraction_of_frames_matched": [[round(float(v), 2) for v in row] for row in frac],
-        "columns_matching_every_frame": [
-            [int(c) for c in np.flatnonzero(row >= 0.999)] for row in frac
-        ],
-    }
-
-
 def levels() -> dict[str, Any]:
     """What the presets' [inferred] levels come from: measured over rendered, per data set.
 
     Background: the median of a histogram's background bins over the model's at 1 W/m^2
     (the model's background is linear in the irradiance below pile-up); signal: the
-    background-subtracted sum over the model's at the preset's power. The TMF8829 rows are
-    also matched against each column's reported distance (which column's distance puts a
-    return of the row histogram within one bin).
+    background-subtracted sum over the model's at the preset's power.
     """
     import tempfile
 
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         files, _ = prepare(Path(tmp), {"tmf8820", "tmf8829"})
-        out["tmf8829_row_columns"] = row_columns(read_measurement(Path(tmp) / "tmf8829.h5"))
         for name, bg_bins in (("tmf8820", slice(0, 10)), ("tmf8829", slice(40, 54))):
             m = read_measurement(files[name][0])
             m1 = dataclasses.replace(
@@ -361,52 +317,13 @@ def levels() -> dict[str, Any]:
     return out
 
 
-def ghost_check(out: Path, name: str) -> dict[str, Any]:
-    """The ghost screened from a start at the second peak's delay (docs/real_data.md: 1.26 ns).
-
-    ``calibrate``'s ghost starts come from the residual stacks (issue 12); a lobe ~60 ps wide
-    is invisible to a local optimiser started 0.7 ns away, so this screens the ghost once more
-    from the delay the data show, with the nuisances at the calibration's baseline values
-    (``calibrate``'s screen): its delta BIC against the baseline, on the fit file.
-    """
-    doc = json.loads((out / name / "calibration.json").read_text())
-    base, _, _ = fitted(doc)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        models = cal.build_models(read_measurement(out / f"{name}_fit.h5"), seed=0, rays=RAYS)
-        f0 = cal.fit(models, start=base, fix=cal.NUISANCES)
-        f1 = cal.fit(
-            models,
-            [("ghost", {"delay_s": 1.26e-9, "ratio": 0.5})],
-            start=base,
-            fix=cal.NUISANCES,
-        )
-    n_bins = sum(int(m.counts.size) for m in models)
-    d = f0.statistic - f1.statistic
-    return {
-        "baseline_statistic": f0.statistic,
-        "ghost_statistic": f1.statistic,
-        "ghost_delay_s": f1.values["0.ghost.delay_s"],
-        "ghost_delay_error_s": f1.errors["0.ghost.delay_s"],
-        "ghost_ratio": f1.values["0.ghost.ratio"],
-        "ghost_ratio_error": f1.errors["0.ghost.ratio"],
-        "delta_bic": d - 2 * np.log(n_bins),
-        "calls": f0.calls + f1.calls,
-    }
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="/tmp/spadscan_real_data", help="work folder")
     ap.add_argument("--only", default=",".join(EFFECTS), help="data sets to run")
     ap.add_argument("--levels", action="store_true", help="print the presets' levels and stop")
     ap.add_argument("--figures-only", action="store_true", help="judge existing calibrations")
-    ap.add_argument("--ghost-check", action="store_true", help="ghost from the data's delay")
     args = ap.parse_args()
-    if args.ghost_check:
-        only = [s for s in args.only.split(",") if s]
-        print(json.dumps({n: ghost_check(Path(args.out), n) for n in only}, indent=1))
-        return
     if args.levels:
         print(json.dumps(levels(), indent=1))
         return
