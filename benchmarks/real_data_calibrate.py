@@ -69,8 +69,8 @@ RAYS = 20_000
 
 TMF8820_FIT = (0, 40, 80)
 TMF8820_HELD = (1, 41, 81)
-TMF8829_FIT_FRAMES = (111, 117)
-TMF8829_HELD_FRAMES = (120,)
+TMF8829_FIT_FRAMES = (120, 123)  # zone (0, 8) reports the object in 111, 117 and 129 (module notes)
+TMF8829_HELD_FRAMES = (126, 132, 135)
 WISC = "20190207_face_scanning_low_mu__free__"
 EFFECTS = {  # the candidates that can answer the data set's question (module notes)
     "tmf8820": "timing_tail,ghost,stray_light",
@@ -155,9 +155,29 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
         def zones(frames: tuple[int, ...]) -> list[Any]:
             return [r for r in m.runs if int(r.attrs["frame_number"]) in frames]
 
+        fit_runs = zones(TMF8829_FIT_FRAMES)
+        refl, amb = tmf8829_zone_levels(dataclasses.replace(m, runs=tuple(fit_runs)))
+
+        def levelled(runs: list[Any]) -> list[Any]:
+            out = []
+            for r in runs:
+                c = int(r.attrs["zone_column"])
+                attrs = {
+                    **r.attrs,
+                    "reflectivity_source": "the zone's signal level on the fit frames "
+                    "(benchmarks/real_data_calibrate.py: tmf8829_zone_levels)",
+                    "ambient_source": "the zone's background level on the fit frames",
+                }
+                out.append(
+                    dataclasses.replace(
+                        r, reflectivity=refl[c], ambient_irradiance_w_m2=amb[c], attrs=attrs
+                    )
+                )
+            return out
+
         files["tmf8829"] = (
-            subset(m, zones(TMF8829_FIT_FRAMES), out / "tmf8829_fit.h5"),
-            subset(m, zones(TMF8829_HELD_FRAMES), out / "tmf8829_held.h5"),
+            subset(m, levelled(fit_runs), out / "tmf8829_fit.h5"),
+            subset(m, levelled(zones(TMF8829_HELD_FRAMES)), out / "tmf8829_held.h5"),
         )
     for name, kind in (("wisc_irf", "irf"), ("wisc_unimodal", "unimodal-irf")):
         if name not in only:
@@ -173,6 +193,42 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
             subset(m, held, out / f"{name}_held.h5"),
         )
     return files, log
+
+
+def tmf8829_zone_levels(m: Measurement) -> tuple[dict[int, float], dict[int, float]]:
+    """Each TMF8829 zone's reflectivity and ambient stand-ins, from its level on ``m``'s runs.
+
+    The log's scene is undocumented: an oblique wall whose parts are lit and reflect
+    differently (measured over modelled signal 1.3-5.2 and background 1.1-9.7 across zone
+    row 0 at the preset's 0.5 and ambient). A fit of shapes needs the levels per zone, and the
+    calibration's nuisances are shared by all runs, so each zone gets the reflectivity and
+    ambient that match its signal (background-subtracted sum over bins 7-54, past the
+    reference's crosstalk) and its background (median of bins 40-53), median over the
+    frames of ``m``: reflectivity ``r_k = q_k / max q`` (``q_k`` the signal ratio; the
+    common scale is ``s_sig``'s), ambient ``a_k`` such that the modelled background (which
+    scales as ambient x reflectivity) matches. The held-out frames get the fit frames' values.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        models = cal.build_models(m, seed=0, rays=RAYS)
+        nuis = dict.fromkeys(("s_sig", "s_bg"), 1.0) | {"t_off": 0.0}
+        q: dict[int, list[float]] = {}
+        g: dict[int, list[float]] = {}
+        for mm in models:
+            c = int(mm.run.attrs["zone_column"])
+            h, mu = mm.counts.astype(np.float64), mm.expected(nuis)
+            bh, bm = float(np.median(h[40:54])), float(np.median(mu[40:54]))
+            q.setdefault(c, []).append(
+                float(np.clip(h[7:55] - bh, 0, None).sum() / np.clip(mu[7:55] - bm, 0, None).sum())
+            )
+            g.setdefault(c, []).append(bh / bm)
+    q_med = {c: float(np.median(v)) for c, v in q.items()}
+    top = max(q_med.values())
+    r0 = float(m.runs[0].reflectivity or 0.5)
+    a0 = float(m.runs[0].ambient_irradiance_w_m2)
+    refl = {c: v / top for c, v in q_med.items()}
+    amb = {c: a0 * float(np.median(g[c])) * r0 / refl[c] for c in q_med}
+    return refl, amb
 
 
 # ----------------------------------------------------------------------------- judging
