@@ -17,8 +17,10 @@ calibration is fitted on and a file of held-out runs it never sees, calibrated w
 Splits (documented subsets, sized to a 2-core machine; ~0.5 s of CPU per model evaluation
 of a 36-zone file):
 
-- ``tmf8820``: the pyramid scene, captures 0, 40, 80 (fit) and 1, 41, 81 (held out): one
-  trace per capture (20 000 rays), 9 zones each, nuisances shared;
+- ``tmf8820``: the pyramid scene, captures 0, 16, ..., 112 (8, fit) and 1, 9, ..., 121 (16,
+  held out), and 16 captures of the tall_block scene (0, 8, ..., 120) held out with the
+  pyramid's calibration (the same instrument in another scene): one trace per capture, 9
+  zones each, nuisances shared; the held-out peak-bin errors per zone (``peak_bin_error``);
 - ``tmf8829``: the 16 zones of zone row 0 (the zones the logged histograms are,
   docs/real_data.md) of frames 111 and 117 (fit) and of frame 120 (held out), each a plane
   at the zone's reported distance seen by the preset's nearest macro-pixel (the importer);
@@ -67,8 +69,9 @@ DATA = ROOT / "data" / "real"
 FIGURES = ROOT / "docs" / "figures"
 RAYS = 20_000
 
-TMF8820_FIT = (0, 40, 80)
-TMF8820_HELD = (1, 41, 81)
+TMF8820_FIT = tuple(range(0, 128, 16))  # 8 pyramid captures, 72 zone models
+TMF8820_HELD = tuple(range(1, 128, 8))  # 16 other pyramid captures
+TMF8820_OTHER_SCENE = tuple(range(0, 128, 8))  # 16 tall_block captures, the pyramid's calibration
 TMF8829_FIT_FRAMES = (120, 123)  # zone (0, 8) reports the object in 111, 117 and 129 (module notes)
 TMF8829_HELD_FRAMES = (126, 132, 135)
 WISC = "20190207_face_scanning_low_mu__free__"
@@ -80,6 +83,8 @@ EFFECTS = {  # the candidates that can answer the data set's question (module no
 }
 MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "2", "wisc_irf": "1", "wisc_unimodal": "1"}
 
+
+OTHER_SCENE = {"tmf8820": "tall_block_held.h5"}  # held out in another scene, same instrument
 
 CLI = "import sys; from spadscan.cli import main; sys.exit(main())"
 
@@ -138,6 +143,21 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
             subset(m, [m.runs[i] for i in TMF8820_FIT], out / "pyramid_fit.h5"),
             subset(m, [m.runs[i] for i in TMF8820_HELD], out / "pyramid_held.h5"),
         )
+        full = out / "tall_block.h5"
+        log.append(
+            spadscan(
+                "import",
+                "tmf8820",
+                str(t / "tall_block__tall_block.json"),
+                "--mesh",
+                str(t / "tall_block__tall_block.stl"),
+                "--out",
+                str(full),
+                "-q",
+            )  # fmt: skip
+        )
+        m = read_measurement(full)
+        subset(m, [m.runs[i] for i in TMF8820_OTHER_SCENE], out / OTHER_SCENE["tmf8820"])
     if "tmf8829" in only:
         full = out / "tmf8829.h5"
         log.append(
@@ -264,7 +284,40 @@ def held_out(held: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[Any]
         "statistic_baseline": d_b,
         "statistic_extended": d_e,
         "relative_gain": (d_b - d_e) / d_b if d_b > 0 else None,
+        "peak_bin_error": peak_errors(rows),
     }, rows
+
+
+def subbin(h: np.ndarray) -> float:
+    """The sub-bin position of a histogram's largest bin: a parabola through the log of the
+    three bins around it (exact for a Gaussian peak; docs/real_data.md, Method)."""
+    k = int(np.clip(np.argmax(h), 1, h.size - 2))
+    a, b, c = np.log(np.maximum(np.asarray(h[k - 1 : k + 2], dtype=np.float64), 1e-12))
+    den = a - 2 * b + c
+    return float(k + (0.5 * (a - c) / den if den < 0 else 0.0))
+
+
+def peak_errors(rows: list[Any]) -> dict[str, Any]:
+    """Model - measured sub-bin position of each run's largest bin [bins], baseline and
+    calibrated: the median and 90th percentile of its magnitude per macro-pixel (the
+    TMF8820's zones: ``mpK`` is sensor zone ``TMF8820_ZONE_OF_MACRO[K]``) and over all."""
+    err: dict[str, dict[int, list[float]]] = {"baseline": {}, "calibrated": {}}
+    for m, mub, mue, _db, _de in rows:
+        meas = subbin(m.counts)
+        for kind, mu in (("baseline", mub), ("calibrated", mue)):
+            err[kind].setdefault(int(m.macro), []).append(subbin(mu) - meas)
+    out: dict[str, Any] = {}
+    for kind, by in err.items():
+        every = np.abs(np.concatenate([np.asarray(v) for v in by.values()]))
+        out[kind] = {
+            "all": [float(np.median(every)), float(np.percentile(every, 90)), int(every.size)],
+            "median_signed": float(np.median(np.concatenate([np.asarray(v) for v in by.values()]))),
+            "per_macro_pixel_median_p90": {
+                f"mp{k}": [float(np.median(np.abs(v))), float(np.percentile(np.abs(v), 90))]
+                for k, v in sorted(by.items())
+            },
+        }
+    return out
 
 
 def figure(name: str, rows: list[Any], named: list[str], path: Path, n_panels: int = 3) -> None:
@@ -423,9 +476,28 @@ def main() -> None:
                 str(out / f"{name}_predict_calibrated.json"),
                 "-q",  # fmt: skip
             )
+        other = out / OTHER_SCENE[name] if name in OTHER_SCENE else None
+        if other is not None and not args.figures_only:
+            for kind, extra in (
+                ("baseline", []),
+                ("calibrated", ["--config", str(calib / "calibrated.toml")]),
+            ):
+                runs[f"predict_other_scene_{kind}"] = spadscan(
+                    "predict", str(other), *extra, "--json",
+                    str(out / f"{name}_other_scene_predict_{kind}.json"), "-q",
+                )  # fmt: skip
         res: dict[str, Any] = {"commands": runs}
         if (calib / "calibration.json").is_file():
             res.update(judge(name, held_file, calib))
+            if other is not None:
+                doc = json.loads((calib / "calibration.json").read_text())
+                res["held_out_other_scene"] = held_out(other, doc)[0]
+                for kind in ("baseline", "calibrated"):
+                    p = out / f"{name}_other_scene_predict_{kind}.json"
+                    if p.is_file():
+                        res[f"predict_other_scene_{kind}_total"] = json.loads(p.read_text())[
+                            "total"
+                        ]
             for kind in ("baseline", "calibrated"):
                 p = out / f"{name}_predict_{kind}.json"
                 if p.is_file():
