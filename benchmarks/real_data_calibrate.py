@@ -22,7 +22,7 @@ of a 36-zone file):
   pyramid's calibration (the same instrument in another scene): one trace per capture, 9
   zones each, nuisances shared; the held-out peak-bin errors per zone (``peak_bin_error``);
 - ``tmf8829``: the 16 zones of zone row 0 (the zones the logged histograms are,
-  docs/real_data.md) of frames 111 and 117 (fit) and of frame 120 (held out), each a plane
+  docs/real_data.md) of frame 120 (fit) and of frames 126, 132 and 135 (held out), each a plane
   at the zone's reported distance seen by the preset's nearest macro-pixel (the importer);
 - ``wisc_irf`` and ``wisc_unimodal``: face_scanning, free-running; the ``tlen-10000ps`` record
   (fit) and the other record lengths of the same IRF (held out).
@@ -38,7 +38,9 @@ set's question (the TMF8820's tails and extra returns: ``timing_tail``, ``ghost`
 ``stray_light``; the TMF8829's near object and crosstalk: ``stray_light``, ``ghost``,
 ``timing_tail``; the WISC second peak: ``ghost`` against ``timing_tail``); afterpulsing,
 the dead-time model and the SST phase skew are left out to fit the machine (a phase skew
-does not act on these architectures at all), and the TMF8820 and WISC files name at most one.
+does not act on these architectures at all), and every file names at most one (the TMF8829's
+two fixed-time returns, crosstalk and object, are one effect's, ``stray_light``, which the
+selection cannot name twice).
 
 Prints one JSON document (wall and CPU time of every command, the load average).
 """
@@ -72,7 +74,10 @@ RAYS = 20_000
 TMF8820_FIT = tuple(range(0, 128, 16))  # 8 pyramid captures, 72 zone models
 TMF8820_HELD = tuple(range(1, 128, 8))  # 16 other pyramid captures
 TMF8820_OTHER_SCENE = tuple(range(0, 128, 8))  # 16 tall_block captures, the pyramid's calibration
-TMF8829_FIT_FRAMES = (120, 123)  # zone (0, 8) reports the object in 111, 117 and 129 (module notes)
+# zone (0, 8) reports the object in 111, 117 and 129 (module notes); one frame of a stationary
+# scene: the frames' histograms differ by their counting noise only, and two frames with up to
+# two effects ran over 45 min at load 8-9
+TMF8829_FIT_FRAMES = (120,)
 TMF8829_HELD_FRAMES = (126, 132, 135)
 WISC = "20190207_face_scanning_low_mu__free__"
 EFFECTS = {  # the candidates that can answer the data set's question (module notes)
@@ -81,7 +86,7 @@ EFFECTS = {  # the candidates that can answer the data set's question (module no
     "wisc_irf": "ghost,timing_tail",
     "wisc_unimodal": "ghost,timing_tail",
 }
-MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "2", "wisc_irf": "1", "wisc_unimodal": "1"}
+MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "1", "wisc_irf": "1", "wisc_unimodal": "1"}
 
 
 OTHER_SCENE = {"tmf8820": "tall_block_held.h5"}  # held out in another scene, same instrument
