@@ -40,6 +40,7 @@ __all__ = [
     "saturated_sum_moments",
     "stationary_state",
     "steady_state",
+    "steady_state_traps",
 ]
 
 _SMALL = 0.05
@@ -558,6 +559,214 @@ def two_state_first_crossing(p_up, p_dn, low0, inside, conv):  # pragma: no cove
         conv[k] = up
         lo = lo - up + dn
         hi = hi - dn
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _advance_traps(
+    rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, cell_v,
+    u, tail, out_av, out_edge, out_high, out_mass, out_e, surv,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`advance_cycle` (not absorbing, the same arithmetic), also writing the last
+    avalanche's trap value ``out_e[c, k] = sum_j u[j] cell_v[c, j] + tail[0] tail[2 + c]``
+    at each step's start (``cell_v[c, j]`` the step mean of ``exp(-age / tau_c)`` in
+    cell ``j``; class 0 inside the cell loop)."""
+    n_c = u.shape[0]
+    n_tr = ap_rate.shape[0]
+    cur = np.empty(n_c + 1)
+    nxt = np.empty(n_c + 1)
+    cur[:n_c] = u
+    cv0 = cell_v[0]
+    r_prev = -1.0  # carriers are >= 0: the first step computes the survivals
+    for k in range(rk.shape[0]):
+        r = rk[k]
+        out_e[0, k] = tail[0] * tail[2]  # class 0 completed in the cell loop below
+        for c in range(1, n_tr):
+            e = tail[0] * tail[2 + c]
+            for j in range(n_c):
+                e += cur[j] * cell_v[c, j]
+            out_e[c, k] = e
+        if r != r_prev:
+            r_prev = r
+            if r < _TINY:
+                er = math.exp(-r)
+                for j in range(n_c):
+                    y = r * cl[j]
+                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0))))
+                    surv[j] = er * p * ea[j]
+            elif r < _SMALL:
+                er = math.exp(-r)
+                for j in range(n_c):
+                    y = r * cl[j]
+                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
+                        1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
+                    surv[j] = er * p * ea[j]
+            else:
+                for j in range(n_c):
+                    surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
+        g_t = 1.0 - tail[1] * tail_kappa
+        h_t = r * g_t
+        for c in range(n_tr):
+            h_t += g_t * ap_rate[c] * tail[2 + c]
+        if h_t < _TINY:
+            a_t = tail[0] * (h_t * (1.0 - h_t * (0.5 - h_t * (1.0 / 6.0 - h_t * (
+                1.0 / 24.0 - h_t * (1.0 / 120.0))))))  # fmt: skip
+        else:
+            a_t = tail[0] * -math.expm1(-h_t)
+        high = 0.0
+        av = a_t
+        edge = a_t
+        e0 = 0.0
+        for j in range(n_c):
+            m = cur[j]
+            s = m * surv[j]
+            a = m - s
+            high += m * hf[j]
+            av += a
+            edge += a * ef[j]
+            e0 += m * cv0[j]
+            nxt[j + 1] = s
+        out_e[0, k] += e0
+        out_mass[k] = 1.0
+        in_t = nxt[n_c]
+        tail[0] -= a_t
+        out_high[k] = high
+        tot = tail[0] + in_t
+        if tot > 0.0:
+            tail[1] = (tail[0] * tail[1] + in_t * tail_cin) / tot
+            for c in range(n_tr):
+                tail[2 + c] = (tail[0] * tail[2 + c] + in_t * ap_cin[c]) / tot
+        tail[0] = tot
+        tail[1] *= tail_rho
+        for c in range(n_tr):
+            tail[2 + c] *= ap_rho[c]
+        nxt[0] = av
+        out_av[k] = av
+        out_edge[k] = edge
+        cur, nxt = nxt, cur
+    u[:] = cur[:n_c]
+
+
+@njit(cache=True, nogil=True)
+def _older_traps(av, e, ap_rate, ap_rho, kappa, out):  # pragma: no cover - numba
+    """``out[k] = sum_c ap_rate[c] (A_c(k) - e[c, k])`` clipped at 0, with the periodic
+    ``A_c(k) = rho_c A_c(k - 1) + kappa_c av[k - 1]``: releases per step of the traps
+    older than the last avalanche's (``spad_chain.pending_trap_carriers``)."""
+    n = av.shape[0]
+    out[:] = 0.0
+    for c in range(ap_rate.shape[0]):
+        rho = ap_rho[c]
+        a0 = 0.0
+        w = 1.0
+        for m in range(n):
+            a0 += w * av[n - 1 - m]
+            w *= rho
+        a = kappa[c] * a0 / (1.0 - w)
+        for k in range(n):
+            if k > 0:
+                a = rho * a + kappa[c] * av[k - 1]
+            out[k] += ap_rate[c] * (a - e[c, k])
+    for k in range(n):
+        out[k] = max(out[k], 0.0)
+
+
+@njit(cache=True, nogil=True)
+def steady_state_traps(
+    rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
+    cell_v, kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`steady_state` with the releases of older traps fed back as carriers.
+
+    Each cycle runs with ``rk + out_extra`` and then sets ``out_extra`` from that
+    cycle's avalanches (rising edges when ``paralyzable``: restarts fill no trap in the
+    Monte-Carlo; the chain's own hazard of the last one still counts them, which the
+    clip at 0 of :func:`_older_traps` bounds) and trap values (:func:`_older_traps`):
+    at the fixed point the two agree. Stops when neither the state nor ``out_extra``
+    moves by more than ``tol`` over a cycle; the state and ``out_extra`` together are
+    Aitken-accelerated as in :func:`steady_state`, the state then renormalised to
+    mass 1 (an extrapolated entry clipped at 0 would otherwise add mass that no later
+    cycle removes).
+    """
+    n = rk.shape[0]
+    n_c = u.shape[0]
+    n_s = n_c + tail.shape[0]
+    n_tr = ap_rate.shape[0]
+    n_x = n_s + n  # the state, then the older-trap carriers (extrapolated with it)
+    x = np.empty(n_x)
+    prev = np.empty(n_x)
+    d_old = np.zeros(n_x)
+    surv = np.empty(n_c)
+    e = np.empty((n_tr, n))
+    r = np.empty(n)
+    new_extra = np.empty(n)
+    have_old = False
+    for it in range(max_cycles):
+        prev[:n_c] = u
+        prev[n_c:n_s] = tail
+        prev[n_s:] = out_extra
+        for k in range(n):
+            r[k] = rk[k] + out_extra[k]
+        _advance_traps(r, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho,
+                       tail_cin, cell_v, u, tail, out_av, out_edge, out_high, out_mass, e,
+                       surv)  # fmt: skip
+        # the avalanches that fill traps: all, but paralyzable restarts fill none
+        _older_traps(out_edge if paralyzable else out_av, e, ap_rate, ap_rho, kappa, new_extra)
+        dx = 0.0
+        for k in range(n):
+            dx = max(dx, abs(new_extra[k] - out_extra[k]))
+            out_extra[k] = new_extra[k]
+        x[:n_c] = u
+        x[n_c:n_s] = tail
+        x[n_s:] = out_extra
+        d = 0.0
+        for j in range(n_c + 1):
+            d = max(d, abs(x[j] - prev[j]))
+        if d <= tol and dx <= tol:
+            return it + 1
+        num = 0.0
+        den = 0.0
+        for j in range(n_x):
+            dn = x[j] - prev[j]
+            num += dn * d_old[j]
+            den += d_old[j] * d_old[j]
+            d_old[j] = dn
+        if have_old and den > 0.0:
+            lam = num / den
+            if 0.0 < lam < 0.9:
+                f = lam / (1.0 - lam)
+                for j in range(n_c):
+                    u[j] = max(u[j] + f * d_old[j], 0.0)
+                for j in range(tail.shape[0]):
+                    tail[j] = max(tail[j] + f * d_old[n_c + j], 0.0)
+                # the cycle map keeps the mass: undo what the clipping at 0 added
+                tot = tail[0]
+                for j in range(n_c):
+                    tot += u[j]
+                for j in range(n_c):
+                    u[j] /= tot
+                tail[0] /= tot
+                for k in range(n):
+                    out_extra[k] = max(out_extra[k] + f * d_old[n_s + k], 0.0)
+                have_old = False
+                continue
+        have_old = True
+    return max_cycles
+
+
+@njit(cache=True, nogil=True)
+def solve_rows_traps(
+    rows, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
+    cell_v, kappa, tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass, out_extra,
+    cycles,
+):  # pragma: no cover - numba  # fmt: skip
+    """:func:`steady_state_traps` of every row of ``rows`` (m, n) in one call, each from
+    its state ``u[r]``, ``tail[r]`` (e.g. :func:`solve_rows` run for 0 cycles) and
+    older-trap carriers ``out_extra[r]`` (``macro_pixel._solve_rows``)."""
+    for r in range(rows.shape[0]):
+        cycles[r] = steady_state_traps(
+            rows[r], cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
+            paralyzable, cell_v, kappa, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r],
+            out_high[r], out_mass[r], out_extra[r],
+        )  # fmt: skip
 
 
 @njit(cache=True, nogil=True)

@@ -213,7 +213,7 @@ class MacroPixelSolution:
         if key not in c:
             if key in ("carriers", "solutions", "edge", "high", "avalanche"):
                 rows, sols = self._main()
-                c["carriers"], c["solutions"] = rows, sols
+                c["carriers"], c["solutions"] = _with_traps(rows, sols), sols
                 c["edge"] = _convolve(np.stack([s.edge for s in sols]), *self.jitter)
                 # the level at an instant: pulses moved by the jitter of their edge
                 c["high"] = _convolve(np.stack([s.high for s in sols]), *self.jitter_level)
@@ -223,7 +223,7 @@ class MacroPixelSolution:
                 c["edge_or"] = self.edge
             else:
                 rows, sols = self._or()
-                c["or_carriers"], c["or_solutions"] = rows, sols
+                c["or_carriers"], c["or_solutions"] = _with_traps(rows, sols), sols
                 c["edge_or"] = _convolve(np.stack([s.edge for s in sols]), *self.jitter)
         return c[key]
 
@@ -352,16 +352,40 @@ def _solve_rows(
         u_s, t_s, last = u, tail, np.zeros(m)
     av, edge, high, mass = (np.empty((m, n)) for _ in range(4))
     cycles = np.empty(m, np.int64)
+    traps = t.ap_rate.shape[0] > 0
+    extra = np.zeros((m, n) if traps else (0, n))
+    if traps and starts is not None:
+        for g, i in enumerate(uniq):
+            x = starts[i].trap_carriers
+            if x is not None:
+                extra[g] = x
+    # with traps, solve_rows only makes the start states (0 cycles), with the older-trap
+    # carriers of the start included in the carriers they are shifted to
     _kernels.solve_rows(
-        rows[uniq], t.cl, t.ea, t.ef, t.hf, t.gl, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa,
-        t.tail_rho, t.tail_cin, t.paralyzable, tol, max_cycles, starts is not None, u_s, t_s,
-        last, u, tail, av, edge, high, mass, cycles,
+        rows[uniq] + extra if traps else rows[uniq], t.cl, t.ea, t.ef, t.hf, t.gl, t.ap_rate,
+        t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho, t.tail_cin, t.paralyzable, tol,
+        0 if traps else max_cycles, starts is not None, u_s, t_s, last, u, tail, av, edge, high,
+        mass, cycles,
     )  # fmt: skip
+    if traps:
+        # with the traps left pending by later avalanches (spad_chain.with_pending_traps)
+        cell_v, kappa = t.trap_values
+        _kernels.solve_rows_traps(
+            rows[uniq], t.cl, t.ea, t.ef, t.hf, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa,
+            t.tail_rho, t.tail_cin, t.paralyzable, cell_v, kappa, tol, max_cycles, u, tail, av,
+            edge, high, mass, extra, cycles,
+        )  # fmt: skip
     if t.fixed_width:  # the level of fixed-width pulses, from the edges
         high = fixed_pulse_high(edge, t)
     sols = [
         SpadSolution(
-            av[g], edge[g], high[g], (u[g], tail[g]), int(cycles[g]), float(rows[uniq[g], -1])
+            av[g],
+            edge[g],
+            high[g],
+            (u[g], tail[g]),
+            int(cycles[g]),
+            float(rows[uniq[g], -1] + extra[g, -1]) if traps else float(rows[uniq[g], -1]),
+            extra[g] if traps else None,
         )  # fmt: skip
         for g in range(m)
     ]
@@ -512,6 +536,14 @@ def _crosstalk_matrix(
     for arr in (involved, p_mat):
         arr.setflags(write=False)
     return involved, np.isin(involved, sp), p_mat
+
+
+def _with_traps(rows: np.ndarray, sols: tuple[SpadSolution, ...]) -> np.ndarray:
+    """The carriers each solution was made with: ``rows`` plus its pending-trap releases."""
+    extra = [s.trap_carriers for s in sols]
+    if all(x is None for x in extra):
+        return rows
+    return rows + np.stack([np.zeros(rows.shape[1]) if x is None else x for x in extra])
 
 
 def _crosstalk_source(sol: SpadSolution, tables: ChainTables) -> np.ndarray:

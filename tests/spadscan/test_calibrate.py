@@ -158,24 +158,52 @@ def test_bad_input_is_one_line_and_exit_2(files, tmp_path, capsys, argv, needle)
     assert not (tmp_path / "o" / "calibrated.toml").exists()
 
 
-def test_sst_runs_through_with_the_chain_covariance(tmp_path) -> None:
+SST_PLAN = (
+    'cycles = 5000\narchitecture = "sst"\n'
+    '[[runs]]\nname = "b2"\ndistance_m = 2.0\nreflectivity = 0.1\n'
+    '[[runs]]\nname = "b4"\ndistance_m = 4.0\nreflectivity = 0.1\n'
+    "ambient_irradiance_w_m2 = 1.6\n"
+)
+
+
+@pytest.fixture(scope="module")
+def sst_files(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("cal_sst")
+    plan = d / "plan.toml"
+    plan.write_text(SST_PLAN)
+    out = {}
+    for name, inject in (("clean", []), ("ghost", ["--inject", "ghost:delay_s=3e-9,ratio=0.3"])):
+        path = d / f"{name}.h5"
+        assert main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", "2",
+                     "--out", str(path), "-q"]) == 0  # fmt: skip
+        out[name] = path
+    return out
+
+
+def test_sst_runs_through_with_the_chain_covariance(sst_files) -> None:
     """The paper's architecture: Gaussian statistic, goodness of fit with issue 11's
     SST chain covariance (its null p-values are uniform: docs/expected.md)."""
-    plan = tmp_path / "plan.toml"
-    plan.write_text(
-        'cycles = 5000\narchitecture = "sst"\n'
-        '[[runs]]\nname = "b2"\ndistance_m = 2.0\nreflectivity = 0.1\n'
-        '[[runs]]\nname = "b4"\ndistance_m = 4.0\nreflectivity = 0.1\n'
-        "ambient_irradiance_w_m2 = 1.6\n"
-    )
-    path = tmp_path / "sst.h5"
-    assert main(["synth-measurement", "--plan", str(plan), *SETS, "--seed", "2",
-                 "--out", str(path), "-q"]) == 0  # fmt: skip
-    models = cal.build_models(read_measurement(path), seed=1)
+    models = cal.build_models(read_measurement(sst_files["clean"]), seed=1)
     r = cal.calibrate(models, max_effects=1, candidates=("ghost",))
     assert "chain covariance" in r.baseline_gof["p_value_method"]
     assert 0.0 <= r.baseline_gof["p_value"] <= 1.0 and r.baseline_gof["dof"] > 100
     assert len(r.candidates) == 1 and r.candidates[0].param_errors["ratio"] >= 0.0
+    assert r.named == ()
+
+
+def test_a_ghost_hidden_in_an_sst_file_is_named_and_predicts_better(sst_files) -> None:
+    """SST through calibrate: the hidden ghost is named (against stray light, the
+    candidate closest to it) at the threshold whose false-alarm rate the SST null
+    files measure (docs/calibration.md), and the held-out runs are predicted better.
+    Its values are not checked: 2.905 +- 0.014 ns and 0.343 +- 0.008 against 3 ns and
+    0.3, the same on main (an SST forward-model bias at a bright ghost, docs)."""
+    models = cal.build_models(read_measurement(sst_files["ghost"]), seed=1)
+    r = cal.calibrate(models, max_effects=1, candidates=("ghost", "stray_light"))
+    assert r.named == ("ghost",)
+    ghost = next(c for c in r.candidates if c.effect == "ghost")
+    assert ghost.delta_ic > r.threshold and ghost.joint
+    assert r.gain["relative_gain"] > 0
+    assert r.gain["held_out_extended"] < r.gain["held_out_baseline"]
 
 
 def test_the_fit_is_the_same_with_two_worker_processes(files) -> None:
@@ -235,3 +263,32 @@ def test_residuals_square_to_the_deviance(files) -> None:
     textbook = float(2.0 * np.sum(n_ln - (n - mu_all)))
     assert float(np.sum(r**2)) == pytest.approx(textbook, rel=1e-12)
     assert cal.deviance(m, mu) == pytest.approx(textbook, rel=1e-12)
+
+
+def test_phase_skew_limits_are_the_domain_of_the_runs_bin() -> None:
+    """The fit's offset limits follow the runs' (smallest) bin, and the keys accept
+    offsets at the limits but refuse them at half a bin: SST samples leave their bins
+    (tdc.sst_skew_s) and converter bins reach zero width (tdc.dnl_lsb)."""
+    from types import SimpleNamespace
+
+    from spadbase.errors import ConfigError
+    from tdc import SstParams
+    from tdc.registry import check_dnl
+
+    config = resolve_config(load_config("lab"))
+    for bins in ((500e-12,), (500e-12, 250e-12)):
+        models = [SimpleNamespace(config=config.replace("tdc", bin_s=b, sst_clock_hz=1 / (16 * b)))
+                  for b in bins]  # fmt: skip
+        lo, hi = cal.effect_limits("tdc_phase_skew", models)["offset_0_s"]  # type: ignore[arg-type]
+        assert hi == -lo == pytest.approx(min(bins) / 2, rel=2e-6) and hi < min(bins) / 2
+    b = float(config.tdc.bin_s)
+    for amp, ok in ((0.5 * b * (1 - 1e-6), True), (0.5 * b, False)):
+        values = {f"offset_{p}_s": (amp if p % 2 == 0 else -amp) for p in range(15)}
+        tdc = cal.effect_overrides("tdc_phase_skew", values, config)["tdc"]
+        try:
+            SstParams.from_tdc(config.replace("tdc", sst_skew_s=tuple(tdc["sst_skew_s"])).tdc)
+            check_dnl(tuple(tdc["dnl_lsb"]), 160, 16)
+            accepted = True
+        except ConfigError:
+            accepted = False
+        assert accepted == ok, amp
