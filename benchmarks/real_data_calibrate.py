@@ -5,8 +5,8 @@ calibration is fitted on and a file of held-out runs it never sees, calibrated w
 (``spadscan calibrate TRAIN.h5 --out OUT/NAME``) and then judged on the held-out file:
 
 - ``predict``: ``spadscan predict HELD.h5 --config OUT/NAME/calibrated.toml`` as a user would
-  run it (the file's instrument with the calibrated keys; nothing refitted; ``s_bg`` and
-  ``t_off`` are not carried by the config yet, docs/calibration.md);
+  run it (the file's instrument with the calibrated keys, ``instrument.background_scale``
+  and ``instrument.time_offset_s`` among them; nothing refitted);
 - ``held_out``: the statistic of the held-out runs under the baseline fit (nuisances only)
   and under the extended fit (nuisances and named effects), both fitted on the training file
   and taken from its ``calibration.json`` (all three nuisances applied), and their relative
@@ -17,12 +17,13 @@ calibration is fitted on and a file of held-out runs it never sees, calibrated w
 Splits (documented subsets, sized to a 2-core machine; ~0.5 s of CPU per model evaluation
 of a 36-zone file):
 
-- ``tmf8820``: the pyramid scene, captures 0, 40, 80 (fit) and 1, 41, 81 (held out): one
-  trace per capture (20 000 rays), 9 zones each, nuisances shared;
-- ``tmf8829``: rows 0-7 of frames 111 and 117 (fit) and 120 (held out), each row's plane at the
-  distance column 0 reports (``--levels`` shows it is the column whose distance matches the
-  row histogram's return in every frame for these rows; the importer's median over the row
-  does not);
+- ``tmf8820``: the pyramid scene, captures 0, 16, ..., 112 (8, fit) and 1, 9, ..., 121 (16,
+  held out), and 16 captures of the tall_block scene (0, 8, ..., 120) held out with the
+  pyramid's calibration (the same instrument in another scene): one trace per capture, 9
+  zones each, nuisances shared; the held-out peak-bin errors per zone (``peak_bin_error``);
+- ``tmf8829``: the 16 zones of zone row 0 (the zones the logged histograms are,
+  docs/real_data.md) of frame 120 (fit) and of frames 126, 132 and 135 (held out), each a plane
+  at the zone's reported distance seen by the preset's nearest macro-pixel (the importer);
 - ``wisc_irf`` and ``wisc_unimodal``: face_scanning, free-running; the ``tlen-10000ps`` record
   (fit) and the other record lengths of the same IRF (held out).
 
@@ -37,7 +38,9 @@ set's question (the TMF8820's tails and extra returns: ``timing_tail``, ``ghost`
 ``stray_light``; the TMF8829's near object and crosstalk: ``stray_light``, ``ghost``,
 ``timing_tail``; the WISC second peak: ``ghost`` against ``timing_tail``); afterpulsing,
 the dead-time model and the SST phase skew are left out to fit the machine (a phase skew
-does not act on these architectures at all), and the TMF8820 and WISC files name at most one.
+does not act on these architectures at all), and every file names at most one (the TMF8829's
+two fixed-time returns, crosstalk and object, are one effect's, ``stray_light``, which the
+selection cannot name twice).
 
 Prints one JSON document (wall and CPU time of every command, the load average).
 """
@@ -68,11 +71,14 @@ DATA = ROOT / "data" / "real"
 FIGURES = ROOT / "docs" / "figures"
 RAYS = 20_000
 
-TMF8820_FIT = (0, 40, 80)
-TMF8820_HELD = (1, 41, 81)
-TMF8829_FIT_FRAMES = (111, 117)
-TMF8829_HELD_FRAMES = (120,)
-TMF8829_ROWS = tuple(range(8))
+TMF8820_FIT = tuple(range(0, 128, 16))  # 8 pyramid captures, 72 zone models
+TMF8820_HELD = tuple(range(1, 128, 8))  # 16 other pyramid captures
+TMF8820_OTHER_SCENE = tuple(range(0, 128, 8))  # 16 tall_block captures, the pyramid's calibration
+# zone (0, 8) reports the object in 111, 117 and 129 (module notes); one frame of a stationary
+# scene: the frames' histograms differ by their counting noise only, and two frames with up to
+# two effects ran over 45 min at load 8-9
+TMF8829_FIT_FRAMES = (120,)
+TMF8829_HELD_FRAMES = (126, 132, 135)
 WISC = "20190207_face_scanning_low_mu__free__"
 EFFECTS = {  # the candidates that can answer the data set's question (module notes)
     "tmf8820": "timing_tail,ghost,stray_light",
@@ -80,8 +86,10 @@ EFFECTS = {  # the candidates that can answer the data set's question (module no
     "wisc_irf": "ghost,timing_tail",
     "wisc_unimodal": "ghost,timing_tail",
 }
-MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "2", "wisc_irf": "1", "wisc_unimodal": "1"}
+MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "1", "wisc_irf": "1", "wisc_unimodal": "1"}
 
+
+OTHER_SCENE = {"tmf8820": "tall_block_held.h5"}  # held out in another scene, same instrument
 
 CLI = "import sys; from spadscan.cli import main; sys.exit(main())"
 
@@ -140,6 +148,21 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
             subset(m, [m.runs[i] for i in TMF8820_FIT], out / "pyramid_fit.h5"),
             subset(m, [m.runs[i] for i in TMF8820_HELD], out / "pyramid_held.h5"),
         )
+        full = out / "tall_block.h5"
+        log.append(
+            spadscan(
+                "import",
+                "tmf8820",
+                str(t / "tall_block__tall_block.json"),
+                "--mesh",
+                str(t / "tall_block__tall_block.stl"),
+                "--out",
+                str(full),
+                "-q",
+            )  # fmt: skip
+        )
+        m = read_measurement(full)
+        subset(m, [m.runs[i] for i in TMF8820_OTHER_SCENE], out / OTHER_SCENE["tmf8820"])
     if "tmf8829" in only:
         full = out / "tmf8829.h5"
         log.append(
@@ -154,20 +177,32 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
         )
         m = read_measurement(full)
 
-        def rows(frames: tuple[int, ...]) -> list[Any]:
-            sel = []
-            for r in m.runs:
-                if int(r.attrs["frame_number"]) in frames and int(r.attrs["zone_row"]) in (
-                    TMF8829_ROWS
-                ):
-                    d0 = float(np.asarray(r.attrs["sensor_distances_m"])[0])
-                    attrs = {**r.attrs, "distance_source": "column 0's reported distance"}
-                    sel.append(dataclasses.replace(r, distance_m=d0, attrs=attrs))
-            return sel
+        def zones(frames: tuple[int, ...]) -> list[Any]:
+            return [r for r in m.runs if int(r.attrs["frame_number"]) in frames]
+
+        fit_runs = zones(TMF8829_FIT_FRAMES)
+        refl, amb = tmf8829_zone_levels(dataclasses.replace(m, runs=tuple(fit_runs)))
+
+        def levelled(runs: list[Any]) -> list[Any]:
+            out = []
+            for r in runs:
+                c = int(r.attrs["zone_column"])
+                attrs = {
+                    **r.attrs,
+                    "reflectivity_source": "the zone's signal level on the fit frames "
+                    "(benchmarks/real_data_calibrate.py: tmf8829_zone_levels)",
+                    "ambient_source": "the zone's background level on the fit frames",
+                }
+                out.append(
+                    dataclasses.replace(
+                        r, reflectivity=refl[c], ambient_irradiance_w_m2=amb[c], attrs=attrs
+                    )
+                )
+            return out
 
         files["tmf8829"] = (
-            subset(m, rows(TMF8829_FIT_FRAMES), out / "tmf8829_fit.h5"),
-            subset(m, rows(TMF8829_HELD_FRAMES), out / "tmf8829_held.h5"),
+            subset(m, levelled(fit_runs), out / "tmf8829_fit.h5"),
+            subset(m, levelled(zones(TMF8829_HELD_FRAMES)), out / "tmf8829_held.h5"),
         )
     for name, kind in (("wisc_irf", "irf"), ("wisc_unimodal", "unimodal-irf")):
         if name not in only:
@@ -183,6 +218,42 @@ def prepare(out: Path, only: set[str]) -> tuple[dict[str, tuple[Path, Path]], li
             subset(m, held, out / f"{name}_held.h5"),
         )
     return files, log
+
+
+def tmf8829_zone_levels(m: Measurement) -> tuple[dict[int, float], dict[int, float]]:
+    """Each TMF8829 zone's reflectivity and ambient stand-ins, from its level on ``m``'s runs.
+
+    The log's scene is undocumented: an oblique wall whose parts are lit and reflect
+    differently (measured over modelled signal 1.3-5.2 and background 1.1-9.7 across zone
+    row 0 at the preset's 0.5 and ambient). A fit of shapes needs the levels per zone, and the
+    calibration's nuisances are shared by all runs, so each zone gets the reflectivity and
+    ambient that match its signal (background-subtracted sum over bins 7-54, past the
+    reference's crosstalk) and its background (median of bins 40-53), median over the
+    frames of ``m``: reflectivity ``r_k = q_k / max q`` (``q_k`` the signal ratio; the
+    common scale is ``s_sig``'s), ambient ``a_k`` such that the modelled background (which
+    scales as ambient x reflectivity) matches. The held-out frames get the fit frames' values.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        models = cal.build_models(m, seed=0, rays=RAYS)
+        nuis = dict.fromkeys(("s_sig", "s_bg"), 1.0) | {"t_off": 0.0}
+        q: dict[int, list[float]] = {}
+        g: dict[int, list[float]] = {}
+        for mm in models:
+            c = int(mm.run.attrs["zone_column"])
+            h, mu = mm.counts.astype(np.float64), mm.expected(nuis)
+            bh, bm = float(np.median(h[40:54])), float(np.median(mu[40:54]))
+            q.setdefault(c, []).append(
+                float(np.clip(h[7:55] - bh, 0, None).sum() / np.clip(mu[7:55] - bm, 0, None).sum())
+            )
+            g.setdefault(c, []).append(bh / bm)
+    q_med = {c: float(np.median(v)) for c, v in q.items()}
+    top = max(q_med.values())
+    r0 = float(m.runs[0].reflectivity or 0.5)
+    a0 = float(m.runs[0].ambient_irradiance_w_m2)
+    refl = {c: v / top for c, v in q_med.items()}
+    amb = {c: a0 * float(np.median(g[c])) * r0 / refl[c] for c in q_med}
+    return refl, amb
 
 
 # ----------------------------------------------------------------------------- judging
@@ -218,7 +289,40 @@ def held_out(held: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[Any]
         "statistic_baseline": d_b,
         "statistic_extended": d_e,
         "relative_gain": (d_b - d_e) / d_b if d_b > 0 else None,
+        "peak_bin_error": peak_errors(rows),
     }, rows
+
+
+def subbin(h: np.ndarray) -> float:
+    """The sub-bin position of a histogram's largest bin: a parabola through the log of the
+    three bins around it (exact for a Gaussian peak; docs/real_data.md, Method)."""
+    k = int(np.clip(np.argmax(h), 1, h.size - 2))
+    a, b, c = np.log(np.maximum(np.asarray(h[k - 1 : k + 2], dtype=np.float64), 1e-12))
+    den = a - 2 * b + c
+    return float(k + (0.5 * (a - c) / den if den < 0 else 0.0))
+
+
+def peak_errors(rows: list[Any]) -> dict[str, Any]:
+    """Model - measured sub-bin position of each run's largest bin [bins], baseline and
+    calibrated: the median and 90th percentile of its magnitude per macro-pixel (the
+    TMF8820's zones: ``mpK`` is sensor zone ``TMF8820_ZONE_OF_MACRO[K]``) and over all."""
+    err: dict[str, dict[int, list[float]]] = {"baseline": {}, "calibrated": {}}
+    for m, mub, mue, _db, _de in rows:
+        meas = subbin(m.counts)
+        for kind, mu in (("baseline", mub), ("calibrated", mue)):
+            err[kind].setdefault(int(m.macro), []).append(subbin(mu) - meas)
+    out: dict[str, Any] = {}
+    for kind, by in err.items():
+        every = np.abs(np.concatenate([np.asarray(v) for v in by.values()]))
+        out[kind] = {
+            "all": [float(np.median(every)), float(np.percentile(every, 90)), int(every.size)],
+            "median_signed": float(np.median(np.concatenate([np.asarray(v) for v in by.values()]))),
+            "per_macro_pixel_median_p90": {
+                f"mp{k}": [float(np.median(np.abs(v))), float(np.percentile(np.abs(v), 90))]
+                for k, v in sorted(by.items())
+            },
+        }
+    return out
 
 
 def figure(name: str, rows: list[Any], named: list[str], path: Path, n_panels: int = 3) -> None:
@@ -284,52 +388,18 @@ def judge(name: str, held: Path, calib: Path) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- levels
-def row_columns(m: Measurement, w_m: float = 0.118) -> dict[str, Any]:
-    """Which column's reported distance the TMF8829 row histograms show, row by row.
-
-    For every row histogram and every column c of its row, whether a return of the histogram
-    (a local maximum 5 Poisson deviations above the background of bins 40-53) lies within one
-    bin of ``b0 + d_c / w`` (``b0`` the run's reference peak, ``w`` 118 mm per bin:
-    docs/real_data.md); the fraction of the frames in which it does, per row and column.
-    """
-    hits = np.zeros((16, 16))
-    seen = np.zeros((16, 16))
-    for r in m.runs:
-        h = np.asarray(r.histogram, dtype=np.float64)
-        row = int(r.attrs["zone_row"])
-        d = np.asarray(r.attrs["sensor_distances_m"], dtype=np.float64)
-        b0 = -r.t0_s / r.bin_s - 0.5
-        bg = float(np.median(h[40:54]))
-        k = np.arange(1, 54)
-        peaks = k[(h[k] >= h[k - 1]) & (h[k] > h[k + 1]) & (h[k] > bg + 5 * np.sqrt(bg))]
-        for c in np.flatnonzero(d > 0):
-            seen[row, c] += 1
-            if peaks.size and np.min(np.abs(peaks - (b0 + d[c] / w_m))) <= 1.0:
-                hits[row, c] += 1
-    frac = hits / np.maximum(seen, 1)
-    return {
-        "fraction_of_frames_matched": [[round(float(v), 2) for v in row] for row in frac],
-        "columns_matching_every_frame": [
-            [int(c) for c in np.flatnonzero(row >= 0.999)] for row in frac
-        ],
-    }
-
-
 def levels() -> dict[str, Any]:
     """What the presets' [inferred] levels come from: measured over rendered, per data set.
 
     Background: the median of a histogram's background bins over the model's at 1 W/m^2
     (the model's background is linear in the irradiance below pile-up); signal: the
-    background-subtracted sum over the model's at the preset's power. The TMF8829 rows are
-    also matched against each column's reported distance (which column's distance puts a
-    return of the row histogram within one bin).
+    background-subtracted sum over the model's at the preset's power.
     """
     import tempfile
 
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         files, _ = prepare(Path(tmp), {"tmf8820", "tmf8829"})
-        out["tmf8829_row_columns"] = row_columns(read_measurement(Path(tmp) / "tmf8829.h5"))
         for name, bg_bins in (("tmf8820", slice(0, 10)), ("tmf8829", slice(40, 54))):
             m = read_measurement(files[name][0])
             m1 = dataclasses.replace(
@@ -361,52 +431,13 @@ def levels() -> dict[str, Any]:
     return out
 
 
-def ghost_check(out: Path, name: str) -> dict[str, Any]:
-    """The ghost screened from a start at the second peak's delay (docs/real_data.md: 1.26 ns).
-
-    ``calibrate``'s ghost starts come from the residual stacks (issue 12); a lobe ~60 ps wide
-    is invisible to a local optimiser started 0.7 ns away, so this screens the ghost once more
-    from the delay the data show, with the nuisances at the calibration's baseline values
-    (``calibrate``'s screen): its delta BIC against the baseline, on the fit file.
-    """
-    doc = json.loads((out / name / "calibration.json").read_text())
-    base, _, _ = fitted(doc)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        models = cal.build_models(read_measurement(out / f"{name}_fit.h5"), seed=0, rays=RAYS)
-        f0 = cal.fit(models, start=base, fix=cal.NUISANCES)
-        f1 = cal.fit(
-            models,
-            [("ghost", {"delay_s": 1.26e-9, "ratio": 0.5})],
-            start=base,
-            fix=cal.NUISANCES,
-        )
-    n_bins = sum(int(m.counts.size) for m in models)
-    d = f0.statistic - f1.statistic
-    return {
-        "baseline_statistic": f0.statistic,
-        "ghost_statistic": f1.statistic,
-        "ghost_delay_s": f1.values["0.ghost.delay_s"],
-        "ghost_delay_error_s": f1.errors["0.ghost.delay_s"],
-        "ghost_ratio": f1.values["0.ghost.ratio"],
-        "ghost_ratio_error": f1.errors["0.ghost.ratio"],
-        "delta_bic": d - 2 * np.log(n_bins),
-        "calls": f0.calls + f1.calls,
-    }
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="/tmp/spadscan_real_data", help="work folder")
     ap.add_argument("--only", default=",".join(EFFECTS), help="data sets to run")
     ap.add_argument("--levels", action="store_true", help="print the presets' levels and stop")
     ap.add_argument("--figures-only", action="store_true", help="judge existing calibrations")
-    ap.add_argument("--ghost-check", action="store_true", help="ghost from the data's delay")
     args = ap.parse_args()
-    if args.ghost_check:
-        only = [s for s in args.only.split(",") if s]
-        print(json.dumps({n: ghost_check(Path(args.out), n) for n in only}, indent=1))
-        return
     if args.levels:
         print(json.dumps(levels(), indent=1))
         return
@@ -450,9 +481,28 @@ def main() -> None:
                 str(out / f"{name}_predict_calibrated.json"),
                 "-q",  # fmt: skip
             )
+        other = out / OTHER_SCENE[name] if name in OTHER_SCENE else None
+        if other is not None and not args.figures_only:
+            for kind, extra in (
+                ("baseline", []),
+                ("calibrated", ["--config", str(calib / "calibrated.toml")]),
+            ):
+                runs[f"predict_other_scene_{kind}"] = spadscan(
+                    "predict", str(other), *extra, "--json",
+                    str(out / f"{name}_other_scene_predict_{kind}.json"), "-q",
+                )  # fmt: skip
         res: dict[str, Any] = {"commands": runs}
         if (calib / "calibration.json").is_file():
             res.update(judge(name, held_file, calib))
+            if other is not None:
+                doc = json.loads((calib / "calibration.json").read_text())
+                res["held_out_other_scene"] = held_out(other, doc)[0]
+                for kind in ("baseline", "calibrated"):
+                    p = out / f"{name}_other_scene_predict_{kind}.json"
+                    if p.is_file():
+                        res[f"predict_other_scene_{kind}_total"] = json.loads(p.read_text())[
+                            "total"
+                        ]
             for kind in ("baseline", "calibrated"):
                 p = out / f"{name}_predict_{kind}.json"
                 if p.is_file():
