@@ -890,28 +890,6 @@ def _stack_summary(stack: np.ndarray, times_s: np.ndarray) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- candidates
-def _starts(
-    name: str, structure: Mapping[str, Any], models: Sequence[RunModel]
-) -> list[dict[str, Any]]:
-    """Starting values of a candidate, from where the residuals point (several when ambiguous)."""
-    cand = CANDIDATES[name]
-    base = dict(cand.start)
-    if name == "stray_light":
-        t = float(structure["fixed_time"]["peak_time_s"])
-        lo, hi = cand.limits["delay_s"]
-        return [{**base, "delay_s": min(max(t, lo), hi)}]
-    if name == "ghost":
-        t = float(structure["relative_to_return"]["peak_time_s"])
-        lo, hi = cand.limits["delay_s"]
-        starts = [{**base, "delay_s": t}] if lo < t < hi else [{**base, "delay_s": 2e-9}]
-        return [*starts, {**base, "delay_s": 6e-9 if t < 4e-9 else 1.5e-9}]
-    if name == "afterpulsing":
-        return [{**base, "tau_s": 30e-9}, {**base, "tau_s": 200e-9}]
-    if name == "timing_tail":
-        return [{**base, "tau_s": 0.6e-9}, {**base, "tau_s": 2.5e-9}]
-    return [base]
-
-
 @dataclass(frozen=True)
 class CandidateResult:
     """One candidate fitted on top of the baseline."""
