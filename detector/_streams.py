@@ -313,12 +313,19 @@ class Producer:
     def make(self, task: tuple[Stream, int, int]) -> None:
         """Make the block of ``task`` (call without the lock) and hand it over."""
         st, k, g = task
+        interrupt: BaseException | None = None
         try:
             block = st.make(k, g)
         except BaseException as exc:  # handed to the consumer
             block = _Failed(exc)
+            if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+                interrupt = exc
         with _LOCK:
             self._finish(task, block)
+        if interrupt is not None and threading.current_thread() is threading.main_thread():
+            # a Ctrl-C lands in the main thread, here also while it makes another stream's
+            # block ahead: handed over only, it was lost when that block was never taken
+            raise interrupt
 
     def take(self, st: Stream) -> Any:
         """The consumer's next block of ``st``: made here if nobody has started it."""

@@ -146,6 +146,24 @@ def _start(build: Any) -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` is a Ctrl-C in disguise.
+
+    A Ctrl-C whose handler runs while a numba kernel boxes its results (the handler raises
+    between the Python calls that make the returned tuple) comes back as ``SystemError:
+    CPUDispatcher(...) returned a result with an exception set``, the ``KeyboardInterrupt``
+    as its cause (CPython's ``_Py_CheckFunctionResult``); seen on ``tdc.group_edges``.
+    """
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; return its exit code (2: the user's error, 130: interrupted)."""
     warnings.formatwarning = _format_warning
@@ -157,6 +175,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     except KeyboardInterrupt:
         # also while the commands' modules are still importing (the first ~2 s)
+        print("spadscan: interrupted", file=sys.stderr)
+        return 130
+    except SystemError as exc:
+        if not _interrupted(exc):
+            raise
         print("spadscan: interrupted", file=sys.stderr)
         return 130
     finally:

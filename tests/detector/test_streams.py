@@ -156,6 +156,35 @@ def test_maker_errors_reach_the_consumer():
     prod.close()
 
 
+def test_ctrl_c_while_making_a_block_ahead_is_raised_at_once():
+    """A Ctrl-C lands in the main thread, also while it makes another stream's block
+    ahead of its consumer; handed over only, it was lost whenever that block was never
+    taken (a run ended rc 0 after a Ctrl-C). Other errors still wait for the consumer."""
+
+    def make(k: int, g: int) -> np.ndarray:
+        if k == 1:
+            raise KeyboardInterrupt
+        if k == 2:
+            raise RuntimeError("block 2")
+        return np.zeros(1)
+
+    stream = _streams.Stream("x", 1, make, lead=3)
+    prod = _streams.Producer([stream])
+    prod.take(stream)
+    ahead = prod.pick()
+    assert ahead is not None and ahead[1] == 1
+    with pytest.raises(KeyboardInterrupt):
+        prod.make(ahead)
+    ahead = prod.pick()
+    assert ahead is not None and ahead[1] == 2
+    prod.make(ahead)  # handed over: the consumer meets it when it gets there
+    with pytest.raises(KeyboardInterrupt):
+        prod.take(stream)
+    with pytest.raises(RuntimeError, match="block 2"):
+        prod.take(stream)
+    prod.close()
+
+
 def test_threads_must_be_positive():
     with pytest.raises(ParameterError, match="threads"):
         simulate(constant_flux(LAYOUT, 1e6, PERIOD), FULL, n_cycles=1, rng=_rng(0), threads=0)

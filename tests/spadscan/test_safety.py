@@ -281,6 +281,22 @@ def _wait_gone(pids: list[int], timeout_s: float = 15.0) -> list[int]:
     return [p for p in pids if _alive(p)]
 
 
+def test_a_ctrl_c_numba_wraps_in_a_system_error_is_an_interrupt() -> None:
+    """A Ctrl-C whose handler runs while a numba kernel boxes its results comes back as a
+    SystemError caused by the KeyboardInterrupt (seen on tdc.group_edges: a traceback,
+    exit 1); only that one counts as an interrupt."""
+    from spadscan.cli import _interrupted
+
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ki:
+            raise SystemError("CPUDispatcher(...) returned a result with an exception set") from ki
+    except SystemError as exc:
+        assert _interrupted(exc)
+    assert not _interrupted(SystemError("a real one"))
+
+
 @pytest.mark.parametrize("delay_s", [0.5, 1.5])
 def test_sigint_while_starting_is_one_line(delay_s: float) -> None:
     """Ctrl-C in the first ~2 s: while the commands import (trimesh used to swallow
