@@ -146,6 +146,25 @@ def advance_cycle(
 
 
 @njit(cache=True, nogil=True)
+def _extrapolate_state(u, tail, d, f):  # pragma: no cover - numba
+    """Aitken's step of :func:`steady_state`: the state ``(u, tail)`` moved by ``f d`` (``d``
+    the last cycle's change, cells then tail), clipped at 0 and renormalised to mass 1 (the
+    cycle map keeps the mass of ``u`` and ``tail[0]``, ``tail[1:]`` being means over the
+    tail: what the clipping added no later cycle would remove)."""
+    n_c = u.shape[0]
+    for j in range(n_c):
+        u[j] = max(u[j] + f * d[j], 0.0)
+    for j in range(tail.shape[0]):
+        tail[j] = max(tail[j] + f * d[n_c + j], 0.0)
+    tot = tail[0]
+    for j in range(n_c):
+        tot += u[j]
+    for j in range(n_c):
+        u[j] /= tot
+    tail[0] /= tot
+
+
+@njit(cache=True, nogil=True)
 def steady_state(
     rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
     tol, max_cycles, u, tail, out_av, out_edge, out_high, out_mass,
@@ -192,19 +211,7 @@ def steady_state(
         if have_old and den > 0.0:
             lam = num / den
             if 0.0 < lam < 0.9:
-                f = lam / (1.0 - lam)
-                for j in range(n_c):
-                    u[j] = max(u[j] + f * d_old[j], 0.0)
-                for j in range(tail.shape[0]):
-                    tail[j] = max(tail[j] + f * d_old[n_c + j], 0.0)
-                # the cycle map keeps the mass (u and tail[0]; tail[1:] are means over the
-                # tail): undo what the clipping at 0 added, which no later cycle removes
-                tot = tail[0]
-                for j in range(n_c):
-                    tot += u[j]
-                for j in range(n_c):
-                    u[j] /= tot
-                tail[0] /= tot
+                _extrapolate_state(u, tail, d_old, lam / (1.0 - lam))
                 have_old = False
                 continue
         have_old = True
@@ -742,17 +749,7 @@ def steady_state_traps(
             lam = num / den
             if 0.0 < lam < 0.9:
                 f = lam / (1.0 - lam)
-                for j in range(n_c):
-                    u[j] = max(u[j] + f * d_old[j], 0.0)
-                for j in range(tail.shape[0]):
-                    tail[j] = max(tail[j] + f * d_old[n_c + j], 0.0)
-                # the cycle map keeps the mass: undo what the clipping at 0 added
-                tot = tail[0]
-                for j in range(n_c):
-                    tot += u[j]
-                for j in range(n_c):
-                    u[j] /= tot
-                tail[0] /= tot
+                _extrapolate_state(u, tail, d_old, f)
                 for k in range(n):
                     out_extra[k] = max(out_extra[k] + f * d_old[n_s + k], 0.0)
                 have_old = False
