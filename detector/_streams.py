@@ -318,7 +318,11 @@ class Producer:
             block = st.make(k, g)
         except BaseException as exc:  # handed to the consumer
             block = _Failed(exc)
-            if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+            # a Ctrl-C, also one numba wrapped in a SystemError (its handler ran while a
+            # kernel's dispatcher was calling back into Python)
+            if isinstance(exc, (KeyboardInterrupt, SystemExit)) or isinstance(
+                exc.__cause__, KeyboardInterrupt
+            ):
                 interrupt = exc
         with _LOCK:
             self._finish(task, block)

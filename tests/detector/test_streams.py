@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -156,14 +157,30 @@ def test_maker_errors_reach_the_consumer():
     prod.close()
 
 
-def test_ctrl_c_while_making_a_block_ahead_is_raised_at_once():
+def _ctrl_c() -> None:
+    raise KeyboardInterrupt
+
+
+def _ctrl_c_numba_wrapped() -> None:
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as ki:
+        raise SystemError("CPUDispatcher(...) returned a result with an exception set") from ki
+
+
+@pytest.mark.parametrize(
+    ("interrupt", "kind"), [(_ctrl_c, KeyboardInterrupt), (_ctrl_c_numba_wrapped, SystemError)]
+)
+def test_ctrl_c_while_making_a_block_ahead_is_raised_at_once(
+    interrupt: Callable[[], None], kind: type[BaseException]
+) -> None:
     """A Ctrl-C lands in the main thread, also while it makes another stream's block
     ahead of its consumer; handed over only, it was lost whenever that block was never
     taken (a run ended rc 0 after a Ctrl-C). Other errors still wait for the consumer."""
 
     def make(k: int, g: int) -> np.ndarray:
         if k == 1:
-            raise KeyboardInterrupt
+            interrupt()
         if k == 2:
             raise RuntimeError("block 2")
         return np.zeros(1)
@@ -173,12 +190,12 @@ def test_ctrl_c_while_making_a_block_ahead_is_raised_at_once():
     prod.take(stream)
     ahead = prod.pick()
     assert ahead is not None and ahead[1] == 1
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(kind):
         prod.make(ahead)
     ahead = prod.pick()
     assert ahead is not None and ahead[1] == 2
     prod.make(ahead)  # handed over: the consumer meets it when it gets there
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(kind):
         prod.take(stream)
     with pytest.raises(RuntimeError, match="block 2"):
         prod.take(stream)
