@@ -306,6 +306,9 @@ def _interrupt_histogram(boot_s: float, delay_s: float) -> tuple[int, str]:
         stderr=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
+        # as a terminal's foreground command: a suite started in the background (`cmd &`
+        # in a script) inherits SIGINT ignored, and Python then leaves it ignored
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     time.sleep(boot_s + delay_s)
     proc.send_signal(signal.SIGINT)
@@ -313,17 +316,7 @@ def _interrupt_histogram(boot_s: float, delay_s: float) -> tuple[int, str]:
     return proc.returncode, err
 
 
-_LOST_IN_A_FRESH_CLONE = (
-    "open defect, not explained (2026-12-18): in four fresh-clone CI runs this case's child "
-    "ignored the Ctrl-C and finished its run (exit 0, nothing on stderr), also after a short "
-    "run had cached its kernels; never outside a fresh clone (two full suites, ~40 tries)"
-)
-
-
-@pytest.mark.parametrize(
-    "delay_s",
-    [0.5, pytest.param(1.5, marks=pytest.mark.xfail(reason=_LOST_IN_A_FRESH_CLONE, strict=False))],
-)
+@pytest.mark.parametrize("delay_s", [0.5, 1.5])
 def test_sigint_while_starting_is_one_line(delay_s: float) -> None:
     """Ctrl-C in the first ~2 s: while the commands import (trimesh used to swallow
     it, or turn it into a TypeError traceback) or as the run starts.
