@@ -68,6 +68,9 @@ __all__ = [
 NUISANCES = ("s_sig", "s_bg", "t_off")
 """The nuisances fitted jointly over all runs, always."""
 
+TRACE_SCALE = "eps_trace."
+"""Prefix of the per-geometry trace scales ``eps_trace.{g}`` (:func:`trace_priors`)."""
+
 _NUISANCE_START = {"s_sig": 1.0, "s_bg": 1.0, "t_off": 0.0}
 _NUISANCE_LIMITS: dict[str, tuple[float | None, float | None]] = {
     "s_sig": (0.05, 20.0),
@@ -279,6 +282,10 @@ class RunModel:
         The macro-pixel of the histogram.
     cache : dict
         Fluxes and macro-pixel solutions per key (bounded).
+    trace_key, trace_sigma : str or None, float
+        The nuisance key ``eps_trace.{g}`` of the run's traced response (one per
+        geometry, shared by the runs of one trace) and the relative standard error of
+        its prior (:func:`trace_priors`); None: no trace scale.
     """
 
     run: Run
@@ -287,6 +294,8 @@ class RunModel:
     macro: int
     cache: dict[Any, Any] = field(default_factory=dict, repr=False)
     sst_whitener: np.ndarray | None = field(default=None, repr=False)
+    trace_key: str | None = None
+    trace_sigma: float = 0.0
 
     def prepare_sst(self) -> None:
         r"""The fit's whitening of an ``sst`` run: Cholesky factor :math:`L` of the
@@ -327,6 +336,12 @@ class RunModel:
     def return_s(self) -> float:
         return 2.0 * float(self.run.distance_m or 0.0) / C_M_S
 
+    def trace_scale(self, nuisance: Mapping[str, float]) -> float:
+        """The run's trace scale in ``nuisance`` (1 without a trace key or without a value)."""
+        if self.trace_key is None:
+            return 1.0
+        return float(nuisance.get(self.trace_key, 1.0))
+
     def base_flux(self) -> Any:
         """The run's flux as believed (no effect, no nuisance): made once."""
         import optics
@@ -354,14 +369,17 @@ class RunModel:
         a ghost repeats every row ``delay_s`` later times ``ratio``; a timing tail
         replaces every row :math:`R` by :math:`(1-f) R + f\, R * \tau^{-1} e^{-t/\tau}`
         (the Gaussian core keeps time zero, as ``gaussian_exp_tail``); then every row
-        times ``s_sig``, delayed by ``t_off``, and the ambient times ``s_bg``.
+        times ``s_sig``, delayed by ``t_off``, and the ambient times ``s_bg``. The traced
+        rows (target return, and so its ghost) are first scaled by the run's trace scale
+        ``nuisance[trace_key]`` (default 1; :func:`trace_priors`), the stray light not
+        (it is not traced).
         """
         from expected.macro_pixel import macro_spads
         from optics.photon_flux import pulse_kernel
 
         f = self.base_flux()
         s_sig, s_bg, t_off = (float(nuisance[k]) for k in NUISANCES)
-        rates = np.asarray(f.signal_rate_cps, dtype=np.float64)
+        rates = np.asarray(f.signal_rate_cps, dtype=np.float64) * self.trace_scale(nuisance)
         t0 = np.asarray(f.row_t0_s(), dtype=np.float64)
         rs = np.asarray(f.row_spad_index(), dtype=np.int64)
         dt = float(f.dt_s)
@@ -433,6 +451,7 @@ class RunModel:
         s_sig = float(nuisance["s_sig"])
         spad, tdc = self.config.spad, self.config.tdc
         sol_key: list[Any] = [tuple(float(nuisance[k]) for k in NUISANCES)]
+        sol_key.append(self.trace_scale(nuisance))
         for name, values in effects:
             if name in ("afterpulsing", "dead_time_model", "tdc_phase_skew"):
                 ov = effect_overrides(name, values, self.config, s_sig)
@@ -507,6 +526,46 @@ def macro_of(run: Run, config: Config, response: OpticalResponse) -> int:
     return int(reported_macro_pixel(config, response))
 
 
+def trace_sigma(run: Run, response: OpticalResponse, macro: int) -> float:
+    r"""Relative standard error of a run's traced signal level: the prior width of its
+    trace scale (:func:`trace_priors`).
+
+    :math:`\sigma_g = \sqrt{(e_m / P_m)^2 + (e_d / P_d)^2}`: :math:`P_m \pm e_m` the
+    power ratio of the macro-pixel in the calibration's own trace
+    (``OpticalResponse.signal_std_error``), :math:`P_d \pm e_d` the one behind the data
+    where the file records it (``synth_power_ratio`` and ``synth_power_ratio_std_error``
+    of ``synth-measurement``: a synthetic file's truth is itself a trace); 0 where
+    neither is known (no trace scale then).
+    """
+    pr = float(response.power_ratio_per_macro_pixel()[macro])
+    se = float(response.signal_std_error[macro])
+    var = (se / pr) ** 2 if pr > 0 and math.isfinite(se) else 0.0
+    pd, ed = run.attrs.get("synth_power_ratio"), run.attrs.get("synth_power_ratio_std_error")
+    if pd is not None and ed is not None and float(pd) > 0 and math.isfinite(float(ed)):
+        var += (float(ed) / float(pd)) ** 2
+    return math.sqrt(var)
+
+
+def trace_priors(models: Sequence[RunModel]) -> dict[str, float]:
+    r"""The trace scales of ``models`` and their prior widths: key -> :math:`\sigma_g`.
+
+    The calibration traces its own responses (``build_models``, seed ``--seed``), whose
+    power ratio differs from the one behind the data by the trace's Monte-Carlo error
+    (3 % at 50 000 rays on the lab preset, up to 30 % per SPAD): with one ``s_sig`` for
+    all runs, that per-geometry error is left in the residuals, which the SST's
+    10^6-10^7 level counts resolve (docs/calibration.md, SST p-value). So every traced
+    geometry :math:`g` has a scale :math:`\epsilon_g` of its traced rows, fitted with the
+    Gaussian prior :math:`(\epsilon_g - 1)^2 / \sigma_g^2` added to the statistic
+    (issue 12: "the traced power ratios enter with their own standard errors").
+    Geometries with :math:`\sigma_g = 0` have none.
+    """
+    out: dict[str, float] = {}
+    for m in models:
+        if m.trace_key is not None and m.trace_sigma > 0.0:
+            out.setdefault(m.trace_key, float(m.trace_sigma))
+    return out
+
+
 def build_models(
     measurement: Measurement, *, seed: int = 0, rays: int | None = None
 ) -> list[RunModel]:
@@ -549,6 +608,8 @@ def build_models(
         response = traced[key]
         macro = macro_of(run, config, response)
         models.append(RunModel(run=run, config=config, response=response, macro=macro))
+        models[-1].trace_key = f"{TRACE_SCALE}{list(traced).index(key)}"
+        models[-1].trace_sigma = trace_sigma(run, response, macro)
         if run.architecture == "sst":
             models[-1].prepare_sst()
     return models
@@ -596,6 +657,7 @@ def _split(
     values: Mapping[str, float], effects: Sequence[tuple[str, Mapping[str, Any]]]
 ) -> tuple[dict[str, float], list[tuple[str, dict[str, Any]]]]:
     nuis = {k: float(values[k]) for k in NUISANCES}
+    nuis.update({k: float(v) for k, v in values.items() if k.startswith(TRACE_SCALE)})
     out = []
     for i, (name, fixed) in enumerate(effects):
         v = dict(fixed)
@@ -674,6 +736,10 @@ def fit(
     """
     init: dict[str, float] = dict(_NUISANCE_START)
     limits: dict[str, tuple[float | None, float | None]] = dict(_NUISANCE_LIMITS)
+    priors = trace_priors(models)
+    for k, sg in priors.items():  # the trace scales, each with its prior (trace_priors)
+        init[k] = 1.0
+        limits[k] = (max(1.0 - 10.0 * sg, 0.05), 1.0 + 10.0 * sg)
     for i, (name, vals) in enumerate(effects):
         cand = CANDIDATES[name]
         lim = effect_limits(name, models)
@@ -687,6 +753,8 @@ def fit(
         span = limits[k]
         if k in ("s_sig", "s_bg"):
             scales[k] = 0.05
+        elif k in priors:
+            scales[k] = priors[k]
         elif k == "t_off":
             scales[k] = 50e-12
         elif span[0] is not None and span[1] is not None:
@@ -709,7 +777,9 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     (docs/expected.md: null p-values uniform); Poisson for ``multi_event`` and
     ``coincidence``; ``sst``: the differenced histogram with its covariance
     (``sst_difference_covariance``, the chain method: null p-values uniform).
-    The statistic is summed over runs and its degrees of freedom reduced by the free parameters.
+    The statistic is summed over runs, plus the prior term of each fitted trace scale
+    (:func:`trace_priors`, one degree of freedom each), and its degrees of freedom
+    reduced by the free parameters.
 
     Returns
     -------
@@ -748,6 +818,10 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
         per_run[m.run.name] = {"statistic": r.chi2, "dof": r.dof, "p_value": r.p_value}
         total += r.chi2
         dof += r.dof
+    for k, sg in trace_priors(models).items():  # each fitted trace scale: one prior term
+        if k in f.nuisance:
+            total += ((f.nuisance[k] - 1.0) / sg) ** 2
+            dof += 1
     dof = max(dof - f.n_free, 1)
     method = (
         "chi2 of the architecture's noise model (expected.noise), bins merged to >= 25 variance"
@@ -1084,7 +1158,8 @@ def loo_values(
     all runs for :math:`k` free parameters), clipped to the limits. Exact for a
     quadratic statistic; the approximate leave-one-out of Rad & Maleki (JRSS B 82,
     965, 2020) for the smooth likelihoods here. Parameters at a limit (an effect fitted
-    to zero) stay there.
+    to zero) stay there. The trace scales' priors (:func:`trace_priors`) stay in
+    :math:`D_{-j}`: a run alone in its geometry is predicted at its prior's pull.
     """
     keys = [k for k in f.free if f.errors.get(k, 0.0) > 0.0]
     lim = f.limits
@@ -1123,6 +1198,11 @@ def loo_values(
                 progress()
     out = []
     g_all, h_all = grad.sum(0), hess.sum(0)
+    priors = trace_priors(models)
+    for i, k in enumerate(keys):  # the trace scales' priors, in no run's statistic
+        if k in priors:
+            g_all[i] += 2.0 * (f.values[k] - 1.0) / priors[k] ** 2
+            h_all[i, i] += 2.0 / priors[k] ** 2
     for r in range(r_n):
         vals = dict(f.values)
         if k_n:
@@ -1222,7 +1302,7 @@ class CalibrationResult:
                 "p_value": self.baseline_gof["p_value"],
                 "nuisance": {
                     **self.baseline.nuisance,
-                    "errors": {k: self.baseline.errors[k] for k in NUISANCES},
+                    "errors": {k: self.baseline.errors[k] for k in self.baseline.nuisance},
                 },
                 "residual_structure": {
                     **self.structure,

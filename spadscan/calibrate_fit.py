@@ -9,7 +9,9 @@ Every statistic of :func:`spadscan.calibrate.deviance` is a sum of squares
 - ``sst``: :math:`r = L^{-1} (D n - D \mu)`, :math:`D` the differencing
   (``expected.noise.sst_difference``) and :math:`L L^T` the chain covariance of the
   differenced histogram at the believed config (``RunModel.prepare_sst``; a run
-  model without it: :math:`(n_k - \mu_k)/\sqrt{V_k}`).
+  model without it: :math:`(n_k - \mu_k)/\sqrt{V_k}`);
+- each trace scale's Gaussian prior: :math:`(\epsilon_g - 1)/\sigma_g`
+  (``spadscan.calibrate.trace_priors``).
 
 So the fit is a bounded non-linear least-squares problem, solved by
 ``scipy.optimize.least_squares`` (trust-region reflective, Branch, Coleman & Li,
@@ -118,10 +120,15 @@ def evaluate_point(
     effects: Sequence[tuple[str, Mapping[str, Any]]],
     values: Mapping[str, float],
 ) -> tuple[np.ndarray, list[float]]:
-    """All runs' residuals (concatenated) and each run's statistic at ``values``."""
-    from spadscan.calibrate import split_values
+    r"""All runs' residuals (concatenated) and each run's statistic at ``values``; then one
+    residual :math:`(\epsilon_g - 1)/\sigma_g` per trace scale in ``values`` (its
+    Gaussian prior, ``spadscan.calibrate.trace_priors``), in no run's statistic."""
+    from spadscan.calibrate import split_values, trace_priors
 
     nuis, eff = split_values(values, effects)
+    prior = [
+        (float(values[k]) - 1.0) / sg for k, sg in trace_priors(models).items() if k in values
+    ]
     parts, per_run = [], []
     for m in models:
         try:
@@ -132,6 +139,7 @@ def evaluate_point(
             r = np.full(_n_cells(m), _BAD)
         parts.append(r)
         per_run.append(float(np.sum(r**2)))
+    parts.append(np.asarray(prior, dtype=np.float64))
     return np.concatenate(parts), per_run
 
 
