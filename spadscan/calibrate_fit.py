@@ -126,9 +126,7 @@ def evaluate_point(
     from spadscan.calibrate import split_values, trace_priors
 
     nuis, eff = split_values(values, effects)
-    prior = [
-        (float(values[k]) - 1.0) / sg for k, sg in trace_priors(models).items() if k in values
-    ]
+    prior = [(float(values[k]) - 1.0) / sg for k, sg in trace_priors(models).items() if k in values]
     parts, per_run = [], []
     for m in models:
         try:
