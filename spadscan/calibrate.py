@@ -296,26 +296,104 @@ class RunModel:
     sst_whitener: np.ndarray | None = field(default=None, repr=False)
     trace_key: str | None = None
     trace_sigma: float = 0.0
+    sst_trace_cov: np.ndarray | None = field(default=None, repr=False)
 
     def prepare_sst(self) -> None:
         r"""The fit's whitening of an ``sst`` run: Cholesky factor :math:`L` of the
-        covariance :math:`C` of the differenced level histogram
-        (``expected.noise.sst_difference_covariance``, the chain method) at the believed
-        config (nuisances 1, 1, 0, no effect). The fit's residuals are then
-        :math:`r = L^{-1} (D n - D \mu)`, :math:`\sum r^2` the generalised least-squares
-        statistic at a fixed covariance. The per-bin :math:`(n - \mu)/\sqrt{V}` it
-        replaced treated the SST's bins as independent, while one pulse covers some
-        40 samples: a candidate's improvement was then counted many times over (a clean
-        SST file named stray light at delta BIC 106; docs/calibration.md, SST).
-        A diagonal of ``n_cycles * 1e-12`` is added (the floor of the per-bin variance).
+        covariance :math:`C = C_{noise} + C_{trace}` of the differenced level histogram at
+        the believed config (nuisances 1, 1, 0, no effect). :math:`C_{noise}`: the
+        chain covariance (``expected.noise.sst_difference_covariance``); :math:`C_{trace}`:
+        the trace's share error (:meth:`trace_share_covariance`). The fit's residuals are
+        then :math:`r = L^{-1} (D n - D \mu)`, :math:`\sum r^2` the generalised
+        least-squares statistic at a fixed covariance. The per-bin
+        :math:`(n - \mu)/\sqrt{V}` it replaced treated the SST's bins as independent,
+        while one pulse covers some 40 samples: a candidate's improvement was then counted
+        many times over (a clean SST file named stray light at delta BIC 106;
+        docs/calibration.md, SST). A diagonal of ``n_cycles * 1e-12`` is added (the floor
+        of the per-bin variance).
         """
         from expected.noise import sst_difference_covariance
 
-        self.expected(_NUISANCE_START)
+        mu0 = self.expected(_NUISANCE_START)
         sol, tdc = self.cache["last_sol"]
         cov = sst_difference_covariance(sol, tdc, _grid(self), self.n_cycles)
-        cov = cov + np.eye(cov.shape[0]) * (self.n_cycles * 1e-12)
+        self.sst_trace_cov = self.trace_share_covariance(mu0)
+        cov = cov + self.sst_trace_cov + np.eye(cov.shape[0]) * (self.n_cycles * 1e-12)
         self.sst_whitener = np.linalg.cholesky(cov)
+
+    def trace_share_covariance(self, mu0: np.ndarray, h: float = 0.01) -> np.ndarray:
+        r"""Covariance of the differenced SST histogram from the error of the traced
+        shares of the macro-pixel's SPADs, at a fixed total (the total is the trace
+        scale's, :func:`trace_priors`).
+
+        A traced SPAD's power ratio :math:`w_i` is a sum of independent ray
+        contributions :math:`x_k`, so its Monte-Carlo variance is estimated by
+        :math:`d_i = \sum_{k \in i} x_k^2` (the plain estimator's, e.g. Kalos and
+        Whitlock, *Monte Carlo Methods*, 2008, sec. 2.6; tested against the scatter of
+        re-traced responses). The data's own trace (a synthetic file) adds
+        :math:`d_i (\sigma_d / \sigma_m)^2`, its recorded relative error of the total
+        over the calibration's (:func:`trace_sigma`). At a fixed total the share errors
+        are :math:`\delta w_\perp = P \delta w`, :math:`P = I - f 1^T`,
+        :math:`f = w / \sum w`, so with :math:`J_i = \partial (D\mu) / \partial \ln w_i`
+        (forward differences of ``h``, the SPAD's traced rows scaled by :math:`1 + h`)
+
+        .. math:: C_{trace} = J\, W^{-1} P\, \mathrm{diag}(d)\, P^T W^{-1} J^T,
+                  \qquad W = \mathrm{diag}(w).
+
+        At a bright return the SST level is not linear in the shares (each SPAD's pile-up),
+        so their error moves the shape, not only the scale: a clean white 99 % run at 2 m
+        (41 photons a cycle, 10 000 cycles) fitted with one trace against data made with
+        another gave chi2 252-256 on 98 dof without it (docs/calibration.md, SST p-value).
+        Left out: the correlation of two runs that share one trace (block-diagonal per run).
+        """
+        import dataclasses as dc
+
+        from expected.architectures import EXPECTED_ARCHITECTURES
+        from expected.macro_pixel import macro_spads, solve_macro_pixel
+
+        n_bins = int(mu0.size)
+        r = self.response
+        spads = np.asarray(macro_spads(r.layout, self.macro), dtype=np.int64)
+        w_all = r.power_ratio_per_spad()
+        d_all = np.bincount(
+            r.signal_spad, weights=np.asarray(r.signal_fraction) ** 2, minlength=r.layout.n_spad
+        )
+        w, d = w_all[spads], d_all[spads]
+        total = float(w.sum())
+        if not total > 0.0:
+            return np.zeros((n_bins, n_bins))
+        pr, se = total, float(np.sqrt(d.sum()))
+        pd, ed = (
+            self.run.attrs.get("synth_power_ratio"),
+            self.run.attrs.get("synth_power_ratio_std_error"),
+        )
+        if pd is not None and ed is not None and float(pd) > 0.0 and se > 0.0:
+            d = d * (1.0 + ((float(ed) / float(pd)) / (se / pr)) ** 2)
+        keep = w > 0.0
+        spads, w, d = spads[keep], w[keep], d[keep]
+        f = w / total
+        proj = np.eye(w.size) - np.outer(f, np.ones(w.size))
+        cov_rel = (proj * d) @ proj.T / np.outer(w, w)
+        grid = _grid(self)
+        _, tdc = self.cache["last_sol"]
+        base = self.flux(_NUISANCE_START, ())
+        rates0 = np.asarray(base.signal_rate_cps, dtype=np.float64)
+        rows = np.asarray(base.row_spad_index())
+        d0 = np.diff(mu0, prepend=0.0)
+        jac = np.empty((n_bins, w.size))
+        for j, sp in enumerate(spads):
+            rates = rates0.copy()
+            rates[rows == sp] *= 1.0 + h
+            sol = solve_macro_pixel(
+                dc.replace(base, signal_rate_cps=rates),
+                self.config.spad,
+                self.macro,
+                origin_s=grid.t0_s,
+                max_step_s=grid.bin_s,
+            )
+            mu = self.n_cycles * np.asarray(EXPECTED_ARCHITECTURES["sst"](sol, tdc, grid))
+            jac[:, j] = (np.diff(mu, prepend=0.0) - d0) / h
+        return np.asarray(jac @ cov_rel @ jac.T)
 
     @property
     def counts(self) -> np.ndarray:
@@ -812,6 +890,8 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
 
             sol, tdc = m.cache["last_sol"]
             cov = sst_difference_covariance(sol, tdc, _grid(m), m.n_cycles)
+            if m.sst_trace_cov is not None:  # the traced shares' error (prepare_sst)
+                cov = cov + m.sst_trace_cov
             r = chi2_test(sst_difference(n), sst_difference(mu), cov)
         else:
             r = chi2_test(n, mu, poisson_covariance(p, m.n_cycles))

@@ -220,27 +220,36 @@ def test_the_fit_is_the_same_with_two_worker_processes(files) -> None:
 
 
 def test_least_squares_minimum_and_errors_agree_with_migrad_and_hesse(files) -> None:
-    """The Gauss-Newton fit against iminuit's Migrad + Hesse on the same deviance:
-    same minimum (to the fits' tolerance, well below one unit of -2 ln L) and errors
-    within 10 % (Hesse's numerical second derivatives vs (J^T J)^-1)."""
+    """The Gauss-Newton fit against iminuit's Migrad + Hesse on the same deviance, plus
+    the trace scales' Gaussian priors written out here: same minimum (to the fits'
+    tolerance, well below one unit of -2 ln L) and errors within 10 % (Hesse's numerical
+    second derivatives vs (J^T J)^-1)."""
     from iminuit import Minuit
 
     models = cal.build_models(read_measurement(files["clean"]), seed=1)
     f = cal.fit(models)
+    priors = cal.trace_priors(models)
+    assert priors and all(0.005 < sg < 0.2 for sg in priors.values())
+    names = ["s_sig", "s_bg", "t_off", *priors]
 
-    def cost(s_sig: float, s_bg: float, t_off: float) -> float:
-        nu = {"s_sig": s_sig, "s_bg": s_bg, "t_off": t_off * 1e-12}
-        return sum(cal.deviance(m, m.expected(nu)) for m in models)
+    def cost(x) -> float:
+        nu = dict(zip(names, x, strict=True))
+        nu["t_off"] *= 1e-12
+        prior = sum(((nu[k] - 1.0) / sg) ** 2 for k, sg in priors.items())
+        return prior + sum(cal.deviance(m, m.expected(nu)) for m in models)
 
-    m = Minuit(cost, s_sig=1.0, s_bg=1.0, t_off=0.0)
+    m = Minuit(cost, [1.0, 1.0, 0.0, *[1.0] * len(priors)], name=names)
     m.errordef = 1.0
     m.errors["s_sig"], m.errors["s_bg"], m.errors["t_off"] = 0.05, 0.05, 50.0
+    for k, sg in priors.items():
+        m.errors[k] = sg
     m.limits["s_bg"] = (0.0, 50.0)
     m.migrad()
     m.hesse()
     assert m.valid
     assert f.statistic == pytest.approx(m.fval, abs=0.05)
-    for k, scale in (("s_sig", 1.0), ("s_bg", 1.0), ("t_off", 1e-12)):
+    for k in names:
+        scale = 1e-12 if k == "t_off" else 1.0
         assert f.errors[k] == pytest.approx(m.errors[k] * scale, rel=0.1), k
         assert abs(f.values[k] - m.values[k] * scale) < 0.1 * f.errors[k], k
 
