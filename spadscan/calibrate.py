@@ -68,6 +68,10 @@ __all__ = [
 NUISANCES = ("s_sig", "s_bg", "t_off")
 """The nuisances fitted jointly over all runs, always."""
 
+SST_MIN_VARIANCE = 25.0
+"""Adjacent differenced SST bins are summed until their variance reaches this in the fit,
+as in the goodness of fit (``expected.noise.chi2_test``): the Gaussian limit."""
+
 TRACE_SCALE = "eps_trace."
 """Prefix of the per-geometry trace scales ``eps_trace.{g}`` (:func:`trace_priors`)."""
 
@@ -297,11 +301,17 @@ class RunModel:
     trace_key: str | None = None
     trace_sigma: float = 0.0
     sst_trace_cov: np.ndarray | None = field(default=None, repr=False)
+    sst_merge: np.ndarray | None = field(default=None, repr=False)
 
-    def prepare_sst(self) -> None:
+    def prepare_sst(
+        self,
+        nuisance: Mapping[str, float] | None = None,
+        effects: Sequence[tuple[str, Mapping[str, Any]]] = (),
+    ) -> None:
         r"""The fit's whitening of an ``sst`` run: Cholesky factor :math:`L` of the
         covariance :math:`C = C_{noise} + C_{trace}` of the differenced level histogram at
-        the believed config (nuisances 1, 1, 0, no effect). :math:`C_{noise}`: the
+        the believed config (nuisances 1, 1, 0, no effect), or at ``nuisance`` and
+        ``effects`` (:func:`refine_sst`). :math:`C_{noise}`: the
         chain covariance (``expected.noise.sst_difference_covariance``); :math:`C_{trace}`:
         the trace's share error (:meth:`trace_share_covariance`). The fit's residuals are
         then :math:`r = L^{-1} (D n - D \mu)`, :math:`\sum r^2` the generalised
@@ -312,16 +322,26 @@ class RunModel:
         docs/calibration.md, SST). A diagonal of ``n_cycles * 1e-12`` is added (the floor
         of the per-bin variance).
         """
-        from expected.noise import sst_difference_covariance
+        from expected.noise import merge_matrix, sst_difference_covariance
 
-        mu0 = self.expected(_NUISANCE_START)
+        nuisance = dict(_NUISANCE_START) if nuisance is None else dict(nuisance)
+        mu0 = self.expected(nuisance, effects)
         sol, tdc = self.cache["last_sol"]
         cov = sst_difference_covariance(sol, tdc, _grid(self), self.n_cycles)
-        self.sst_trace_cov = self.trace_share_covariance(mu0)
+        self.sst_trace_cov = self.trace_share_covariance(mu0, nuisance, effects)
+        self.expected(nuisance, effects)  # last_sol back at the point
         cov = cov + self.sst_trace_cov + np.eye(cov.shape[0]) * (self.n_cycles * 1e-12)
-        self.sst_whitener = np.linalg.cholesky(cov)
+        a = merge_matrix(np.diag(cov), SST_MIN_VARIANCE)
+        self.sst_merge = a
+        self.sst_whitener = np.linalg.cholesky(a @ cov @ a.T)
 
-    def trace_share_covariance(self, mu0: np.ndarray, h: float = 0.01) -> np.ndarray:
+    def trace_share_covariance(
+        self,
+        mu0: np.ndarray,
+        nuisance: Mapping[str, float] = _NUISANCE_START,
+        effects: Sequence[tuple[str, Mapping[str, Any]]] = (),
+        h: float = 0.01,
+    ) -> np.ndarray:
         r"""Covariance of the differenced SST histogram from the error of the traced
         shares of the macro-pixel's SPADs, at a fixed total (the total is the trace
         scale's, :func:`trace_priors`).
@@ -346,10 +366,7 @@ class RunModel:
         another gave chi2 252-256 on 98 dof without it (docs/calibration.md, SST p-value).
         Left out: the correlation of two runs that share one trace (block-diagonal per run).
         """
-        import dataclasses as dc
-
-        from expected.architectures import EXPECTED_ARCHITECTURES
-        from expected.macro_pixel import macro_spads, solve_macro_pixel
+        from expected.macro_pixel import macro_spads
 
         n_bins = int(mu0.size)
         r = self.response
@@ -374,24 +391,10 @@ class RunModel:
         f = w / total
         proj = np.eye(w.size) - np.outer(f, np.ones(w.size))
         cov_rel = (proj * d) @ proj.T / np.outer(w, w)
-        grid = _grid(self)
-        _, tdc = self.cache["last_sol"]
-        base = self.flux(_NUISANCE_START, ())
-        rates0 = np.asarray(base.signal_rate_cps, dtype=np.float64)
-        rows = np.asarray(base.row_spad_index())
         d0 = np.diff(mu0, prepend=0.0)
         jac = np.empty((n_bins, w.size))
         for j, sp in enumerate(spads):
-            rates = rates0.copy()
-            rates[rows == sp] *= 1.0 + h
-            sol = solve_macro_pixel(
-                dc.replace(base, signal_rate_cps=rates),
-                self.config.spad,
-                self.macro,
-                origin_s=grid.t0_s,
-                max_step_s=grid.bin_s,
-            )
-            mu = self.n_cycles * np.asarray(EXPECTED_ARCHITECTURES["sst"](sol, tdc, grid))
+            mu = self.expected(nuisance, effects, spad_factor=(int(sp), 1.0 + h))
             jac[:, j] = (np.diff(mu, prepend=0.0) - d0) / h
         return np.asarray(jac @ cov_rel @ jac.T)
 
@@ -437,7 +440,11 @@ class RunModel:
         return self.cache["flux"]
 
     def flux(
-        self, nuisance: Mapping[str, float], effects: Sequence[tuple[str, Mapping[str, Any]]]
+        self,
+        nuisance: Mapping[str, float],
+        effects: Sequence[tuple[str, Mapping[str, Any]]],
+        *,
+        spad_factor: tuple[int, float] | None = None,
     ) -> Any:
         r"""The flux with the laser-side effects and the nuisances applied, row by row.
 
@@ -460,6 +467,8 @@ class RunModel:
         rates = np.asarray(f.signal_rate_cps, dtype=np.float64) * self.trace_scale(nuisance)
         t0 = np.asarray(f.row_t0_s(), dtype=np.float64)
         rs = np.asarray(f.row_spad_index(), dtype=np.int64)
+        if spad_factor is not None:  # one SPAD's traced rows (trace_share_covariance)
+            rates = np.where((rs == spad_factor[0])[:, None], rates * spad_factor[1], rates)
         dt = float(f.dt_s)
         laser = self.config.laser
         for name, v in effects:
@@ -506,7 +515,11 @@ class RunModel:
         )
 
     def expected(
-        self, nuisance: Mapping[str, float], effects: Sequence[tuple[str, Mapping[str, Any]]] = ()
+        self,
+        nuisance: Mapping[str, float],
+        effects: Sequence[tuple[str, Mapping[str, Any]]] = (),
+        *,
+        spad_factor: tuple[int, float] | None = None,
     ) -> np.ndarray:
         """Expected counts on the run's bins at the nuisances, with ``effects`` applied.
 
@@ -517,6 +530,8 @@ class RunModel:
         effects : sequence of (name, values)
             Catalogue effects (:func:`effect_overrides`): the laser-side ones on the
             flux (:meth:`flux`), the SPAD and TDC ones as config keys.
+        spad_factor : (int, float), optional
+            One SPAD's traced rows times a factor (:meth:`trace_share_covariance`).
 
         Returns
         -------
@@ -530,6 +545,7 @@ class RunModel:
         spad, tdc = self.config.spad, self.config.tdc
         sol_key: list[Any] = [tuple(float(nuisance[k]) for k in NUISANCES)]
         sol_key.append(self.trace_scale(nuisance))
+        sol_key.append(spad_factor)
         for name, values in effects:
             if name in ("afterpulsing", "dead_time_model", "tdc_phase_skew"):
                 ov = effect_overrides(name, values, self.config, s_sig)
@@ -547,7 +563,7 @@ class RunModel:
                 self.cache.clear()
                 self.cache.update(keep)
             self.cache[sk] = solve_macro_pixel(
-                self.flux(nuisance, effects),
+                self.flux(nuisance, effects, spad_factor=spad_factor),
                 spad,
                 self.macro,
                 origin_s=grid.t0_s,
@@ -1175,6 +1191,52 @@ def refit_joint(
     )
 
 
+def refine_sst(
+    models: Sequence[RunModel],
+    f: Fit,
+    progress: Callable[[], Any] | None = None,
+    iterations: int = 1,
+) -> Fit:
+    r"""The named effects' values and errors with the SST covariance at the fitted point.
+
+    The fit's SST whitening is the covariance at the believed config
+    (:meth:`RunModel.prepare_sst`), held fixed so that every candidate's statistic is
+    on one scale (the selection's delta statistics compare them). A named effect moves
+    the histogram that much (a 30 % ghost adds its own pulses) that the variance there is
+    not the believed one, which weights the bins wrongly: on Monte-Carlo replicas of a
+    3 ns / 0.3 ghost (same trace, 12 seeds) the fitted delays scattered 3.0 times, the
+    ratios 2.2 times their reported errors (docs/calibration.md, SST p-value). Here the
+    covariance is recomputed at ``f``'s values and the fit repeated from them
+    (iteratively reweighted generalised least squares, e.g. Seber and Wild, *Nonlinear
+    Regression*, 1989, sec. 2.8.8), on copies of the models (serial: a worker pool's
+    models keep the believed covariance). ``statistic`` and ``per_run`` stay ``f``'s
+    (the selection's scale); values, effects, nuisances and errors are the refit's.
+    Without an effect or an SST run: ``f`` itself.
+    """
+    if not f.effects or not any(
+        m.run.architecture == "sst" and m.sst_whitener is not None for m in models
+    ):
+        return f
+    copies = [dataclasses.replace(m) for m in models]
+    g = f
+    for _ in range(iterations):
+        for c in copies:
+            if c.run.architecture == "sst" and c.sst_whitener is not None:
+                c.prepare_sst(g.nuisance, g.effects)
+        steps = {k: e for k, e in g.errors.items() if e > 0}
+        fixed = [k for k in g.values if k not in g.free]
+        g = fit(copies, g.effects, start=g.values, fix=fixed, progress=progress, steps=steps)
+    return dataclasses.replace(
+        f,
+        effects=g.effects,
+        nuisance=g.nuisance,
+        values=g.values,
+        errors=g.errors,
+        valid=g.valid,
+        calls=f.calls + g.calls,
+    )
+
+
 # ----------------------------------------------------------------------------- gain
 def cmm_time_s(h: np.ndarray, bin_s: float, t0_s: float, window_s: float) -> float:
     r"""Centre of mass around the peak after background subtraction (the ``cmm`` idea).
@@ -1514,6 +1576,17 @@ def _calibrate(
         remaining = [c.effect for c in results if c.delta_ic > threshold and c is not best]
         if len(named) >= max_effects:
             break
+    if named:  # SST: the named effects' values and errors at the fitted covariance
+        current = refine_sst(models, current)
+        first = next(c for c in ranked if c.effect == named[0])
+        fit0 = current if len(named) == 1 else refine_sst(models, first.fit)
+        params, errors = _report_params(first.effect, fit0, 0)
+        ranked = [
+            dataclasses.replace(c, fit=fit0, params=params, param_errors=errors)
+            if c is first
+            else c
+            for c in ranked
+        ]
     gain = (
         held_out_gain(models, holdout, base, current)
         if folds and len(models) > 1

@@ -93,6 +93,8 @@ def residuals(model: RunModel, mu: np.ndarray) -> np.ndarray:
             from scipy.linalg import solve_triangular
 
             d = np.diff(n - mu, prepend=0.0)
+            merge = getattr(model, "sst_merge", None)
+            d = d if merge is None else merge @ d
             return np.asarray(solve_triangular(white, d, lower=True), dtype=np.float64)
         var = model.cache.get("sst_var")
         var = np.maximum(mu, 1.0) if var is None else var
@@ -112,6 +114,9 @@ def _deviance_residuals(n: np.ndarray, mu: np.ndarray) -> np.ndarray:
 
 
 def _n_cells(model: RunModel) -> int:
+    white = getattr(model, "sst_whitener", None)
+    if model.run.architecture == "sst" and white is not None:
+        return int(white.shape[0])
     return int(model.run.histogram.shape[-1]) + (1 if model.one_per_cycle else 0)
 
 
@@ -377,7 +382,7 @@ def least_squares_fit(
         h_rel[0] = 0.003
         return j
 
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):
         u_lo = np.where(log, np.log(np.where(log, lo, 1.0) / x0) / s, (lo - x0) / s)
         u_hi = np.where(log, np.log(np.where(log, hi, 1.0) / x0) / s, (hi - x0) / s)
     if free:
