@@ -125,14 +125,18 @@ def _start(build: Any) -> argparse.ArgumentParser:
     """Build the parser and import :data:`_HELD_IMPORTS` with SIGINT and SIGTERM held back.
 
     A Ctrl-C (or SIGTERM) that arrives meanwhile is raised as ``KeyboardInterrupt`` as soon as
-    the imports are done, so it is never swallowed by a library's import.
+    the imports are done, so it is never swallowed by a library's import. A signal whose
+    inherited disposition is "ignore" is left ignored.
     """
     if threading.current_thread() is not threading.main_thread():
         return build()
     held: list[int] = []
+    # a signal the caller ignores stays ignored (a background job `cmd &` of a script starts
+    # with SIGINT ignored; holding it back would turn it into an interrupt)
     previous = {
         sig: signal.signal(sig, lambda signum, frame: held.append(signum))
         for sig in (signal.SIGINT, signal.SIGTERM)
+        if signal.getsignal(sig) is not signal.SIG_IGN
     }
     try:
         parser = build()
@@ -168,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; return its exit code (2: the user's error, 130: interrupted)."""
     warnings.formatwarning = _format_warning
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    sigterm_ours = main_thread and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN
+    previous = signal.signal(signal.SIGTERM, _terminate) if sigterm_ours else None
     try:
         parser = _start(build_parser)
         args = parser.parse_args(argv)

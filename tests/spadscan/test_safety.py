@@ -434,3 +434,24 @@ def test_spawned_pool_workers_die_with_their_parent(tmp_path: Path) -> None:
     if left:
         os.kill(worker, signal.SIGKILL)
     assert left == []
+
+
+def test_an_ignored_sigint_stays_ignored_while_starting() -> None:
+    """A background job of a script (`cmd &`) starts with SIGINT ignored; the start-up
+    hold-back must not turn a SIGINT it receives into an interrupt (it did: any SIGINT in
+    the first ~0.5 s ended such a job with exit 130)."""
+    from spadscan.cli import _start
+
+    def build() -> str:
+        os.kill(os.getpid(), signal.SIGINT)  # lands inside the hold-back
+        return "parser"
+
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert _start(build) == "parser"
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
+    # and a SIGINT that is not ignored is still held back, then raised
+    with pytest.raises(KeyboardInterrupt):
+        _start(build)
