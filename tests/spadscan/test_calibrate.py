@@ -195,13 +195,18 @@ def test_a_ghost_hidden_in_an_sst_file_is_named_and_predicts_better(sst_files) -
     """SST through calibrate: the hidden ghost is named (against stray light, the
     candidate closest to it) at the threshold whose false-alarm rate the SST null
     files measure (docs/calibration.md), and the held-out runs are predicted better.
-    Its values are not checked: 2.905 +- 0.014 ns and 0.343 +- 0.008 against 3 ns and
-    0.3, the same on main (an SST forward-model bias at a bright ghost, docs)."""
+    Its values within 4 of their reported errors (``refine_sst``: the covariance at the
+    fitted point; measured 2.898 +- 0.035 ns and 0.347 +- 0.014, pulls -2.9 and +3.3;
+    with the believed covariance the errors were 2.2 times too small, 2.905 +- 0.014 ns,
+    0.343 +- 0.008: docs/calibration.md, SST ghost)."""
     models = cal.build_models(read_measurement(sst_files["ghost"]), seed=1)
     r = cal.calibrate(models, max_effects=1, candidates=("ghost", "stray_light"))
     assert r.named == ("ghost",)
     ghost = next(c for c in r.candidates if c.effect == "ghost")
     assert ghost.delta_ic > r.threshold and ghost.joint
+    for key, truth in GHOST.items():
+        err = ghost.param_errors[key]
+        assert err > 0 and abs(ghost.params[key] - truth) < 4 * err, (key, ghost.params, err)
     assert r.gain["relative_gain"] > 0
     assert r.gain["held_out_extended"] < r.gain["held_out_baseline"]
 
