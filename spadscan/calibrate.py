@@ -372,8 +372,13 @@ class RunModel:
         r = self.response
         spads = np.asarray(macro_spads(r.layout, self.macro), dtype=np.int64)
         w_all = r.power_ratio_per_spad()
-        d_all = np.bincount(
-            r.signal_spad, weights=np.asarray(r.signal_fraction) ** 2, minlength=r.layout.n_spad
+        d_all = np.asarray(
+            np.bincount(
+                r.signal_spad,
+                weights=np.asarray(r.signal_fraction) ** 2,
+                minlength=r.layout.n_spad,
+            ),
+            dtype=np.float64,
         )
         w, d = w_all[spads], d_all[spads]
         total = float(w.sum())
@@ -387,14 +392,14 @@ class RunModel:
         if pd is not None and ed is not None and float(pd) > 0.0 and se > 0.0:
             d = d * (1.0 + ((float(ed) / float(pd)) / (se / pr)) ** 2)
         keep = w > 0.0
-        spads, w, d = spads[keep], w[keep], d[keep]
+        lit, w, d = spads[keep], w[keep], d[keep]
         f = w / total
         proj = np.eye(w.size) - np.outer(f, np.ones(w.size))
         cov_rel = (proj * d) @ proj.T / np.outer(w, w)
         d0 = np.diff(mu0, prepend=0.0)
         jac = np.empty((n_bins, w.size))
-        for j, sp in enumerate(spads):
-            mu = self.expected(nuisance, effects, spad_factor=(int(sp), 1.0 + h))
+        for j, sp in enumerate(lit):
+            mu = self._expected_at(nuisance, effects, (int(sp), 1.0 + h))
             jac[:, j] = (np.diff(mu, prepend=0.0) - d0) / h
         return np.asarray(jac @ cov_rel @ jac.T)
 
@@ -515,11 +520,7 @@ class RunModel:
         )
 
     def expected(
-        self,
-        nuisance: Mapping[str, float],
-        effects: Sequence[tuple[str, Mapping[str, Any]]] = (),
-        *,
-        spad_factor: tuple[int, float] | None = None,
+        self, nuisance: Mapping[str, float], effects: Sequence[tuple[str, Mapping[str, Any]]] = ()
     ) -> np.ndarray:
         """Expected counts on the run's bins at the nuisances, with ``effects`` applied.
 
@@ -530,14 +531,22 @@ class RunModel:
         effects : sequence of (name, values)
             Catalogue effects (:func:`effect_overrides`): the laser-side ones on the
             flux (:meth:`flux`), the SPAD and TDC ones as config keys.
-        spad_factor : (int, float), optional
-            One SPAD's traced rows times a factor (:meth:`trace_share_covariance`).
 
         Returns
         -------
         (n_bins,) ndarray
             Expected counts over the run's cycles.
         """
+        return self._expected_at(nuisance, effects)
+
+    def _expected_at(
+        self,
+        nuisance: Mapping[str, float],
+        effects: Sequence[tuple[str, Mapping[str, Any]]] = (),
+        spad_factor: tuple[int, float] | None = None,
+    ) -> np.ndarray:
+        """:meth:`expected`, with one SPAD's traced rows times ``spad_factor[1]``
+        (:meth:`trace_share_covariance`)."""
         from expected.architectures import EXPECTED_ARCHITECTURES, sst_moments
         from expected.macro_pixel import solve_macro_pixel
 
