@@ -73,7 +73,7 @@ def spad_output_edges(spad, t_abs, width, n_spad):  # pragma: no cover - numba
 
 @njit(cache=True, nogil=True)
 def group_edges(
-    cycle, spad, ts_in, width, first_cycle, period, macro_of_spad, n_macro
+    cycle, spad, ts_in, width, first_cycle, period, macro_of_spad, n_macro, rows
 ):  # pragma: no cover - numba
     """Events (sorted by cycle, t_s) -> SPAD-output rising edges grouped by macro-pixel.
 
@@ -85,7 +85,8 @@ def group_edges(
     :func:`spad_output_edges`. Returns ``(status, starts, cyc, ts, t_abs, dur)``:
     status 0 = done; 1 = the normalised times are far from (cycle, t_s) order (the
     caller sorts and takes the general path), 2 = a ``spad`` outside the layout;
-    for 1 and 2 the arrays are empty.
+    for 1 and 2 the arrays are empty. ``rows`` is scratch, an int64 array of
+    at least ``(n, 4)`` (the caller's, reused from call to call: ``tdc._prepare``).
 
     A few events out of order (the jitter of an avalanche near a cycle border
     carries it into the neighbouring cycle, behind or ahead of rows already
@@ -94,6 +95,17 @@ def group_edges(
     not "nearly sorted" and status 1 hands it to the caller's full sort. The
     stable order equals that of the caller's ``lexsort``, so both paths give
     the same edges.
+
+    Layout (speed, docs/scan.md "Speed"): the scatter writes each event as one
+    32-byte row ``(cycle, t_s, width, spad)`` of ``rows`` (int64; the floats
+    through a float64 view of the same memory, so exact), one write stream per
+    macro-pixel instead of four (the scattered writes to four arrays were ~2/3
+    of this kernel); each macro-pixel's rows are then merged straight into
+    the compact outputs, its durations taken as soon as its edges are
+    complete. ``rows`` comes from the caller because a fresh block per call
+    (32 bytes per event beside the 32 of the outputs) made glibc return the
+    freed memory to the system after each call and fault it in again on the
+    next: 3x slower from ~140 000 events up.
     """
     n = ts_in.shape[0]
     n_spad = macro_of_spad.shape[0]
@@ -107,26 +119,22 @@ def group_edges(
             f = np.empty(0)
             return 2, e, e, f, f, f
         counts[macro_of_spad[s]] += 1
-    pos = np.empty(n_macro, np.int64)
-    acc = np.int64(0)
-    for m in range(n_macro):
-        pos[m] = acc
-        acc += counts[m]
-    seg_start = pos.copy()
-    # the float arrays live in one block, as views at staggered offsets: separate
-    # arrays of one size (same addresses modulo 4 KiB, fresh pages each) made this
-    # kernel ~1.6x slower; the returned edges are views into the blocks
-    fblk = np.empty(3 * n + 48)
-    g_ts = fblk[0:n]
-    g_w = fblk[n + 24 : 2 * n + 24]
-    t_abs = fblk[2 * n + 48 : 3 * n + 48]
-    g_cyc = np.empty(n, np.int64)
-    g_spad = np.empty(n, np.int32)
-    # unsigned indices in the two passes over every event: numba adds a negative-index
+    # unsigned indices in the passes over every event: numba adds a negative-index
     # wrap-around to each access with a signed one (~20 % of this kernel's time)
+    seg = np.empty(n_macro + 1, np.uint64)
     pos_u = np.empty(n_macro, np.uint64)
+    acc = np.uint64(0)
     for m in range(n_macro):
-        pos_u[m] = pos[m]
+        seg[m] = acc
+        pos_u[m] = acc
+        acc += np.uint64(counts[m])
+    seg[n_macro] = acc
+    # the rows: columns 0 (cycle) and 3 (spad) as int64, 1 (t_s) and 2 (width) as
+    # float64 through a view of the same block
+    if rows.shape[0] < n or rows.shape[1] != 4:
+        raise ValueError("group_edges: rows must be an (>= n, 4) int64 array")
+    gi = rows
+    gf = rows.view(np.float64)
     ordered = True
     c_prev = np.int64(0)
     t_prev = 0.0
@@ -146,67 +154,75 @@ def group_edges(
         mu = np.uint64(macro_of_spad[np.uint64(s)])  # s >= 0: checked in the first pass
         j = pos_u[mu]
         pos_u[mu] = j + _U1
-        g_cyc[j] = c
-        g_ts[j] = t
-        g_w[j] = width[i]
-        g_spad[j] = s
-    if not ordered:  # stable insertion sort per macro-pixel, bounded (docstring)
-        budget = 4 * n + 64
-        moves = 0
-        for m in range(n_macro):
-            a = seg_start[m]
-            for i in range(a + 1, a + counts[m]):
-                c = g_cyc[i]
-                t = g_ts[i]
-                j = i - 1
-                if g_cyc[j] < c or (g_cyc[j] == c and g_ts[j] <= t):
+        gi[j, 0] = c
+        gf[j, 1] = t
+        gf[j, 2] = width[i]
+        gi[j, 3] = s
+    # the outputs: the float arrays live in one block, as views at staggered offsets
+    # (separate arrays of one size, same addresses modulo 4 KiB, were ~1.6x slower)
+    fblk = np.empty(3 * n + 48)
+    o_ts = fblk[0:n]
+    o_end = fblk[n + 24 : 2 * n + 24]  # each edge's end, then its duration
+    t_abs = fblk[2 * n + 48 : 3 * n + 48]
+    o_cyc = np.empty(n, np.int64)
+    cur = np.full(n_spad, -1, np.int64)
+    starts = np.zeros(n_macro + 1, np.int64)
+    budget = 4 * n + 64
+    moves = 0
+    k = np.uint64(0)
+    for m in range(n_macro):
+        a = seg[m]
+        b = seg[m + 1]
+        if not ordered:  # stable insertion sort of the rows, bounded (docstring)
+            for i in range(a + _U1, b):
+                c = gi[i, 0]
+                t = gf[i, 1]
+                jj = np.int64(i) - 1
+                if gi[jj, 0] < c or (gi[jj, 0] == c and gf[jj, 1] <= t):
                     continue
-                w = g_w[i]
-                sp = g_spad[i]
-                while j >= a and (g_cyc[j] > c or (g_cyc[j] == c and g_ts[j] > t)):
-                    g_cyc[j + 1] = g_cyc[j]
-                    g_ts[j + 1] = g_ts[j]
-                    g_w[j + 1] = g_w[j]
-                    g_spad[j + 1] = g_spad[j]
-                    j -= 1
+                w = gf[i, 2]
+                sp = gi[i, 3]
+                while jj >= np.int64(a) and (
+                    gi[jj, 0] > c or (gi[jj, 0] == c and gf[jj, 1] > t)
+                ):
+                    gi[jj + 1, 0] = gi[jj, 0]
+                    gf[jj + 1, 1] = gf[jj, 1]
+                    gf[jj + 1, 2] = gf[jj, 2]
+                    gi[jj + 1, 3] = gi[jj, 3]
+                    jj -= 1
                     moves += 1
-                g_cyc[j + 1] = c
-                g_ts[j + 1] = t
-                g_w[j + 1] = w
-                g_spad[j + 1] = sp
+                gi[jj + 1, 0] = c
+                gf[jj + 1, 1] = t
+                gf[jj + 1, 2] = w
+                gi[jj + 1, 3] = sp
                 if moves > budget:
                     e = np.empty(0, np.int64)
                     f = np.empty(0)
                     return 1, e, e, f, f, f
-    # merge each SPAD's pulses; edges are compacted in place (output k <= input j)
-    cur = np.full(n_spad, -1, np.int64)
-    starts = np.zeros(n_macro + 1, np.int64)
-    k = np.uint64(0)
-    j = np.uint64(0)
-    for m in range(n_macro):
-        for _ in range(counts[m]):
-            su = np.uint64(g_spad[j])
-            c = g_cyc[j]
-            t = g_ts[j]
+        # merge each SPAD's pulses into the compact outputs
+        k0 = k
+        for j in range(a, b):
+            su = np.uint64(gi[j, 3])
+            c = gi[j, 0]
+            t = gf[j, 1]
             ta = c * period + t
-            e = ta + g_w[j]
+            e = ta + gf[j, 2]
             q = cur[su]
-            if q >= 0 and ta < g_w[np.uint64(q)]:  # g_w[q]: the end of the edge at output q
-                if e > g_w[np.uint64(q)]:
-                    g_w[np.uint64(q)] = e
+            if q >= 0 and ta < o_end[np.uint64(q)]:  # o_end[q]: the end of the edge at q
+                if e > o_end[np.uint64(q)]:
+                    o_end[np.uint64(q)] = e
             else:
-                g_cyc[k] = c
-                g_ts[k] = t
+                o_cyc[k] = c
+                o_ts[k] = t
                 t_abs[k] = ta
-                g_w[k] = e
+                o_end[k] = e
                 cur[su] = np.int64(k)
                 k += _U1
-            j += _U1
+        for q in range(k0, k):  # a SPAD lies in one macro-pixel: these edges are complete
+            o_end[q] = o_end[q] - t_abs[q]
         starts[m + 1] = np.int64(k)
     nk = np.int64(k)
-    for q in range(nk):
-        g_w[q] = g_w[q] - t_abs[q]
-    return 0, starts, g_cyc[:nk], g_ts[:nk], t_abs[:nk], g_w[:nk]
+    return 0, starts, o_cyc[:nk], o_ts[:nk], t_abs[:nk], o_end[:nk]
 
 
 @njit(cache=True, nogil=True)

@@ -13,6 +13,7 @@ converter states from one chunk to the next.
 
 from __future__ import annotations
 
+import threading
 import weakref
 from dataclasses import dataclass
 from types import ModuleType
@@ -97,6 +98,23 @@ def run_once(module: ModuleType, p: WindowParams, events: Events) -> Histogram:
     return module.finish(module.step(prep, p, state), p, prep.n_cycles, state)
 
 
+_SCRATCH = threading.local()
+
+
+def _scratch_rows(n: int) -> np.ndarray:
+    """This thread's (>= n, 4) int64 scratch for ``group_edges``, grown as needed.
+
+    Reused from call to call: a fresh block per call made glibc hand the freed
+    memory back to the system and fault it in again on the next call (3x slower
+    ``group_edges`` from ~140 000 events up, ``_kernels.group_edges``).
+    """
+    rows = getattr(_SCRATCH, "rows", None)
+    if rows is None or rows.shape[0] < n:
+        rows = np.empty((max(n, 1024, 0 if rows is None else rows.shape[0] * 5 // 4), 4), np.int64)
+        _SCRATCH.rows = rows
+    return rows
+
+
 def _prepare(events: Events) -> Prepared:
     data = events.data
     period = float(events.period_s)
@@ -115,6 +133,7 @@ def _prepare(events: Events) -> Prepared:
         period,
         macro_of_spad,
         n_macro,
+        _scratch_rows(int(data.shape[0])),
     )
     if status == 2:
         raise ValueError(f"Events.spad outside the layout's {n_spad} SPADs")

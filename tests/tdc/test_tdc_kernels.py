@@ -369,6 +369,7 @@ def test_group_edges_puts_nearly_sorted_events_in_place(width):
         PERIOD,
         macro,
         ev.layout.n_macro,
+        np.empty((d.size, 4), np.int64),
     )
     assert got[0] == 0
     ref = _prepare_unordered(d, 2, PERIOD, macro, ev.layout.n_macro)
@@ -399,6 +400,7 @@ def test_group_edges_equals_the_sorting_path(width):
         _kernels.group_edges,
         d["cycle"].astype(np.int64), d["spad"], d["t_s"], d["pulse_width_s"], 2, PERIOD,
         ev.layout.macro_of_spad.astype(np.int64), ev.layout.n_macro,
+        np.empty((d.size + 3, 4), np.int64),
     )  # fmt: skip
     assert got[0] == 0
     ref = _prepare_unordered(d, 2, PERIOD, ev.layout.macro_of_spad.astype(np.int64), 2)
@@ -410,6 +412,7 @@ def test_group_edges_equals_the_sorting_path(width):
     assert _kernels.group_edges(
         shuffled["cycle"].astype(np.int64), shuffled["spad"], shuffled["t_s"],
         shuffled["pulse_width_s"], 2, PERIOD, ev.layout.macro_of_spad.astype(np.int64), 2,
+        np.empty((d.size, 4), np.int64),
     )[0] == 1  # fmt: skip
     prep = prepare(Events(data=shuffled, n_cycles=ev.n_cycles, period_s=PERIOD,
                           layout=ev.layout, first_cycle=2))  # fmt: skip
@@ -420,6 +423,38 @@ def test_group_edges_equals_the_sorting_path(width):
     bad["spad"][5] = ev.layout.n_spad
     with pytest.raises(ValueError, match="outside the layout"):
         prepare(Events(data=bad, n_cycles=ev.n_cycles, period_s=PERIOD, layout=ev.layout))
+
+
+def test_group_edges_scratch_rows_carry_nothing_between_calls():
+    """The caller's scratch (``rows``, reused by ``tdc._prepare`` from call to call) holds
+    only this call's rows: a larger one full of another run's rows and of garbage gives
+    the edges of a fresh one and of the general path; one too small is refused; the
+    per-thread scratch grows to the largest input seen."""
+    from tdc._prepare import _prepare_unordered, _scratch_rows
+
+    ev = _events(23, width=5e-9)
+    d = ev.data
+    macro = ev.layout.macro_of_spad.astype(np.int64)
+    args = (d["cycle"].astype(np.int64), d["spad"], d["t_s"], d["pulse_width_s"], 0, PERIOD,
+            macro, ev.layout.n_macro)  # fmt: skip
+    used = np.random.default_rng(5).integers(-(2**62), 2**62, (3 * d.size, 4))
+    other = _events(24, n_cycles=80, width=5e-9).data
+    _kernels.group_edges(
+        other["cycle"].astype(np.int64), other["spad"], other["t_s"], other["pulse_width_s"],
+        0, PERIOD, macro, ev.layout.n_macro, used,
+    )  # fmt: skip
+    got = _kernels.group_edges(*args, used)
+    fresh = _kernels.group_edges(*args, np.empty((d.size, 4), np.int64))
+    ref = _prepare_unordered(d, 0, PERIOD, macro, ev.layout.n_macro)
+    assert got[0] == fresh[0] == 0
+    for a, b, r in zip(got[1:], fresh[1:], ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, r)
+    with pytest.raises(ValueError, match="rows"):
+        _kernels.group_edges(*args, np.empty((d.size - 1, 4), np.int64))
+    assert _scratch_rows(d.size).shape[0] >= d.size
+    assert _scratch_rows(10 * d.size).shape[0] >= 10 * d.size
+    assert _scratch_rows(d.size).shape[0] >= 10 * d.size  # kept, not shrunk
 
 
 @pytest.mark.parametrize("dnl", [(), (0.3, -0.2, 0.1, -0.2), (0.45, -0.45, 0.2, -0.2, 0.0)])
