@@ -182,9 +182,7 @@ def group_edges(
                     continue
                 w = gf[i, 2]
                 sp = gi[i, 3]
-                while jj >= np.int64(a) and (
-                    gi[jj, 0] > c or (gi[jj, 0] == c and gf[jj, 1] > t)
-                ):
+                while jj >= np.int64(a) and (gi[jj, 0] > c or (gi[jj, 0] == c and gf[jj, 1] > t)):
                     gi[jj + 1, 0] = gi[jj, 0]
                     gf[jj + 1, 1] = gf[jj, 1]
                     gf[jj + 1, 2] = gf[jj, 2]
