@@ -21,6 +21,15 @@ Every run records the load average before and after it (the machine may be
 shared: compare CPU seconds, not walls, under load) and the CPU seconds of
 ``run_scan`` in the parent and in its worker processes.
 
+- ``parallel``: where the workers' time goes beside the columns, in the run of
+  ``frame`` (each worker logs, per column, the CPU of ``simulate_column`` and of
+  the hook that saves the column, and its own start): the first column's CPU
+  beyond the median column (loading numba's kernels from the cache, the
+  per-process Embree scene: once per worker), the columns' steady CPU, the
+  store's ``save``, the rest of the workers' CPU (their start, the executor's
+  loop, pickling), the gap between the workers' last columns, and the "ideal"
+  wall (steady column CPU / workers); empty with one worker (no fork).
+
 Numba's cache is warmed by a first, small run that is not reported.
 
     python benchmarks/bench_frame.py [--repeat 3] [--workers N] [--no-scaling] [--no-kernels]
@@ -42,6 +51,27 @@ from spadscan.pipeline import run_scan
 from spadscan.scenes import load_scene
 sets, workers, preview = json.loads(sys.argv[1])
 config = resolve_config(load_config("automotive", None, sets))
+# the parallel split: each forked worker logs its start and, per column, the CPU of the
+# column and of the hook (the store's save); one short line appended per column
+from spadscan import scan as S
+LOG = tempfile.mkdtemp()
+_init = S._forked_init
+def _logged_init(parent_pid):
+    t = time.perf_counter()
+    _init(parent_pid)
+    with open(os.path.join(LOG, f"{os.getpid()}.init"), "w") as f:
+        f.write(json.dumps(t))
+def _logged_column(j, ss):
+    ctx, hook = S._FORKED
+    t, c = time.perf_counter(), time.process_time()
+    col = S.simulate_column(ctx, j, ss)
+    c1 = time.process_time()
+    if hook is not None:
+        hook(col)
+    with open(os.path.join(LOG, f"{os.getpid()}.cols"), "a") as f:
+        f.write(json.dumps([t, time.perf_counter(), c1 - c, time.process_time() - c1]) + "\n")
+    return col
+S._forked_init, S._forked_column = _logged_init, _logged_column
 t1 = time.perf_counter()
 bundle = load_scene("street", threads=1)
 _ = bundle.scene.embree  # build the Embree scene now, not inside the first column
@@ -56,6 +86,30 @@ with tempfile.TemporaryDirectory() as out:
 t3 = time.perf_counter()
 c3 = _cpu()
 m = result.metrics
+per_worker, steady, first_extra, saves, ends = [], 0.0, 0.0, 0.0, []
+for name in sorted(os.listdir(LOG)):
+    if not name.endswith(".cols"):
+        continue
+    pid = name.split(".")[0]
+    rows = [json.loads(line) for line in open(os.path.join(LOG, name))]
+    cpu = sorted(r[2] for r in rows)
+    med = cpu[len(cpu) // 2]
+    start = json.loads(open(os.path.join(LOG, pid + ".init")).read())
+    per_worker.append({"columns": len(rows), "first_column_cpu_s": rows[0][2],
+                       "median_column_cpu_s": med, "first_column_starts_s": rows[0][0] - start})
+    first_extra += rows[0][2] - med
+    steady += sum(cpu) - (rows[0][2] - med)
+    saves += sum(r[3] for r in rows)
+    ends.append(rows[-1][1])
+n_w = max(1, len(per_worker))
+parallel = {
+    "workers_logged": len(per_worker), "per_worker": per_worker,
+    "first_column_extra_cpu_s": first_extra, "steady_columns_cpu_s": steady,
+    "store_save_cpu_s": saves,
+    "other_worker_cpu_s": (c3[1] - c2[1]) - steady - first_extra - saves,
+    "last_column_gap_s": (max(ends) - min(ends)) if ends else 0.0,
+    "ideal_columns_s": steady / n_w,
+}
 print(json.dumps({
     "import_s": t1 - t0, "scene_s": t2 - t1, "total_s": t3 - t2,
     # CPU of run_scan (columns and files): this process and its (reaped) worker processes
@@ -70,6 +124,7 @@ print(json.dumps({
     "peak_memory_mb_worker": m["peak_memory_mb_worker"],
     "within_15cm_fraction": {a: v["within_15cm_fraction"]
                               for a, v in m["architectures"].items()},
+    "parallel": parallel,
 }))
 """
 
