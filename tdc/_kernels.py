@@ -247,20 +247,46 @@ def or_rising_edges(starts, t_abs, or_width, high_until):  # pragma: no cover - 
     return out
 
 
-@njit(cache=True, nogil=True)
-def convert_bin(ts, edges):  # pragma: no cover - numba
-    """TDC code of a time within the cycle, for bin edges repeating with period ``edges[-1]``.
+_TIE_BINS = 1e-5  # |y - k| margin [DNL periods] of _periods' product path (its docstring)
+_BIG_BINS = 2.0**31  # |y| below this: the product is within 7.3e-7 of the quotient
 
-    ``edges`` (P + 1,) are the bin edges of one DNL period, ``edges[0] = 0`` and
-    ``edges[P] = P * bin_s``; the ideal converter is ``edges = [0, bin_s]``.
-    The code is ``q P + j`` with ``q = floor(ts / edges[P])`` and ``j`` the last
-    edge at or before the rest (``searchsorted(edges, r, "right") - 1``, clamped
-    to ``[0, P - 1]``), found from the estimate ``r P / edges[P]`` and a few exact
-    comparisons (none for the ideal converter).
+
+@njit(cache=True, nogil=True, inline="always")
+def _inverse(plen):  # pragma: no cover - numba
+    """``1 / plen`` for :func:`_periods`, NaN (its exact path always) outside [1e-300, 1e300]
+    (a subnormal inverse, or one that overflows, would break the product's error bound)."""
+    if plen >= 1e-300 and plen <= 1e300:
+        return 1.0 / plen
+    return np.nan
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _periods(ts, plen, inv_plen):  # pragma: no cover - numba
+    """``floor(ts / plen)`` (the quotient correctly rounded, then floored), from a product.
+
+    ``y = ts * inv_plen`` with ``inv_plen`` = ``1 / plen`` rounded lies within
+    ``3.4e-16 |y|`` of the exact quotient, and so does ``ts / plen`` rounded: for
+    ``|y| < 2^31`` the two are within 7.3e-7 of each other. Where ``y`` is at least
+    ``_TIE_BINS`` (1e-5) from an integer both have the same floor, ``floor(y)``;
+    nearer a tie, or for a large, infinite or NaN ``y``, the quotient is taken
+    itself. So the result is that of ``np.floor(ts / plen)`` bit for bit, while a
+    division (~13 cycles of latency, in the converters' loops where ``plen`` cannot be
+    hoisted out of them) is left for about one time in 50 000.
     """
+    y = ts * inv_plen
+    k = np.floor(y)
+    f = y - k
+    if abs(y) < _BIG_BINS and f >= _TIE_BINS and f <= 1.0 - _TIE_BINS:
+        return k
+    return np.floor(ts / plen)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _code(ts, edges, plen, inv_plen):  # pragma: no cover - numba
+    """:func:`convert_bin` with ``plen = edges[-1]`` and ``inv_plen = _inverse(plen)``
+    taken once by the caller, outside its loop."""
     p = edges.shape[0] - 1
-    plen = edges[p]
-    q = np.floor(ts / plen)
+    q = _periods(ts, plen, inv_plen)
     if p == 1:
         return np.int64(q)
     r = ts - q * plen
@@ -274,6 +300,24 @@ def convert_bin(ts, edges):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
+def convert_bin(ts, edges):  # pragma: no cover - numba
+    """TDC code of a time within the cycle, for bin edges repeating with period ``edges[-1]``.
+
+    ``edges`` (P + 1,) are the bin edges of one DNL period, ``edges[0] = 0`` and
+    ``edges[P] = P * bin_s``; the ideal converter is ``edges = [0, bin_s]``.
+    The code is ``q P + j`` with ``q = floor(ts / edges[P])`` and ``j`` the last
+    edge at or before the rest (``searchsorted(edges, r, "right") - 1``, clamped
+    to ``[0, P - 1]``), found from the estimate ``r P / edges[P]`` and a few exact
+    comparisons (none for the ideal converter). ``q`` comes from a product
+    (:func:`_periods`, the same integer as the quotient's); the converters call
+    :func:`_code` with the inverse taken once.
+    """
+    p = edges.shape[0] - 1
+    plen = edges[p]
+    return _code(ts, edges, plen, _inverse(plen))
+
+
+@njit(cache=True, nogil=True)
 def first_photon_hist(
     starts, cyc, ts, mask, window, n_cycles, edges, n_bins, counts
 ):  # pragma: no cover - numba
@@ -282,6 +326,8 @@ def first_photon_hist(
     Counts are added to ``counts`` (n_macro, n_bins) in place (and it is returned),
     so a stream accumulates without a new array per chunk.
     """
+    plen = edges[edges.shape[0] - 1]
+    inv_plen = _inverse(plen)  # once: the loop's codes are products
     n_macro = starts.shape[0] - 1
     for m in range(n_macro):
         last = -1
@@ -294,7 +340,7 @@ def first_photon_hist(
                 continue
             last = c  # the first OR edge of the cycle; later ones are ignored
             if ts[i] < window:
-                k = convert_bin(ts[i], edges)
+                k = _code(ts[i], edges, plen, inv_plen)
                 if k < n_bins:
                     row[np.uint64(k)] += 1  # k >= 0: ts >= 0
     return counts
@@ -313,6 +359,8 @@ def coincidence_hist(
     before this chunk (ascending, ``-inf`` padded); it is updated in place.
     Counts are added to ``counts`` (n_macro, n_bins) in place (and it is returned).
     """
+    plen = edges[edges.shape[0] - 1]
+    inv_plen = _inverse(plen)  # once: the loop's codes are products
     n_macro = starts.shape[0] - 1
     for m in range(n_macro):
         # unsigned indices in the loop over the edges (no negative-index wrap-around)
@@ -341,7 +389,7 @@ def coincidence_hist(
             if n_conv >= conversions:
                 continue
             n_conv += 1
-            b = convert_bin(ts[i], edges)
+            b = _code(ts[i], edges, plen, inv_plen)
             if b < n_bins:
                 row[np.uint64(b)] += 1  # b >= 0: ts >= 0
         # keep the last k edge times for the next chunk
@@ -363,6 +411,8 @@ def multi_event_hist(
     ``free_at_in`` (n_macro,) is when each converter is free again (updated in place).
     Counts are added to ``counts`` (n_macro, n_bins) in place (and it is returned).
     """
+    plen = edges[edges.shape[0] - 1]
+    inv_plen = _inverse(plen)  # once: the loop's codes are products
     n_macro = starts.shape[0] - 1
     for m in range(n_macro):
         free_at = free_at_in[m]
@@ -373,7 +423,7 @@ def multi_event_hist(
             c = cyc[i]
             if c < 0 or c >= n_cycles or ts[i] >= window or t_abs[i] < free_at:
                 continue
-            b = convert_bin(ts[i], edges)
+            b = _code(ts[i], edges, plen, inv_plen)
             if b < n_bins:
                 row[np.uint64(b)] += 1  # b >= 0: ts >= 0
             free_at = t_abs[i] + dead_time

@@ -457,6 +457,36 @@ def test_group_edges_scratch_rows_carry_nothing_between_calls():
     assert _scratch_rows(d.size).shape[0] >= 10 * d.size  # kept, not shrunk
 
 
+@pytest.mark.parametrize("plen", [BIN, 4 * BIN * 1.0000001, 1e-9 / 3, 0.7, 1e-301, 3e300])
+def test_periods_from_a_product_equal_the_quotient(plen):
+    """The converters' ``floor(ts / plen)`` from ``ts * (1 / plen)`` (``_kernels._periods``)
+    is numpy's ``np.floor(ts / plen)`` itself: at every multiple of ``plen`` up to 2^20
+    periods and far beyond the product path's range, 1 to 3 ulps either side, inside the
+    tie margin, at random, negative, zero, infinite and NaN, and for periods whose inverse
+    is subnormal or overflows (the quotient path only)."""
+    rng = np.random.default_rng(11)
+    k = np.concatenate([np.arange(0, 5400), rng.integers(0, 2**20, 3000), [2.0**31, 2.0**40]])
+    with np.errstate(over="ignore"):  # 2^40 x 3e300: inf, one more case
+        on = k * plen
+    near = [on]
+    for n in (1, 2, 3):
+        up, down = on.copy(), on.copy()
+        for _ in range(n):
+            up, down = np.nextafter(up, np.inf), np.nextafter(down, -np.inf)
+        near += [up, down]
+    tie = (k[:500] + rng.uniform(-2e-5, 2e-5, 500)) * plen  # around the margin of 1e-5
+    ts = np.concatenate([*near, tie, -on[:300], rng.uniform(-50, 6000, 3000) * plen,
+                         [0.0, -0.0, np.inf, -np.inf, np.nan]])  # fmt: skip
+    inv = _kernels._inverse(plen)
+    got = np.array([_kernels._periods(t, plen, inv) for t in ts])
+    with np.errstate(all="ignore"):
+        want = np.floor(ts / plen)
+    np.testing.assert_array_equal(got, want)  # NaN where NaN, signs of zeros aside
+    assert np.array_equal(np.signbit(got), np.signbit(want))
+    if plen in (1e-301, 3e300):
+        assert np.isnan(inv)  # the product path is never taken
+
+
 @pytest.mark.parametrize("dnl", [(), (0.3, -0.2, 0.1, -0.2), (0.45, -0.45, 0.2, -0.2, 0.0)])
 def test_convert_bin_at_the_edges_equals_searchsorted(dnl):
     """Times on every bin edge of 40 periods, one ulp either side, and random times."""
