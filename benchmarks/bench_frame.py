@@ -195,10 +195,11 @@ def _kernel_split(sets: list[str]) -> dict:
 def _run(sets: list[str], workers: int | None, preview: bool = True) -> dict:
     out = subprocess.run(
         [sys.executable, "-c", _CHILD, json.dumps([sets, workers, preview])],
-        check=True,
         capture_output=True,
         text=True,
     )
+    if out.returncode != 0:  # say why: the child's own traceback, not only its command line
+        sys.exit(f"bench_frame: a frame run failed (exit {out.returncode}):\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
