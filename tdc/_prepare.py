@@ -99,6 +99,7 @@ def run_once(module: ModuleType, p: WindowParams, events: Events) -> Histogram:
 
 
 _SCRATCH = threading.local()
+_SCRATCH_KEEP = 1 << 20  # rows (32 MiB): a larger block is made for its call and let go
 
 
 def _scratch_rows(n: int) -> np.ndarray:
@@ -106,11 +107,17 @@ def _scratch_rows(n: int) -> np.ndarray:
 
     Reused from call to call: a fresh block per call made glibc hand the freed
     memory back to the system and fault it in again on the next call (3x slower
-    ``group_edges`` from ~140 000 events up, ``_kernels.group_edges``).
+    ``group_edges`` from ~140 000 events up, ``_kernels.group_edges``). A chunk
+    of a stream (the scan's columns: up to ~200 000 events) stays far below
+    ``_SCRATCH_KEEP``; a one-shot call on a larger run gets a block of its own,
+    so no thread keeps more than 32 MiB.
     """
+    if n > _SCRATCH_KEEP:
+        return np.empty((n, 4), np.int64)
     rows = getattr(_SCRATCH, "rows", None)
     if rows is None or rows.shape[0] < n:
-        rows = np.empty((max(n, 1024, 0 if rows is None else rows.shape[0] * 5 // 4), 4), np.int64)
+        grown = 0 if rows is None else rows.shape[0] * 5 // 4
+        rows = np.empty((min(max(n, 1024, grown), _SCRATCH_KEEP), 4), np.int64)
         _SCRATCH.rows = rows
     return rows
 

@@ -429,7 +429,8 @@ def test_group_edges_scratch_rows_carry_nothing_between_calls():
     """The caller's scratch (``rows``, reused by ``tdc._prepare`` from call to call) holds
     only this call's rows: a larger one full of another run's rows and of garbage gives
     the edges of a fresh one and of the general path; one too small is refused; the
-    per-thread scratch grows to the largest input seen."""
+    per-thread scratch grows to the largest input seen, up to a cap past which a call
+    gets a block of its own."""
     from tdc._prepare import _prepare_unordered, _scratch_rows
 
     ev = _events(23, width=5e-9)
@@ -452,9 +453,15 @@ def test_group_edges_scratch_rows_carry_nothing_between_calls():
         np.testing.assert_array_equal(a, r)
     with pytest.raises(ValueError, match="rows"):
         _kernels.group_edges(*args, np.empty((d.size - 1, 4), np.int64))
+    from tdc._prepare import _SCRATCH_KEEP
+
     assert _scratch_rows(d.size).shape[0] >= d.size
-    assert _scratch_rows(10 * d.size).shape[0] >= 10 * d.size
-    assert _scratch_rows(d.size).shape[0] >= 10 * d.size  # kept, not shrunk
+    kept = _scratch_rows(10 * d.size)
+    assert kept.shape[0] >= 10 * d.size
+    assert _scratch_rows(d.size) is kept  # kept, not shrunk
+    big = _scratch_rows(_SCRATCH_KEEP + 1)  # a one-shot block: the thread keeps its own
+    assert big.shape == (_SCRATCH_KEEP + 1, 4)
+    assert _scratch_rows(d.size) is kept
 
 
 @pytest.mark.parametrize("plen", [BIN, 4 * BIN * 1.0000001, 1e-9 / 3, 0.7, 1e-301, 3e300])
