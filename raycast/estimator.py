@@ -66,7 +66,16 @@ from raycast.response import OpticalResponse, Truth
 from raycast.scene import Scene
 from raycast.sensor import SensorLayout
 
-__all__ = ["trace_position", "centre_rays", "Tally", "background_geometry", "background_ratio"]
+__all__ = [
+    "trace_position",
+    "centre_rays",
+    "Tally",
+    "background_geometry",
+    "background_ratio",
+    "BackgroundQuadrature",
+    "background_quadrature",
+    "adaptive_background",
+]
 
 Beam = GaussianBeam | LineBeam | FlashBeam
 
@@ -87,6 +96,13 @@ _SENSOR_MARGIN_SPADS = 0.25
 # per-SPAD error ~1.3 % rms on the automotive array) and the fixed seed of its jitter
 _GEOMETRY_RAYS_PER_SPAD = 336
 _GEOMETRY_SEED = 20261218
+# adaptive_background: the quadtree's depth (cells of pitch / 2**levels at the finest,
+# 64 rays per SPAD where an edge crosses it) and the fixed seed of its quadrature's jitter
+_BACKGROUND_LEVELS = 3
+_BACKGROUND_SEED = 20261219
+# two cells "differ" (adaptive_background) where their radiance factors differ by more
+# than this fraction of the larger: equal materials give equal factors to ~1e-16
+_BACKGROUND_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -146,15 +162,17 @@ class _PupilSampling:
 
 def _sample_pupil_rays(
     sampling: _PupilSampling, n: int, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Receiver rays parameterised on the entrance pupil (module docstring: W_0).
 
     Returns the pupil points, the instrument entry points, unit scene
-    directions (all (n, 3)) and the measure of each ray (n,) [m^2 sr].
+    directions (all (n, 3)), the measure of each ray (n,) [m^2 sr] and its
+    sensor position (n, 2) [m] (x along the array's columns, from its centre).
     """
     s = sampling
-    return _kernels.pupil_rays(
-        rng.random((n, 4)),
+    u = rng.random((n, 4))
+    q, start, d, measure = _kernels.pupil_rays(
+        u,
         s.centre,
         s.radius_m,
         s.e1,
@@ -165,6 +183,7 @@ def _sample_pupil_rays(
         s.half_m,
         _APPROACH_M,
     )
+    return q, start, d, measure, (2.0 * u[:, 2:] - 1.0) * s.half_m
 
 
 def _backward(
@@ -177,17 +196,18 @@ def _backward(
     beam_args: tuple,
     pose: Pose | None,
     sampling: _PupilSampling,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Receiver paths with next-event estimation.
 
     ``beam_args`` are the illumination's ``kernel_params`` in the scene frame;
     ``pose`` places the instrument (whose frame the pupil rays are sampled in)
     in the scene. Returns the SPAD each ray lands on (-1 if none) and its
     signal and background-coupling contributions (already divided by ``n``),
-    and its geometric weight :math:`W_0 T / n` (0 where it did not land).
+    its geometric weight :math:`W_0 T / n` (0 where it did not land) and its
+    sensor position (n, 2) [m].
     The per-vertex arithmetic is :func:`raycast._kernels.backward_bounce`.
     """
-    q, start, d, measure = _sample_pupil_rays(sampling, n, rng)
+    q, start, d, measure, uv = _sample_pupil_rays(sampling, n, rng)
     spad, res = instrument.land(start, -d)
     embree = scene.embree
     shift = embree.origin_m
@@ -230,7 +250,7 @@ def _backward(
                     blocked, lit_ray, lit_value, lit_len, spad, per_ray_signal, const.c
                 )
             )
-    return spad, per_ray_signal, per_ray_bg, geometric
+    return spad, per_ray_signal, per_ray_bg, geometric, uv
 
 
 def background_geometry(instrument: Instrument) -> np.ndarray:
@@ -323,6 +343,326 @@ def background_ratio(
     rho_m = np.divide(b_m, w_m, out=np.full(layout.n_macro, array_rho), where=w_m > 0.0)
     rho = np.divide(b, w, out=rho_m[macro].copy(), where=w > 0.0)
     return geometry * rho
+
+
+@dataclass(frozen=True, eq=False)
+class BackgroundQuadrature:
+    r"""A fixed stratified set of receiver rays aligned to the SPAD grid (instrument frame).
+
+    The array's image (plus a margin of whole pitches covering
+    :data:`_PupilSampling`'s blur margin) is cut into cells of
+    ``pitch / 2**levels``, one jittered direction each, so that every SPAD's
+    boundary is a cell boundary; the pupil points are a permuted jittered grid.
+    ``q`` and ``d`` are (kx, ky, 3) pupil points and scene directions over the
+    cell grid (x along the array's columns), ``spad`` and ``weight`` the SPAD
+    each ray lands on (-1 if none) and its measure :math:`W_0 T / n` [m^2 sr]
+    (0 if lost), flattened in the same order. ``pitch_cells`` = 2**levels;
+    ``half_m`` the half-size of the gridded image (sensor x, y) [m]. ``cells``
+    holds, for each level (0: cells of one pitch, ``levels``: the finest), the
+    weight its cells' rays bring to each SPAD, as (indptr, spad, weight) over
+    the level's cells in row-major order (compressed sparse rows).
+    """
+
+    q: np.ndarray
+    d: np.ndarray
+    spad: np.ndarray
+    weight: np.ndarray
+    pitch_cells: int
+    half_m: np.ndarray
+    n_spad: int
+    cells: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+
+    @property
+    def geometry(self) -> np.ndarray:
+        """Each SPAD's share of the receiver's etendue by this quadrature [m^2 sr]."""
+        landed = self.spad >= 0
+        return np.bincount(self.spad[landed], self.weight[landed], minlength=self.n_spad)
+
+    def add_cells(self, out: np.ndarray, level: int, cell: np.ndarray, factor: np.ndarray) -> None:
+        """Add ``factor`` times the weight of each cell (flat index at ``level``) to ``out``."""
+        indptr, spad, weight = self.cells[level]
+        start = indptr[cell]
+        counts = indptr[cell + 1] - start
+        total = int(counts.sum())
+        if total == 0:
+            return
+        idx = np.repeat(start - np.cumsum(counts) + counts, counts) + np.arange(total)
+        out += np.bincount(spad[idx], weight[idx] * np.repeat(factor, counts), minlength=out.size)
+
+
+def _cell_sums(
+    spad: np.ndarray, weight: np.ndarray, kx: int, ky: int, step: int, n_spad: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(indptr, spad, weight) of the cells of ``step`` x ``step`` quadrature cells (CSR)."""
+    landed = np.flatnonzero(spad >= 0)
+    gi, gj = np.divmod(landed, ky)
+    ny = ky // step
+    cell = (gi // step) * ny + gj // step
+    key, inverse = np.unique(cell * n_spad + spad[landed], return_inverse=True)
+    sums = np.bincount(inverse, weight[landed], minlength=key.size)
+    cells = key // n_spad
+    indptr = np.searchsorted(cells, np.arange((kx // step) * ny + 1))
+    return indptr, (key % n_spad).astype(np.int64), sums
+
+
+def background_quadrature(
+    instrument: Instrument, levels: int = _BACKGROUND_LEVELS
+) -> BackgroundQuadrature:
+    """The instrument's :class:`BackgroundQuadrature` with cells of ``pitch / 2**levels``.
+
+    Traced through the instrument once (``Instrument.land``: galvos, OAP,
+    lens, vignetting) and cached on it per ``levels``: it depends on neither
+    the pose nor the scene. The jitter comes from a fixed seed (a quadrature
+    of the instrument, the same in every run and for every scan seed).
+    """
+    key = f"_background_quadrature_{levels}"
+    cached = instrument.__dict__.get(key)
+    if cached is not None:
+        return cached
+    layout = instrument.layout
+    s = _PupilSampling.of(instrument)
+    pitch = layout.pitch_m
+    r = 2**levels
+    array_half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * pitch
+    margin_pitches = np.ceil((s.half_m - array_half) / pitch - 1e-9).astype(int)
+    half = array_half + margin_pitches * pitch
+    kx, ky = (np.rint(2.0 * half / pitch).astype(int) * r).tolist()
+    n = kx * ky
+    rng = np.random.default_rng(_BACKGROUND_SEED)
+    u = rng.random((n, 4))
+    gi, gj = np.divmod(np.arange(n), ky)
+    u[:, 2] = (gi + u[:, 2]) / kx
+    u[:, 3] = (gj + u[:, 3]) / ky
+    k = max(1, int(np.sqrt(n)))
+    pupil = rng.permutation(n) % (k * k)
+    u[:, 0] = (pupil // k + u[:, 0]) / k
+    u[:, 1] = (pupil % k + u[:, 1]) / k
+    spad = np.full(n, -1, np.int64)
+    weight = np.zeros(n)
+    q = np.empty((n, 3))
+    d = np.empty((n, 3))
+    for i0 in range(0, n, 4 * _CHUNK_RAYS):
+        sl = slice(i0, min(n, i0 + 4 * _CHUNK_RAYS))
+        q[sl], start, d[sl], measure = _kernels.pupil_rays(
+            u[sl], s.centre, s.radius_m, s.e1, s.e2, s.axis, s.uv0, s.inv_jacobian, half,
+            _APPROACH_M,
+        )  # fmt: skip
+        landed_spad, res = instrument.land(start, -d[sl])
+        landed = landed_spad >= 0
+        spad[sl] = landed_spad
+        weight[sl] = np.where(
+            landed, measure * res.throughput * (instrument.filter_transmission / n), 0.0
+        )
+    spad[weight <= 0.0] = -1
+    for a in (q, d, spad, weight):
+        a.flags.writeable = False
+    n_spad = layout.n_spad
+    cells = tuple(_cell_sums(spad, weight, kx, ky, r >> lv, n_spad) for lv in range(levels + 1))
+    quadrature = BackgroundQuadrature(
+        q.reshape(kx, ky, 3), d.reshape(kx, ky, 3), spad, weight, r, half, n_spad, cells
+    )
+    instrument.__dict__[key] = quadrature
+    return quadrature
+
+
+def _radiance_factor(
+    scene: Scene,
+    q: np.ndarray,
+    d: np.ndarray,
+    pose: Pose | None,
+    max_bounces: int,
+    beam_args: tuple,
+) -> np.ndarray:
+    r"""Per receiver ray (instrument frame): :math:`\sum_k \rho_{d,k} / \pi \prod_{j<k} \rho_{s,j}`.
+
+    The background's radiance factor along the ray and its perfect-mirror
+    chain (the plain estimator's per-ray term for unit weight), by the same
+    kernel as the receiver paths (:func:`raycast._kernels.backward_bounce`,
+    whose next-event output is not used).
+    """
+    n = len(q)
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    if pose is not None:
+        q, d = pose.points(q), pose.directions(d)
+    embree = scene.embree
+    shift = embree.origin_m
+    faces = scene.packed_faces
+    o = np.ascontiguousarray(q, dtype=np.float64)
+    d = np.ascontiguousarray(d, dtype=np.float64)
+    o32 = np.ascontiguousarray(o - shift, dtype=np.float32)
+    d32 = np.ascontiguousarray(d, dtype=np.float32)
+    ray = np.arange(n, dtype=np.int64)
+    path = np.zeros(n)
+    weight = np.ones(n)
+    for _ in range(max_bounces):
+        if ray.size == 0:
+            break
+        geom, prim, _t = embree.intersect_local(o32, d32)
+        chain = _kernels.backward_bounce(
+            geom, prim, o, d, ray, path, weight, out, *faces, *beam_args, _SURFACE_OFFSET_M,
+            shift,
+        )  # fmt: skip
+        ray, path, o, d, o32, d32 = chain[6:]
+    return out
+
+
+def _differs(values: np.ndarray, ia: np.ndarray, ib: np.ndarray, tolerance: float) -> np.ndarray:
+    """Whether cell (ia, ib) of the grid ``values`` differs from any of its 8 neighbours.
+
+    Beyond the grid's border there is no neighbour (NaN compares false).
+    """
+    nx, ny = values.shape
+    padded = np.full((nx + 2, ny + 2), np.nan)
+    padded[1:-1, 1:-1] = values
+    own = values[ia, ib]
+    limit = tolerance * own
+    out = np.zeros(ia.size, bool)
+    for da in (0, 1, 2):
+        for db in (0, 1, 2):
+            if da != 1 or db != 1:
+                other = padded[ia + da, ib + db]
+                out |= np.abs(other - own) > np.maximum(limit, tolerance * other)
+    return out
+
+
+def adaptive_background(
+    scene: Scene,
+    instrument: Instrument,
+    *,
+    pose: Pose | None = None,
+    max_bounces: int = 4,
+    illumination: Beam | None = None,
+    levels: int = _BACKGROUND_LEVELS,
+    tolerance: float = _BACKGROUND_TOLERANCE,
+    probes: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    r"""Each SPAD's background coupling [m^2] by an adaptive quadtree over its image.
+
+    The coupling of SPAD :math:`i` is
+    :math:`\int_i W_0 T\, \rho_d / \pi` over the receiver rays that land on it
+    (module docstring), evaluated on the instrument's fixed quadrature
+    (:func:`background_quadrature`: cells of ``pitch / 2**levels``, aligned to
+    the SPAD grid, landing and weights traced once per instrument), with the
+    radiance factor :math:`\rho_d/\pi` (Lambertian: independent of the
+    direction, so constant over a face of one material) found adaptively
+    (adaptive supersampling: T. Whitted, "An improved illumination model for
+    shaded display", Commun. ACM 23, 343, 1980; on stratified samples,
+    D. P. Mitchell, "Generating antialiased images at low sampling densities",
+    SIGGRAPH 1987). One ray per SPAD pitch first (the margin's cells included,
+    so that edges next to the array's border are seen); every cell whose
+    factor differs from one of its 8 neighbours', or from that of a
+    ``probe`` inside it, is split into 2 x 2, the new three traced (the
+    fourth keeps the parent's ray), and so on down to the finest cells. A
+    cell that was not split gives every quadrature ray in it its factor.
+
+    Where every SPAD sees surfaces of one material this is exact up to the
+    quadrature; where an edge crosses a SPAD its error is that of a
+    stratified sample of :math:`4^{levels}` rays (:math:`\propto n^{-3/4}`).
+    A feature that lies between rays one pitch apart is missed unless a
+    probe meets it: ``probes`` are other rays' sensor positions (m, 2) [m]
+    and radiance factors (m,), those of the column's own receiver rays in
+    :func:`trace_position` (~5 random ones per SPAD). Cells differ where
+    their factors differ by more than ``tolerance`` times the larger; a
+    negative ``tolerance`` splits every cell (the full quadrature,
+    :math:`4^{levels}` rays per SPAD: a reference). ``pose`` and
+    ``illumination`` as in :func:`trace_position` (the beam only fills the
+    shared kernel's arguments).
+    """
+    beam = instrument.beam if illumination is None else illumination
+    if pose is not None and pose.is_identity:
+        pose = None
+    if pose is not None:
+        beam = beam.posed(pose)
+    return _adaptive_background(
+        scene,
+        background_quadrature(instrument, levels),
+        pose,
+        max_bounces,
+        beam.kernel_params(),
+        tolerance,
+        probes,
+    )
+
+
+def _adaptive_background(
+    scene: Scene,
+    quad: BackgroundQuadrature,
+    pose: Pose | None,
+    max_bounces: int,
+    beam_args: tuple,
+    tolerance: float,
+    probes: tuple[np.ndarray, np.ndarray] | None,
+) -> np.ndarray:
+    """:func:`adaptive_background` on the quadrature ``quad``, the beam's kernel arguments given."""
+    kx, ky = quad.q.shape[:2]
+    step = quad.pitch_cells
+    fine_m = 2.0 * quad.half_m / np.array([kx, ky])
+    if probes is not None and len(probes[1]):
+        probe_cell = np.floor((probes[0] + quad.half_m) / fine_m).astype(np.int64)
+        probe_cell = np.clip(probe_cell, 0, np.array([kx, ky]) - 1)
+        probe_factor = probes[1]
+    else:
+        probe_cell, probe_factor = np.zeros((0, 2), np.int64), np.zeros(0)
+
+    def split_of(level: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
+        split = _differs(level, ia, ib, tolerance)
+        if probe_factor.size:
+            pa, pb = probe_cell[:, 0] // step, probe_cell[:, 1] // step
+            own = level[pa, pb]
+            off = np.abs(probe_factor - own) > tolerance * np.maximum(probe_factor, own)
+            marked = np.zeros(level.shape, bool)
+            marked[pa[off], pb[off]] = True
+            split |= marked[ia, ib]
+        return split
+
+    # the factors of the current level's cells, coarse to fine; each cell that is
+    # not split adds its factor times its quadrature weight. A pitch cell that a
+    # probe fell in takes the first such probe's factor (a point of the cell, like its
+    # own ray), the others trace their own ray.
+    out = np.zeros(quad.n_spad)
+    shape = (kx // step, ky // step)
+    level = np.zeros(shape)
+    own_ray = np.ones(shape, bool)  # the cell's factor is that of its quadrature ray
+    if probe_factor.size:
+        flat = (probe_cell[:, 0] // step) * shape[1] + probe_cell[:, 1] // step
+        first_cell, first = np.unique(flat, return_index=True)
+        level.flat[first_cell] = probe_factor[first]
+        own_ray.flat[first_cell] = False
+    ta, tb = np.nonzero(own_ray)
+    level[ta, tb] = _radiance_factor(
+        scene, quad.q[ta * step, tb * step], quad.d[ta * step, tb * step], pose, max_bounces,
+        beam_args,
+    )  # fmt: skip
+    ia, ib = np.indices(shape).reshape(2, -1)
+    depth = 0
+    while True:
+        cell = ia * level.shape[1] + ib
+        indptr = quad.cells[depth][0]
+        if step > 1:  # split only cells whose rays land: the others are only neighbours
+            split = split_of(level, ia, ib) & (indptr[cell + 1] > indptr[cell])
+        else:
+            split = np.zeros(ia.size, bool)
+        keep = ~split
+        quad.add_cells(out, depth, cell[keep], level[ia[keep], ib[keep]])
+        if not split.any():
+            return out
+        ia, ib = ia[split], ib[split]
+        step //= 2
+        depth += 1
+        level = np.repeat(np.repeat(level, 2, 0), 2, 1)
+        own_ray = np.repeat(np.repeat(own_ray, 2, 0), 2, 1)
+        ia = (2 * ia[:, None] + np.array([0, 0, 1, 1])).ravel()
+        ib = (2 * ib[:, None] + np.array([0, 1, 0, 1])).ravel()
+        # the (even, even) child's ray is the parent's, traced already if the parent's was
+        new = (((ia % 2) + (ib % 2)) > 0) | ~own_ray[ia, ib]
+        fa, fb = ia[new], ib[new]
+        own_ray[fa, fb] = True
+        level[fa, fb] = _radiance_factor(
+            scene, quad.q[fa * step, fb * step], quad.d[fa * step, fb * step], pose,
+            max_bounces, beam_args,
+        )  # fmt: skip
 
 
 def _forward(
@@ -435,16 +775,19 @@ def _backward_chunked(
     max_bounces: int,
     rng: np.random.Generator,
     tally: Tally,
-    beam: Beam,
+    beam_args: tuple,
     pose: Pose | None,
     sampling: _PupilSampling,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    probes: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
     """:func:`_backward` over fixed-size chunks, one chunk per worker thread at a time.
 
     Returns the variance of each macro-pixel's signal estimate (and last, of
-    the whole array's), the background coupling per SPAD [m^2] and the
+    the whole array's), the background coupling per SPAD [m^2], the
     geometric weight that landed on each SPAD [m^2 sr] (the denominator of
-    :func:`background_ratio`). Each chunk
+    :func:`background_ratio`) and, with ``probes``, the sensor positions
+    (m, 2) [m] and background radiance factors (m,) of the rays that landed
+    (for :func:`adaptive_background`), else None. Each chunk
     reduces its rays to sums (:func:`raycast._kernels.landed_sums`), so no
     per-ray array outlives it.
 
@@ -459,11 +802,10 @@ def _backward_chunked(
     layout = instrument.layout
 
     counted = current_tally()  # the worker threads count their rays into the caller's
-    beam_args = beam.kernel_params()
 
-    def one(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def one(k: int) -> tuple[np.ndarray, ...]:
         with serial_queries(), counted.joined() if counted is not None else nullcontext():
-            spad, sig, bg, weight = _backward(
+            spad, sig, bg, weight, uv = _backward(
                 scene,
                 instrument,
                 sizes[k],
@@ -480,11 +822,14 @@ def _backward_chunked(
             arr *= scale
         landed = spad >= 0
         w_spad = np.bincount(spad[landed], weight[landed] * scale, minlength=layout.n_spad)
+        probe = (weight > 0.0) if probes else np.zeros(len(weight), bool)
         return (
             *_kernels.landed_sums(
                 spad, sig, bg, scale, layout.macro_of_spad, layout.n_macro, layout.n_spad
             ),
             w_spad,
+            uv[probe],
+            bg[probe] / weight[probe],
         )
 
     threads = instrument.embree.threads
@@ -496,8 +841,11 @@ def _backward_chunked(
         tally.spad += t.spad
         tally.delay += t.delay
         tally.energy += t.energy
-    s1, s2, bg_spad, w_spad = (np.sum(x, axis=0) for x in zip(*parts, strict=True))
-    return _variance_from_moments(s1, s2, n), bg_spad, w_spad
+    s1, s2, bg_spad, w_spad = (np.sum(x, axis=0) for x in list(zip(*parts, strict=True))[:4])
+    found = None
+    if probes:
+        found = (np.concatenate([p[4] for p in parts]), np.concatenate([p[5] for p in parts]))
+    return _variance_from_moments(s1, s2, n), bg_spad, w_spad, found
 
 
 def trace_position(
@@ -534,11 +882,13 @@ def trace_position(
         Placement of the instrument in the scene (a scanning head turned
         towards its column) [default: the identity]. Delays do not change:
         the pose is rigid.
-    background : {"rays", "ratio"}
+    background : {"rays", "ratio", "adaptive"}
         The background coupling per SPAD: the plain estimator over the rays
-        that land on it (``rays``), or its ratio to their geometric weight
+        that land on it (``rays``), its ratio to their geometric weight
         times the receiver's per-SPAD geometry (``ratio``,
-        :func:`background_ratio`; a few rays per SPAD then suffice).
+        :func:`background_ratio`), or the adaptive quadrature of each SPAD's
+        image with its own rays (``adaptive``, :func:`adaptive_background`;
+        what a line column with a few receiver rays per SPAD uses).
 
     Returns
     -------
@@ -556,11 +906,25 @@ def trace_position(
     # rays_traced does not depend on which position or worker made it first
     sampling = _PupilSampling.of(instrument)
     _ = instrument.macro_centre_rays
+    beam_args = beam.kernel_params()
+    if background == "adaptive":
+        background_quadrature(instrument)
+    elif background not in ("rays", "ratio"):
+        raise ValueError(f"background = {background!r}: expected 'rays', 'ratio' or 'adaptive'")
     # counted per call (and its worker threads), so that concurrent traces on shared
     # scenes each report their own rays
     with counting_rays() as counted:
-        var_macro, bg_coupling, bg_weight = _backward_chunked(
-            scene, instrument, rays, max_bounces, rng, tally, beam, pose, sampling
+        var_macro, bg_coupling, bg_weight, probes = _backward_chunked(
+            scene,
+            instrument,
+            rays,
+            max_bounces,
+            rng,
+            tally,
+            beam_args,
+            pose,
+            sampling,
+            probes=background == "adaptive",
         )
         if forward_rays is None:
             forward_rays = rays if scene.has_mirror else 0
@@ -570,11 +934,19 @@ def trace_position(
             )
             var_macro += _macro_variance(layout, spad_f, energy_f)
         truth = _truth(scene, instrument, pose)
+        if background == "adaptive":
+            bg_coupling = _adaptive_background(
+                scene,
+                background_quadrature(instrument),
+                pose,
+                max_bounces,
+                beam_args,
+                _BACKGROUND_TOLERANCE,
+                probes,
+            )
     if background == "ratio":
         geometry = background_geometry(instrument)  # before the count: the instrument's
         bg_coupling = background_ratio(bg_coupling, bg_weight, geometry, layout)
-    elif background != "rays":
-        raise ValueError(f"background = {background!r}: expected 'rays' or 'ratio'")
     spad_s, delay_s, energy_s = tally.arrays()
     return OpticalResponse(
         layout=layout,
