@@ -259,9 +259,9 @@ class ScanContext:
             ctx._row_order = _rows_by_elevation(ctx.instrument)
             _ = ctx.line_beam  # made once, before the workers fork
             _ = ctx.instrument.image_blur_m
-            from raycast.estimator import background_geometry
+            from raycast.estimator import background_quadrature
 
-            background_geometry(ctx.instrument)  # the per-SPAD background's geometry, once
+            background_quadrature(ctx.instrument)  # the per-SPAD background's rays, once
         return ctx
 
     @functools.cached_property
@@ -343,9 +343,9 @@ def _position(
             forward_rays=0,
             illumination=beam,
             pose=pose,
-            # a line column has ~5 rays per SPAD: each SPAD's background from the ratio
-            # estimator (raycast.estimator.background_ratio), not from its own few rays
-            background="ratio" if ctx.plan.pattern == "line" else "rays",
+            # a line column has ~5 rays per SPAD: each SPAD's background from the
+            # adaptive quadrature of its image (raycast.estimator.adaptive_background)
+            background="adaptive" if ctx.plan.pattern == "line" else "rays",
         )
     flux = flux_from_response(response, config, timer)
     while ctx.compile_helpers:

@@ -125,7 +125,7 @@ def test_a_scan_column_is_the_chain_on_its_flux() -> None:
         forward_rays=0,
         illumination=ctx.line_beam,
         pose=Pose.azimuth_elevation(float(ctx.plan.azimuth_rad[1])),
-        background="ratio",  # a line column's per-SPAD background (docs/scan.md)
+        background="adaptive",  # a line column's per-SPAD background (docs/scan.md)
     )
     chain = run_chain(
         flux_from_response(response, ctx.config),

@@ -1,0 +1,179 @@
+"""Each SPAD's background of a line column by the adaptive quadrature (``adaptive_background``).
+
+Against the camera equation of a bare thin lens on a uniform Lambertian wall
+(per SPAD, through ``scipy.integrate.dblquad``), and against a high-ray plain
+trace on a textured wall with a sky edge, with the reference's own error
+measured from two independent halves.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+from scipy import integrate
+
+from raycast.brdf import lambertian
+from raycast.estimator import (
+    adaptive_background,
+    background_quadrature,
+    trace_position,
+)
+from raycast.scene import Scene, SceneObject
+from raycast.targets import plane_target
+from spadscan.build import instrument_from_config
+from spadscan.config import load_config, resolve_config
+
+RHO = 0.4
+
+
+@pytest.fixture(scope="module")
+def automotive():
+    config = resolve_config(load_config("automotive", None, ["numerics.threads=1"]))
+    return config, instrument_from_config(config)
+
+
+def _camera_equation(config, instrument) -> tuple[np.ndarray, float]:
+    r"""Per SPAD: :math:`T \rho/\pi \, A \int\!\!\int_\text{SPAD} \cos^4\theta \, dx\,dy / f^2`
+    (the camera equation of a thin lens, its sensor in the focal plane), and the
+    largest relative change of :math:`\cos^4\theta = (1 + t^2)^{-2}` across one of the
+    quadrature's cells (which bounds the quadrature's error per SPAD)."""
+    lay = instrument.layout
+    f = config.receiver.lens_focal_length_m
+    area = math.pi * config.receiver.lens_diameter_m**2 / 4.0
+    h = lay.pitch_m / f  # one SPAD in tangent units
+    out = np.empty(lay.n_spad)
+    for i, (r, c) in enumerate(lay.spad_rc):
+        x0, y0 = (c - lay.n_cols / 2) * h, (r - lay.n_rows / 2) * h
+        out[i], _ = integrate.dblquad(
+            lambda y, x: (1.0 + x * x + y * y) ** -2, x0, x0 + h, y0, y0 + h, epsrel=1e-10
+        )
+    t_max = math.hypot(lay.n_cols / 2 * h, lay.n_rows / 2 * h)
+    cell = h / background_quadrature(instrument).pitch_cells
+    variation = 4.0 * t_max * cell / (1.0 + t_max**2) * math.sqrt(2.0)
+    return instrument.receive_transmission * RHO / math.pi * area * out, variation
+
+
+def test_uniform_wall_gives_every_spad_its_camera_equation(automotive) -> None:
+    """A Lambertian wall filling the column's field: each SPAD's coupling equals the
+    camera equation (cos^4 falloff across the 120 rows: 3.3 %) within the
+    quadrature's bound (the integrand's change across one cell, ~2e-4), where the
+    ratio estimator's geometry is off by ~1.2 % rms; the scan's path
+    (``trace_position``, with the column's own rays as probes) gives the same."""
+    config, instrument = automotive
+    beam = instrument.beam
+    scene = Scene(
+        (plane_target(12.0, lambertian(RHO), origin=beam.origin, direction=beam.direction,
+                      size_m=40.0),), threads=1,
+    )  # fmt: skip
+    expected, bound = _camera_equation(config, instrument)
+    assert expected.max() / expected.min() > 1.03  # the falloff the test resolves
+    got = adaptive_background(scene, instrument)
+    np.testing.assert_allclose(got, expected, rtol=bound)
+    assert bound < 5e-4
+    traced = trace_position(
+        scene, instrument, rays=2500, rng=np.random.default_rng(3), forward_rays=0,
+        background="adaptive",
+    )  # fmt: skip
+    np.testing.assert_allclose(traced.background_coupling_m2, got, rtol=1e-12)
+    assert background_quadrature(instrument) is background_quadrature(instrument)  # cached
+
+
+def _textured_wall(instrument, threads: int = 1) -> Scene:
+    """A wall 10 m ahead, a checkerboard of 40 mm squares (albedo 0.15 / 0.6, turned
+    by 30 deg) whose top edge crosses the column's field (sky above): squares about
+    twice a SPAD's footprint (2.2 mrad, 22 mm), so most SPADs straddle an edge."""
+    beam = instrument.beam
+    axis = beam.direction / np.linalg.norm(beam.direction)
+    e1, e2 = beam.transverse_axes()
+    side = 0.04
+    cos, sin = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    u_axis, v_axis = cos * e1 + sin * e2, -sin * e1 + cos * e2
+    n = 60  # squares along each side of the rotated grid: 2.4 m, over the field's 1.3 m
+    vertices, faces, albedo = [], [], []
+    for i in range(-n // 2, n // 2):
+        for j in range(-n // 2, n // 2):
+            corners = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)]
+            base = len(vertices)
+            for a, b in corners:
+                vertices.append(beam.origin + 10.0 * axis + side * (a * u_axis + b * v_axis))
+            faces += [[base, base + 1, base + 2], [base, base + 2, base + 3]]
+            albedo += [0.15 if (i + j) % 2 else 0.6] * 2
+    mesh = trimesh.Trimesh(np.array(vertices), np.array(faces), process=False)
+    # the sky edge: drop the faces whose centre lies more than 0.3 m along -e2
+    centre = mesh.triangles_center - beam.origin
+    keep = centre @ e2 < 0.3
+    mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
+    brdfs = tuple(lambertian(a) for a, k in zip(albedo, keep, strict=True) if k)
+    return Scene((SceneObject("checker", mesh, brdfs),), threads=threads)
+
+
+def test_textured_wall_within_5_percent_of_a_high_ray_trace(automotive) -> None:
+    """Most SPADs straddle checker edges and ~1/3 of them see the sky: against a
+    plain trace of 4e6 rays (~8000 per SPAD; its own per-SPAD error, from its
+    two independent halves, ~1.3 %), the adaptive estimate's rms error per SPAD
+    (the measured rms less the reference's, in quadrature) is under 5 %, and no
+    SPAD above 1 % of the mean is left at zero. Errors are relative to
+    each SPAD's coupling, or to 1 % of the column's mean where it is smaller (a
+    SPAD that sees a sliver of the wall: 100 % of nearly nothing is not an error
+    in any rate; ``docs/scan.md``). The ratio estimator (at the same 2500 rays)
+    is off by more than 5 % here (the test resolves it)."""
+    _config, instrument = automotive
+    scene = _textured_wall(instrument)
+    kw = {"forward_rays": 0}
+    halves = [
+        trace_position(scene, instrument, rays=2_000_000, rng=np.random.default_rng(s), **kw)
+        for s in (11, 12)
+    ]
+    a, b = (h.background_coupling_m2 for h in halves)
+    ref = 0.5 * (a + b)
+    lit = ref > 0.0
+    assert 0.1 < np.mean(~lit) < 0.5  # the sky edge is in the field
+    scale = np.maximum(ref, 0.01 * ref.mean())[lit]
+    ref_ms = float(np.mean((0.5 * (a - b)[lit] / scale) ** 2))
+    assert math.sqrt(ref_ms) < 0.02
+
+    def rms(est: np.ndarray) -> float:
+        measured = float(np.mean(((est - ref)[lit] / scale) ** 2))
+        return math.sqrt(max(measured - ref_ms, 0.0))
+
+    def column(mode: str) -> np.ndarray:
+        r = trace_position(scene, instrument, rays=2500, rng=np.random.default_rng(5),
+                           background=mode, **kw)  # fmt: skip
+        return r.background_coupling_m2
+
+    adaptive = column("adaptive")
+    assert rms(adaptive) < 0.05
+    assert np.all(adaptive[lit & (ref > 0.01 * ref.mean())] > 0.0)
+    assert rms(column("ratio")) > 0.05
+
+
+def test_same_seed_same_numbers_on_any_thread_count(automotive) -> None:
+    """The probes are gathered in chunk order: 1 and 2 threads give identical couplings."""
+    config, _instrument = automotive
+    out = []
+    for threads in (1, 2):
+        cfg = config.replace("numerics", threads=threads)
+        instrument = instrument_from_config(cfg)
+        scene = _textured_wall(instrument, threads)
+        r = trace_position(scene, instrument, rays=40_000, rng=np.random.default_rng(2),
+                           forward_rays=0, background="adaptive")  # fmt: skip
+        out.append(r.background_coupling_m2)
+    np.testing.assert_array_equal(out[0], out[1])
+
+
+def test_full_quadrature_is_a_reference_that_the_tree_reproduces(automotive) -> None:
+    """A negative tolerance splits every cell (all 64 rays per SPAD): on the textured
+    wall the tree (a fraction of those rays) agrees with it within 5 % rms per SPAD,
+    and exactly where a SPAD and its neighbours see one surface."""
+    _config, instrument = automotive
+    scene = _textured_wall(instrument)
+    full = adaptive_background(scene, instrument, tolerance=-1.0)
+    tree = adaptive_background(scene, instrument)
+    lit = full > 0.0
+    assert math.sqrt(float(np.mean((tree[lit] / full[lit] - 1.0) ** 2))) < 0.05
+    assert np.array_equal(tree[~lit], full[~lit])
+    with pytest.raises(ValueError, match="background"):
+        trace_position(scene, instrument, rays=10, rng=np.random.default_rng(0), background="x")
