@@ -725,3 +725,88 @@ def landed_sums(spad, signal, background, scale, macro_of_spad, n_macro, n_spad)
             s2[n_macro] += y * y
             bg[spad[i]] += background[i] * scale
     return s1, s2, bg
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def tree_level(
+    level,
+    ia,
+    ib,
+    own,
+    ny,
+    probe_a,
+    probe_b,
+    probe_f,
+    step,
+    tolerance,
+    split,
+    indptr,
+    spad,
+    weight,
+    out,
+):
+    """One level of ``estimator.adaptive_background``'s quadtree.
+
+    (``ia``, ``ib``) are the cells to decide on a grid ``ny`` cells wide, ``own``
+    their factors; with ``split``, ``level`` holds the factors of all the
+    level's cells, and a cell whose rays land (``indptr`` of the level's
+    compressed rows) is split where its factor differs (by more than
+    ``tolerance`` times the larger) from one of its 8 neighbours' or from that
+    of a probe in it (probe cells ``probe_a``, ``probe_b`` on the finest grid,
+    ``step`` finest cells per cell of this level). Every cell not split adds
+    its factor times its rows' ``weight`` to ``out`` at ``spad``. Returns the
+    split mask.
+    """
+    nx = level.shape[0]
+    marked = np.zeros((nx, ny) if split else (1, 1), np.bool_)
+    if split:
+        for k in range(probe_a.shape[0]):
+            a, b = probe_a[k] // step, probe_b[k] // step
+            here, f = level[a, b], probe_f[k]
+            if abs(f - here) > tolerance * max(f, here):
+                marked[a, b] = True
+    out_split = np.zeros(ia.shape[0], np.bool_)
+    for k in range(ia.shape[0]):
+        a, b = ia[k], ib[k]
+        c = a * ny + b
+        s = False
+        if split and indptr[c + 1] > indptr[c]:
+            s = marked[a, b]
+            for da in range(-1, 2):
+                for db in range(-1, 2):
+                    x, y = a + da, b + db
+                    if s or (da == 0 and db == 0) or x < 0 or y < 0 or x >= nx or y >= ny:
+                        continue
+                    other = level[x, y]
+                    if abs(other - own[k]) > tolerance * max(other, own[k]):
+                        s = True
+        if s:
+            out_split[k] = True
+        else:
+            for e in range(indptr[c], indptr[c + 1]):
+                out[spad[e]] += weight[e] * own[k]
+    return out_split
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def probe_cells(uv, factor, half_m, fine_m, step, level, own_ray):
+    """Finest-grid cells of ``estimator.adaptive_background``'s probes (sensor ``uv`` [m]).
+
+    Returns their (a, b) cells on the finest grid (clipped to it), and gives
+    every cell of ``level`` (``step`` finest cells a side) that holds a probe
+    the first such probe's ``factor``, clearing its ``own_ray``.
+    """
+    n = uv.shape[0]
+    nx, ny = level.shape
+    pa = np.empty(n, np.int64)
+    pb = np.empty(n, np.int64)
+    for k in range(n):
+        a = int(math.floor((uv[k, 0] + half_m[0]) / fine_m[0]))
+        b = int(math.floor((uv[k, 1] + half_m[1]) / fine_m[1]))
+        a = min(max(a, 0), nx * step - 1)
+        b = min(max(b, 0), ny * step - 1)
+        pa[k], pb[k] = a, b
+        if own_ray[a // step, b // step]:
+            own_ray[a // step, b // step] = False
+            level[a // step, b // step] = factor[k]
+    return pa, pb

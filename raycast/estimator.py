@@ -378,17 +378,6 @@ class BackgroundQuadrature:
         landed = self.spad >= 0
         return np.bincount(self.spad[landed], self.weight[landed], minlength=self.n_spad)
 
-    def add_cells(self, out: np.ndarray, level: int, cell: np.ndarray, factor: np.ndarray) -> None:
-        """Add ``factor`` times the weight of each cell (flat index at ``level``) to ``out``."""
-        indptr, spad, weight = self.cells[level]
-        start = indptr[cell]
-        counts = indptr[cell + 1] - start
-        total = int(counts.sum())
-        if total == 0:
-            return
-        idx = np.repeat(start - np.cumsum(counts) + counts, counts) + np.arange(total)
-        out += np.bincount(spad[idx], weight[idx] * np.repeat(factor, counts), minlength=out.size)
-
 
 def _cell_sums(
     spad: np.ndarray, weight: np.ndarray, kx: int, ky: int, step: int, n_spad: int
@@ -508,25 +497,6 @@ def _radiance_factor(
     return out
 
 
-def _differs(values: np.ndarray, ia: np.ndarray, ib: np.ndarray, tolerance: float) -> np.ndarray:
-    """Whether cell (ia, ib) of the grid ``values`` differs from any of its 8 neighbours.
-
-    Beyond the grid's border there is no neighbour (NaN compares false).
-    """
-    nx, ny = values.shape
-    padded = np.full((nx + 2, ny + 2), np.nan)
-    padded[1:-1, 1:-1] = values
-    own = values[ia, ib]
-    limit = tolerance * own
-    out = np.zeros(ia.size, bool)
-    for da in (0, 1, 2):
-        for db in (0, 1, 2):
-            if da != 1 or db != 1:
-                other = padded[ia + da, ib + db]
-                out |= np.abs(other - own) > np.maximum(limit, tolerance * other)
-    return out
-
-
 def adaptive_background(
     scene: Scene,
     instrument: Instrument,
@@ -599,70 +569,64 @@ def _adaptive_background(
     kx, ky = quad.q.shape[:2]
     step = quad.pitch_cells
     fine_m = 2.0 * quad.half_m / np.array([kx, ky])
-    if probes is not None and len(probes[1]):
-        probe_cell = np.floor((probes[0] + quad.half_m) / fine_m).astype(np.int64)
-        probe_cell = np.clip(probe_cell, 0, np.array([kx, ky]) - 1)
-        probe_factor = probes[1]
-    else:
-        probe_cell, probe_factor = np.zeros((0, 2), np.int64), np.zeros(0)
-
-    def split_of(level: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
-        split = _differs(level, ia, ib, tolerance)
-        if probe_factor.size:
-            pa, pb = probe_cell[:, 0] // step, probe_cell[:, 1] // step
-            own = level[pa, pb]
-            off = np.abs(probe_factor - own) > tolerance * np.maximum(probe_factor, own)
-            marked = np.zeros(level.shape, bool)
-            marked[pa[off], pb[off]] = True
-            split |= marked[ia, ib]
-        return split
-
     # the factors of the current level's cells, coarse to fine; each cell that is
-    # not split adds its factor times its quadrature weight. A pitch cell that a
-    # probe fell in takes the first such probe's factor (a point of the cell, like its
-    # own ray), the others trace their own ray.
+    # not split adds its factor times its quadrature weight (_kernels.tree_level). A
+    # pitch cell that a probe fell in takes the first such probe's factor (a point of
+    # the cell, like its own ray: _kernels.probe_cells); the others trace their own ray.
     out = np.zeros(quad.n_spad)
     shape = (kx // step, ky // step)
     level = np.zeros(shape)
     own_ray = np.ones(shape, bool)  # the cell's factor is that of its quadrature ray
-    if probe_factor.size:
-        flat = (probe_cell[:, 0] // step) * shape[1] + probe_cell[:, 1] // step
-        first_cell, first = np.unique(flat, return_index=True)
-        level.flat[first_cell] = probe_factor[first]
-        own_ray.flat[first_cell] = False
+    if probes is None:
+        probes = (np.zeros((0, 2)), np.zeros(0))
+    probe_a, probe_b = _kernels.probe_cells(
+        np.ascontiguousarray(probes[0], dtype=np.float64),
+        np.ascontiguousarray(probes[1], dtype=np.float64),
+        quad.half_m,
+        fine_m,
+        step,
+        level,
+        own_ray,
+    )
+    probe_factor = np.ascontiguousarray(probes[1], dtype=np.float64)
     ta, tb = np.nonzero(own_ray)
     level[ta, tb] = _radiance_factor(
         scene, quad.q[ta * step, tb * step], quad.d[ta * step, tb * step], pose, max_bounces,
         beam_args,
     )  # fmt: skip
     ia, ib = np.indices(shape).reshape(2, -1)
+    own = level.ravel()
     depth = 0
     while True:
-        cell = ia * level.shape[1] + ib
-        indptr = quad.cells[depth][0]
-        if step > 1:  # split only cells whose rays land: the others are only neighbours
-            split = split_of(level, ia, ib) & (indptr[cell + 1] > indptr[cell])
-        else:
-            split = np.zeros(ia.size, bool)
-        keep = ~split
-        quad.add_cells(out, depth, cell[keep], level[ia[keep], ib[keep]])
+        last = step == 1  # the finest cells: none is split, and no grid is needed
+        split = _kernels.tree_level(
+            level, ia, ib, own, ky // step, probe_a, probe_b, probe_factor, step, tolerance,
+            not last, *quad.cells[depth], out,
+        )  # fmt: skip
         if not split.any():
             return out
+        parent = own[split]
         ia, ib = ia[split], ib[split]
-        step //= 2
-        depth += 1
-        level = np.repeat(np.repeat(level, 2, 0), 2, 1)
-        own_ray = np.repeat(np.repeat(own_ray, 2, 0), 2, 1)
         ia = (2 * ia[:, None] + np.array([0, 0, 1, 1])).ravel()
         ib = (2 * ib[:, None] + np.array([0, 1, 0, 1])).ravel()
-        # the (even, even) child's ray is the parent's, traced already if the parent's was
-        new = (((ia % 2) + (ib % 2)) > 0) | ~own_ray[ia, ib]
-        fa, fb = ia[new], ib[new]
-        own_ray[fa, fb] = True
-        level[fa, fb] = _radiance_factor(
-            scene, quad.q[fa * step, fb * step], quad.d[fa * step, fb * step], pose,
-            max_bounces, beam_args,
+        own = np.repeat(parent, 4)
+        # the (even, even) child's ray is the parent's: traced already unless the
+        # parent (a pitch cell) took a probe's factor
+        new = ((ia % 2) + (ib % 2)) > 0
+        if depth == 0:
+            new |= ~own_ray[ia // 2, ib // 2]
+        step //= 2
+        depth += 1
+        own[new] = _radiance_factor(
+            scene, quad.q[ia[new] * step, ib[new] * step], quad.d[ia[new] * step, ib[new] * step],
+            pose, max_bounces, beam_args,
         )  # fmt: skip
+        if step > 1:
+            nx, ny = level.shape
+            level = np.broadcast_to(level[:, None, :, None], (nx, 2, ny, 2)).reshape(2 * nx, 2 * ny)
+            level[ia, ib] = own
+        else:
+            level = np.zeros((1, 1))
 
 
 def _forward(
