@@ -33,7 +33,9 @@ Perfect-mirror parts continue the backward path (specular chains, up to
 ``max_bounces``). The same rays give the **background coupling**: the
 radiance of a diffuse surface under ambient irradiance :math:`E` is
 :math:`\rho_d E / \pi` (the paper's convention), so the coupling is
-:math:`\langle W_0 T \rho_d / \pi \, 1[\text{lands}] \rangle` [m^2].
+:math:`\langle W_0 T \rho_d / \pi \, 1[\text{lands}] \rangle` [m^2]. With a
+few receiver rays per SPAD (a line column) each SPAD's coupling comes from a
+quadrature of its own instead (:func:`adaptive_background`).
 
 **Forward paths** carry what the backward ones cannot: a beam that reaches the
 receiver by perfect mirrors only has a delta-like phase-space density that a
