@@ -527,7 +527,9 @@ def adaptive_background(
     factor differs from one of its 8 neighbours', or from that of a
     ``probe`` inside it, is split into 2 x 2, the new three traced (the
     fourth keeps the parent's ray), and so on down to the finest cells. A
-    cell that was not split gives every quadrature ray in it its factor.
+    cell that was not split gives every quadrature ray in it its factor. A
+    pitch cell that a probe fell in takes the first such probe's factor (a
+    point of the cell, as its own ray is) instead of tracing its own ray.
 
     Where every SPAD sees surfaces of one material this is exact up to the
     quadrature; where an edge crosses a SPAD its error is that of a
