@@ -150,13 +150,13 @@ def main() -> None:
 
     if args.sweep:
         per: dict = {m: [] for m in MODES[1:]}
-        cpu: dict = {m: 0.0 for m in MODES[1:]}
+        cpu_s: dict = {m: 0.0 for m in MODES[1:]}
         for j in range(len(ctx.plan.azimuth_rad)):
             quad = full_quadrature(j)
             zero = np.zeros_like(quad)
             for mode in MODES[1:]:
                 est, c, _ = trace(j, args.rays, mode, 1 + j)
-                cpu[mode] += c
+                cpu_s[mode] += c
                 e = _errors(est, quad, zero) if quad.any() else {"rel_rms": 0.0}
                 per[mode].append((e["rel_rms"], e.get("floor_rms_net", 0.0)))
         doc["sweep"] = {
@@ -170,8 +170,8 @@ def main() -> None:
                     "columns_rel_rms_over_5pct": int(sum(x[0] > 0.05 for x in v)),
                     "floor_rms_median": float(np.median([x[1] for x in v])),
                     "columns_floor_rms_over_5pct": int(sum(x[1] > 0.05 for x in v)),
-                    "trace_cpu_s_whole_frame": cpu[mode],
-                    "trace_cpu_ms_per_column": 1e3 * cpu[mode] / len(v),
+                    "trace_cpu_s_whole_frame": cpu_s[mode],
+                    "trace_cpu_ms_per_column": 1e3 * cpu_s[mode] / len(v),
                 }
                 for mode, v in per.items()
             },
