@@ -92,7 +92,9 @@ def _textured_wall(instrument, threads: int = 1) -> Scene:
     cos, sin = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
     u_axis, v_axis = cos * e1 + sin * e2, -sin * e1 + cos * e2
     n = 60  # squares along each side of the rotated grid: 2.4 m, over the field's 1.3 m
-    vertices, faces, albedo = [], [], []
+    vertices: list[np.ndarray] = []
+    faces: list[list[int]] = []
+    albedo: list[float] = []
     for i in range(-n // 2, n // 2):
         for j in range(-n // 2, n // 2):
             corners = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)]
@@ -122,9 +124,10 @@ def test_textured_wall_within_5_percent_of_a_high_ray_trace(automotive) -> None:
     is off by more than 5 % here (the test resolves it)."""
     _config, instrument = automotive
     scene = _textured_wall(instrument)
-    kw = {"forward_rays": 0}
     halves = [
-        trace_position(scene, instrument, rays=2_000_000, rng=np.random.default_rng(s), **kw)
+        trace_position(
+            scene, instrument, rays=2_000_000, rng=np.random.default_rng(s), forward_rays=0
+        )
         for s in (11, 12)
     ]
     a, b = (h.background_coupling_m2 for h in halves)
@@ -141,7 +144,7 @@ def test_textured_wall_within_5_percent_of_a_high_ray_trace(automotive) -> None:
 
     def column(mode: str) -> np.ndarray:
         r = trace_position(scene, instrument, rays=2500, rng=np.random.default_rng(5),
-                           background=mode, **kw)  # fmt: skip
+                           background=mode, forward_rays=0)  # fmt: skip
         return r.background_coupling_m2
 
     adaptive = column("adaptive")
