@@ -20,7 +20,13 @@ needs at least an arrival time, an afterpulse draw and a crosstalk draw).
 Targets on the 2-core development machine: >= 3e7 avalanches/s and a wall
 time within 4x of that floor.
 
-Run: ``python benchmarks/bench_detector.py [--repeat N] [--cycles N]``.
+``--rows R --cols C --flux-cps F`` run another workload the same way (a
+constant incident rate F on every SPAD of an R x C array): ``--rows 4 --cols 4
+--cycles 1000 --flux-cps 5e7`` is ``spadscan spad --flux-cps 5e7``'s, whose
+printed rate (wall and per CPU-s) is held to this one's (issue 15).
+
+Run: ``python benchmarks/bench_detector.py [--repeat N] [--cycles N] [--rows R --cols C
+--flux-cps F]``.
 """
 
 from __future__ import annotations
@@ -67,26 +73,43 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=15, help="timed runs (median) [15]")
     ap.add_argument("--cycles", type=int, default=100, help="laser cycles [100]")
     ap.add_argument("--seed", type=int, default=2024)
+    ap.add_argument("--rows", type=int, default=None, help="SPAD rows [the active column's, 120]")
+    ap.add_argument("--cols", type=int, default=None, help="SPAD columns [4]")
+    ap.add_argument(
+        "--flux-cps",
+        type=float,
+        default=None,
+        help="incident photons/s per SPAD instead of the 10 klux background "
+        "(with --rows 4 --cols 4 --cycles 1000 --flux-cps 5e7: spadscan spad's workload)",
+    )
     args = ap.parse_args(argv)
 
     cfg = resolve_config(load_config("automotive"))
     rx, spad = cfg.receiver, cfg.spad
+    rows = rx.sensor_rows if args.rows is None else args.rows
+    cols = rx.sensor_cols if args.cols is None else args.cols
     layout = SensorLayout(
-        n_rows=rx.sensor_rows, n_cols=rx.sensor_cols, pitch_m=spad.pitch_m, macro_size=rx.macro_size
+        n_rows=rows,
+        n_cols=cols,
+        pitch_m=spad.pitch_m,
+        macro_size=math.gcd(rows, cols, rx.macro_size),  # as spadscan spad makes it
     )
     period_s = 1.0 / cfg.laser.rep_rate_hz
     bg = background_per_spad_cps(cfg, reflectivity=0.3, lux=10_000.0)
+    if args.flux_cps is not None:
+        bg = {"incident_cps": args.flux_cps}
     flux = constant_flux(layout, bg["incident_cps"], period_s)
     seeds = np.random.SeedSequence(args.seed).spawn(args.repeat + 1)
 
     # warm-up: compile or load the numba cache, touch every code path once
     warm = simulate(flux, spad, n_cycles=args.cycles, rng=np.random.default_rng(seeds[0]))
-    sim_s, floor_s, counts = [], [], []
+    sim_s, cpu_s, floor_s, counts = [], [], [], []
     for child in seeds[1:]:
         rng = np.random.default_rng(child)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ev = simulate(flux, spad, n_cycles=args.cycles, rng=rng)
         sim_s.append(time.perf_counter() - t0)
+        cpu_s.append(time.process_time() - c0)  # both threads (the helper makes blocks)
         counts.append(len(ev))
         rng_floor = np.random.default_rng(child)
         t0 = time.perf_counter()
@@ -116,8 +139,8 @@ def main(argv: list[str] | None = None) -> int:
             "cols": layout.n_cols,
             "n_cycles": args.cycles,
             "period_s": period_s,
-            "reflectivity": 0.3,
-            "lux": 10_000.0,
+            "reflectivity": None if args.flux_cps is not None else 0.3,
+            "lux": None if args.flux_cps is not None else 10_000.0,
             **bg,
             "detected_cps_per_spad": bg["incident_cps"] * spad.detection_efficiency,
             "dead_time_model": spad.dead_time_model,
@@ -128,6 +151,10 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": wall,
         "wall_s_min": min(sim_s),
         "avalanches_per_s": n_ev / wall,
+        # CPU time of the process (both threads), median: what other users' load
+        # inflates far less than the wall time; spadscan spad prints the same figure
+        "cpu_s": statistics.median(cpu_s),
+        "avalanches_per_cpu_s": n_ev / statistics.median(cpu_s),
         "floor_3_uniforms_s": floor,
         "wall_over_floor": wall / floor,
         "targets": {

@@ -417,6 +417,11 @@ class _Run:
                 sig, row_spad, row_t0, float(flux.dt_s), period, eta, n
             )
             self.sig: tuple[np.ndarray, ...] = (lam, ptr, start, srate, cum)
+            # read-only as _no_signal's: numba types the flag, so a laser-on run
+            # (a scan) and a laser-off one (spadscan spad) share one compiled
+            # `advance` instead of compiling it twice (~5 CPU-s; issue 15)
+            for a in self.sig:
+                a.flags.writeable = False
         else:
             self.sig = _no_signal(n)
         lam = self.sig[0]

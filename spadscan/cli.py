@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "sweep": "spadscan.commands.sweep",
     "calibrate": "spadscan.commands.calibrate",
     "predict": "spadscan.commands.predict",
+    "compile": "spadscan.commands.compile",  # numba's kernels ahead of a first run (issue 15)
 }
 
 

@@ -19,6 +19,7 @@ from typing import Any, TextIO
 
 __all__ = [
     "cold_kernels",
+    "compile_estimate_s",
     "compile_detector_ahead",
     "compile_tdc_ahead",
     "note_compiling",
@@ -106,6 +107,18 @@ def cold_kernels(kernels: Iterable[str]) -> list[str]:
     return cold
 
 
+def compile_estimate_s(cold: Iterable[str]) -> float:
+    """About the seconds one process takes to compile ``cold`` (``module.function``) [s].
+
+    The sum of the measured figures of their modules (``_COMPILE_S``; 5 s for another).
+
+    >>> compile_estimate_s(["tdc._kernels.group_edges", "tdc._kernels.peak_rows"])
+    20.0
+    """
+    modules = {c.rpartition(".")[0] for c in cold}
+    return sum(_COMPILE_S.get(m, 5.0) for m in modules)
+
+
 def note_compiling(kernels: Iterable[str], stream: TextIO | None = None) -> bool:
     """Print one line on ``stream`` (stderr) if some of ``kernels`` will be compiled.
 
@@ -115,8 +128,7 @@ def note_compiling(kernels: Iterable[str], stream: TextIO | None = None) -> bool
     cold = cold_kernels(kernels)
     if not cold:
         return False
-    modules = {c.rpartition(".")[0] for c in cold}
-    seconds = sum(_COMPILE_S.get(m, 5.0) for m in modules)
+    seconds = compile_estimate_s(cold)
     print(
         f"spadscan: compiling numba kernels (first run only, ~{seconds:.0f} s)...",
         file=stream or sys.stderr,

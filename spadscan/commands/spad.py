@@ -29,6 +29,7 @@ from spadscan.commands._common import (
 if TYPE_CHECKING:
     from detector import Events, SpadParams
 
+WARM_UP_RUNS = 3  # untimed runs before the timed one (run)
 HELP = "characterise a SPAD array: count rate, afterpulsing, crosstalk (laser off)"
 DEFAULT_PRESET = "automotive"
 
@@ -131,11 +132,13 @@ class _Bench:
         self.hist = np.zeros(n_bins, np.int64)
         self.n_intervals = 0
         self.elapsed_s = 0.0  # time spent here, not in the Monte-Carlo
+        self.cpu_s = 0.0  # this thread's CPU time here (the helper thread may work meanwhile)
 
     def __call__(self, events: Events) -> None:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         self._add(events)
         self.elapsed_s += time.perf_counter() - t0
+        self.cpu_s += time.thread_time() - c0
 
     def _add(self, events: Events) -> None:
         d = events.data
@@ -226,25 +229,36 @@ def run(args: argparse.Namespace) -> int:
     flux = constant_flux(layout, args.flux_cps, period_s, illuminated=mask)
     bench = _Bench(layout.n_spad, period_s, args.hist_bin_s, args.hist_bins)
     rng = np.random.default_rng(np.random.SeedSequence(args.seed))
-    from spadscan.jit_cache import SPAD_KERNELS, note_compiling
+    from spadscan.jit_cache import SPAD_KERNELS, cold_kernels, note_compiling
 
-    compiled = note_compiling(SPAD_KERNELS) if args.json != "-" else False
+    # (with --json - stdout is the document: no note, but the JSON still says so)
+    compiled = (
+        note_compiling(SPAD_KERNELS) if args.json != "-" else bool(cold_kernels(SPAD_KERNELS))
+    )
     # one-off costs first, outside the timed run, as bench_detector.py warms up: numba
     # compiles the kernels (first run) or loads them from its cache (0.2-0.5 s, more
     # than the Monte-Carlo of a small array), the helper thread starts, the block
     # buffers are made and paged in (a first run of 16 SPADs x 1000 cycles took
-    # 4.6-5.2 ms of CPU, a second 2.3 ms). A warm-up of up to ~1e5 expected carriers,
-    # from a generator of its own, so the run below draws exactly what it would
-    # without it.
+    # 4.6-5.2 ms of CPU, a second 2.3 ms). Three warm-up runs of up to ~1e5 expected
+    # carriers each, from generators of their own, so the run below draws exactly
+    # what it would without them: after one, the next run still took 3.0-4.5 ms of
+    # CPU, after three 2.4 ms, as later ones (issue 15; the steady state that
+    # bench_detector.py's median measures).
     per_cycle = float(np.sum(flux.background_rate_cps * spad.detection_efficiency + dcr))
     warm_cycles = max(1, min(args.cycles, int(1e5 / max(per_cycle * period_s, 1e-300))))
     t_load = time.perf_counter()
-    simulate_into(flux, spad, lambda _ev: None, n_cycles=warm_cycles, rng=np.random.default_rng(0))
+    for k in range(WARM_UP_RUNS):
+        simulate_into(
+            flux, spad, lambda _ev: None, n_cycles=warm_cycles, rng=np.random.default_rng(k)
+        )
     load_s = time.perf_counter() - t_load
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     stats = simulate_into(flux, spad, bench, n_cycles=args.cycles, rng=rng)
-    # the Monte-Carlo's own time: the bench's counting above is not the simulator's
+    # the Monte-Carlo's own time: the bench's counting above is not the simulator's;
+    # CPU time of both threads (the helper makes variate blocks), which a shared
+    # machine's load does not inflate as it does the wall time
     elapsed = time.perf_counter() - t0 - bench.elapsed_s
+    cpu = time.process_time() - c0 - bench.cpu_s
 
     exposure_s = args.cycles * period_s
     trigger = flux.background_rate_cps * spad.detection_efficiency + dcr
@@ -292,14 +306,17 @@ def run(args: argparse.Namespace) -> int:
         "events": total,
         "events_per_s": total / elapsed if elapsed > 0 else None,
         "elapsed_s": elapsed,
+        "events_per_cpu_s": total / cpu if cpu > 0 else None,
+        "cpu_s": cpu,
         "elapsed_includes_compile": False,  # compiled (or loaded) before the clock started
         "analysis_elapsed_s": bench.elapsed_s,
         # one-off, not in elapsed_s: compiling the kernels (first run) or loading them,
-        # and the warm-up run
+        # and the warm-up runs
         "timing": {
             "kernel_setup_s": load_s,
             "kernels_compiled": compiled,
             "warm_up_cycles": warm_cycles,
+            "warm_up_runs": WARM_UP_RUNS,
         },
     }
     if args.json != "-":
@@ -348,16 +365,20 @@ def _print_summary(out: dict, spad: SpadParams) -> None:
             if v is not None
         )
         print(f"crosstalk per illuminated avalanche: {ratio}")
-    rate = out["events_per_s"]
+    rates = []
+    if out["events_per_s"]:
+        rates.append(f"{out['events_per_s']:.3g} /s wall")
+    if out["events_per_cpu_s"]:
+        rates.append(f"{out['events_per_cpu_s']:.3g} per CPU-s of both threads")
     setup = out["timing"]
     print(
         f"simulated {out['events']} avalanches in {out['elapsed_s']:.3g} s"
-        + (f" ({rate:.3g} /s)" if rate else "")
+        + (f" ({', '.join(rates)})" if rates else "")
         + f"; before it {setup['kernel_setup_s']:.3g} s "
         + (
-            "compiling the kernels (first run only) and a warm-up run"
+            "compiling the kernels (first run only) and warm-up runs"
             if setup["kernels_compiled"]
-            else "loading the compiled kernels and a warm-up run"
+            else "loading the compiled kernels and warm-up runs"
         )
     )
 

@@ -48,6 +48,8 @@ def test_spad_json_has_the_issue_keys(capsys):
         "inter_avalanche_histogram",
         "events_per_s",
         "elapsed_s",
+        "events_per_cpu_s",
+        "cpu_s",
     ):
         assert key in r
     assert r["rows"] == 4 and r["cols"] == 4 and r["illuminate"] == "all"
