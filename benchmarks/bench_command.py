@@ -6,6 +6,10 @@ Prints one JSON document (issue 15). Every figure is named for what it is:
   all outputs) with an empty numba cache (``NUMBA_CACHE_DIR`` pointed at a new
   temporary folder, so nobody's cache is deleted): what the first run after
   ``pip install -e .`` costs, compilation included.
+- ``compile_then_scan`` (with ``--fresh-install``): the README's install line
+  after ``pip install -e .`` on another empty cache: ``spadscan compile``
+  (wall and CPU), then the first ``spadscan scan``, and the numba cache
+  entries that scan added (0: it compiled nothing).
 - ``scan_warm_s``: the same command with that cache filled (min of N runs),
   beside what its ``metrics.json`` says: ``frame_columns_s`` (the simulation
   of every column: trace, flux, SPAD Monte-Carlo, four TDCs, depth),
@@ -22,12 +26,17 @@ Prints one JSON document (issue 15). Every figure is named for what it is:
 - ``cli_rates``: the rates ``spadscan spad`` (5e7 cps on 4 x 4 SPADs) and
   ``spadscan power-ratio`` print, warm, beside the kernel benchmarks
   (``bench_detector.py``, ``bench_raytrace.py``) with ``--kernel-benchmarks``.
+  Measured the same way on the same workload: the median over ``--repeat``
+  runs of what ``spad`` prints, wall and per CPU-s, beside
+  ``bench_detector.py --rows 4 --cols 4 --cycles 1000 --flux-cps 5e7``'s
+  median, and ``spad`` on the benchmark's own workload (the automotive
+  column: 120 x 4 SPADs, 100 cycles, its 10 klux rate) beside its default run.
 
 The machine may be shared: every timed figure is the minimum of ``--repeat``
 runs and ``load_average`` is recorded before and after.
 
-    python benchmarks/bench_command.py [--repeat 3] [--no-cold] [--kernel-benchmarks]
-        [--compile-profile]
+    python benchmarks/bench_command.py [--repeat 3] [--no-cold] [--fresh-install]
+        [--kernel-benchmarks] [--compile-profile]
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ import json
 import os
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -44,6 +54,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# spadscan spad --flux-cps 5e7's workload, as bench_detector.py's options
+_SPAD_WORKLOAD = ("--rows", "4", "--cols", "4", "--cycles", "1000", "--flux-cps", "5e7")
 CLI = [sys.executable, "-c", "import sys; from spadscan.cli import main; sys.exit(main())"]
 
 _WRITERS = r"""
@@ -162,6 +174,42 @@ def _scan(cache: str, extra: list[str] | None = None) -> dict:
     }
 
 
+def _cache_entries(cache: str) -> int:
+    """Compiled signatures in numba's cache folder (index entries of every kernel)."""
+    import pickle
+
+    n = 0
+    for index in Path(cache).rglob("*.nbi"):
+        with open(index, "rb") as f:
+            pickle.load(f)  # numba's version
+            _stamp, overloads = pickle.loads(f.read())
+        n += len(overloads)
+    return n
+
+
+def _fresh_install() -> dict:
+    """``spadscan compile`` then ``spadscan scan`` on an empty cache (the README's line)."""
+    cache = tempfile.mkdtemp(prefix="spadscan-numba-")
+    try:
+        load0 = os.getloadavg()[0]
+        cpu0 = _cpu_s()
+        wall, proc = _timed([*CLI, "compile"], _env(cache))
+        doc = {
+            "compile_wall_s": wall,
+            "compile_cpu_s": _cpu_s() - cpu0,
+            "compile_said": proc.stdout.strip().splitlines(),
+            "cache_entries_after_compile": _cache_entries(cache),
+        }
+        doc["first_scan"] = _scan(cache)
+        doc["cache_entries_added_by_first_scan"] = (
+            _cache_entries(cache) - doc["cache_entries_after_compile"]
+        )
+        doc["load_average"] = [load0, os.getloadavg()[0]]
+        return doc
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
 def _importtime(cmd: list[str], env: dict[str, str]) -> dict[str, float]:
     """Per top-level package: the sum of its modules' own import times [s]."""
     proc = subprocess.run(
@@ -191,6 +239,11 @@ def main() -> None:
         help="also run bench_detector.py and bench_raytrace.py for the rates the CLIs are held to",
     )
     ap.add_argument(
+        "--fresh-install",
+        action="store_true",
+        help="also spadscan compile, then the first scan, on another empty cache",
+    )
+    ap.add_argument(
         "--compile-profile",
         action="store_true",
         help="also compile one column in one process on another empty cache: CPU per kernel",
@@ -214,6 +267,8 @@ def main() -> None:
             doc["compile_one_column"] = json.loads(proc.stdout.strip().splitlines()[-1])
         finally:
             shutil.rmtree(fresh, ignore_errors=True)
+    if args.fresh_install:
+        doc["compile_then_scan"] = _fresh_install()
     cache = tempfile.mkdtemp(prefix="spadscan-numba-")
     try:
         if not args.no_cold:
@@ -248,26 +303,64 @@ def main() -> None:
         doc["import"]["scan_command_total_s"] = sum(per.values())
         spad = [_cli_json(cache, ["spad", "--flux-cps", "5e7"]) for _ in range(n)]
         doc["cli_rates"] = {
-            "spad_avalanches_per_s_printed": max(r["events_per_s"] for r in spad),
-            "spad_setup": "automotive, 4 x 4 SPADs, 5e7 cps, 1000 cycles, warm",
+            "spad_setup": "automotive, 4 x 4 SPADs, 5e7 cps, 1000 cycles, warm; median of runs",
+            "spad_avalanches_per_s_printed": statistics.median(r["events_per_s"] for r in spad),
+            "spad_avalanches_per_cpu_s_printed": statistics.median(
+                r["events_per_cpu_s"] for r in spad
+            ),
+            "spad_avalanches_per_s_printed_all_runs": [r["events_per_s"] for r in spad],
         }
         pr = [_cli_json(cache, ["power-ratio"]) for _ in range(n)]
         doc["cli_rates"]["power_ratio_rays_per_s_printed"] = max(
             r["rays_traced"] / r["elapsed_s"] for r in pr
         )
         if args.kernel_benchmarks:
-            for name, key in (
-                ("bench_detector.py", "avalanches_per_s"),
-                ("bench_raytrace.py", "ours_rays_per_s"),
+            rates = doc["cli_rates"]
+            for name, extra, keys in (
+                ("bench_detector.py", [], ("avalanches_per_s", "avalanches_per_cpu_s")),
+                (
+                    "bench_detector.py",
+                    [*_SPAD_WORKLOAD],
+                    ("avalanches_per_s", "avalanches_per_cpu_s"),
+                ),
+                ("bench_raytrace.py", [], ("ours_rays_per_s",)),
             ):
                 proc = subprocess.run(
-                    [sys.executable, str(ROOT / "benchmarks" / name)],
+                    [sys.executable, str(ROOT / "benchmarks" / name), *extra],
                     env=_env(cache),
                     capture_output=True,
                     text=True,
                     check=True,
                 )
-                doc["cli_rates"][f"{name}:{key}"] = json.loads(proc.stdout)[key]
+                out = json.loads(proc.stdout)
+                for key in keys:
+                    rates[f"{name}{' ' + ' '.join(extra) if extra else ''}:{key}"] = out[key]
+                if name == "bench_detector.py" and not extra:
+                    column = out["parameters"]
+            # spad on the kernel benchmark's own workload (the automotive column, its rate)
+            spad = [
+                _cli_json(
+                    cache,
+                    [
+                        "spad",
+                        "--rows",
+                        str(column["rows"]),
+                        "--cols",
+                        str(column["cols"]),
+                        "--cycles",
+                        str(column["n_cycles"]),
+                        "--flux-cps",
+                        repr(column["incident_cps"]),
+                    ],
+                )  # fmt: skip
+                for _ in range(n)
+            ]
+            rates["spad_on_bench_detector_workload_avalanches_per_s"] = statistics.median(
+                r["events_per_s"] for r in spad
+            )
+            rates["spad_on_bench_detector_workload_avalanches_per_cpu_s"] = statistics.median(
+                r["events_per_cpu_s"] for r in spad
+            )
     finally:
         shutil.rmtree(cache, ignore_errors=True)
     doc["load_average_after"] = list(os.getloadavg())

@@ -35,6 +35,8 @@ VOLATILE = {
     # were compiled in this run (the machine's numba cache, not the model)
     "analysis_elapsed_s",
     "elapsed_includes_compile",
+    "events_per_cpu_s",  # and its CPU time (issue 15, s20)
+    "cpu_s",
     "wall_s",
     "wall_time_s",
     "peak_memory_mb",
