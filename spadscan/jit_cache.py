@@ -130,7 +130,8 @@ def note_compiling(kernels: Iterable[str], stream: TextIO | None = None) -> bool
         return False
     seconds = compile_estimate_s(cold)
     print(
-        f"spadscan: compiling numba kernels (first run only, ~{seconds:.0f} s)...",
+        f"spadscan: compiling numba kernels (first run only, ~{seconds:.0f} s; "
+        "`spadscan compile` does it ahead, once after installing)...",
         file=stream or sys.stderr,
         flush=True,
     )
