@@ -29,7 +29,7 @@ from spadscan.commands._common import (
 if TYPE_CHECKING:
     from detector import Events, SpadParams
 
-WARM_UP_RUNS = 3  # untimed runs before the timed one (run)
+WARM_UP_RUNS = 6  # untimed runs before the timed one (run: the block pool's depth + 2)
 HELP = "characterise a SPAD array: count rate, afterpulsing, crosstalk (laser off)"
 DEFAULT_PRESET = "automotive"
 
@@ -239,11 +239,14 @@ def run(args: argparse.Namespace) -> int:
     # compiles the kernels (first run) or loads them from its cache (0.2-0.5 s, more
     # than the Monte-Carlo of a small array), the helper thread starts, the block
     # buffers are made and paged in (a first run of 16 SPADs x 1000 cycles took
-    # 4.6-5.2 ms of CPU, a second 2.3 ms). Three warm-up runs of up to ~1e5 expected
-    # carriers each, from generators of their own, so the run below draws exactly
-    # what it would without them: after one, the next run still took 3.0-4.5 ms of
-    # CPU, after three 2.4 ms, as later ones (issue 15; the steady state that
-    # bench_detector.py's median measures).
+    # 4.6-5.2 ms of CPU, a second 2.3 ms). Then WARM_UP_RUNS runs of up to ~1e5
+    # expected carriers each, from generators of their own, so the run below draws
+    # exactly what it would without them: a used block array comes back from the
+    # pool only behind _POOL_DEPTH = 4 others of its size (detector._streams), so
+    # the first ~5 runs of a block schedule still allocate and page in new arrays
+    # (the timed run after 3 warm-ups took 2.0-2.8 ms of CPU, after 6 1.7-2.0, as
+    # the later ones: load 10, issue 15). The steady state is what
+    # bench_detector.py's median measures.
     per_cycle = float(np.sum(flux.background_rate_cps * spad.detection_efficiency + dcr))
     warm_cycles = max(1, min(args.cycles, int(1e5 / max(per_cycle * period_s, 1e-300))))
     t_load = time.perf_counter()
