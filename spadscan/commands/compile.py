@@ -11,7 +11,11 @@ The machine code goes into numba's on-disk cache (``__pycache__`` beside each
 module, or ``NUMBA_CACHE_DIR``). numba keys it on each source file's contents,
 the numba version and this CPU, so it stays valid until one of those changes;
 a kernel whose file was edited is compiled again by its next run (and by this
-command). Nothing to do: one line, exit 0.
+command); with everything compiled it checks in a few seconds. ``--preset`` /
+``--config`` / ``--set`` choose the configuration whose scan is run (one that
+cannot scan is refused as ``spadscan scan`` refuses it); the kernels' types do
+not depend on its values, so one run serves every preset that scans. The
+ray kernels of ``spadscan power-ratio`` are among the scan's.
 """
 
 from __future__ import annotations
@@ -80,9 +84,15 @@ def run(args: argparse.Namespace) -> int:
 
     t0, c0 = time.perf_counter(), _cpu_s()
     compiled = _count_compilations()
-    # one column of the preset's scan, no files: on a cold cache run_scan compiles in
-    # this process and in two helper processes beside it (the SPAD and TDC kernels)
-    one_column = config.replace("scan", fov_x_deg=config.scan.res_x_deg)
+    # one column of the preset's scan (one position of a raster), at most 100 cycles, no
+    # files: on a cold cache run_scan compiles in this process and in two helper processes
+    # beside it (the SPAD and TDC kernels); the kernels' argument types do not depend on
+    # the sizes, so they are the full scan's
+    scan = config.scan
+    small = {"fov_x_deg": scan.res_x_deg, "cycles_per_position": min(scan.cycles_per_position, 100)}
+    if scan.pattern == "raster":
+        small["fov_y_deg"] = scan.res_y_deg
+    one_column = config.replace("scan", **small)
     scene = "lab" if args.preset == "lab" else "street"  # as spadscan scan picks it
     run_scan(one_column, scene, workers=1, progress=False)
     _spad_bench(config)
