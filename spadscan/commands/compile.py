@@ -21,10 +21,16 @@ ray kernels of ``spadscan power-ratio`` are among the scan's.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import time
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 from spadscan.commands._common import config_from_args
+
+if TYPE_CHECKING:
+    from spadscan.config import Config
 
 HELP = "compile the numba kernels of scan and spad ahead of their first run (after installing)"
 DEFAULT_PRESET = "automotive"
@@ -49,17 +55,17 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _spad_bench(config: object) -> None:
+def _spad_bench(config: Config) -> None:
     """What ``spadscan spad`` runs, on its default 4 x 4 array for a few cycles."""
     import numpy as np
 
     from detector import constant_flux, simulate_into
     from raycast.sensor import SensorLayout
 
-    spad = config.spad  # type: ignore[attr-defined]
-    macro = math.gcd(4, 4, config.receiver.macro_size)  # type: ignore[attr-defined]
+    spad = config.spad
+    macro = math.gcd(4, 4, config.receiver.macro_size)
     layout = SensorLayout(n_rows=4, n_cols=4, pitch_m=spad.pitch_m, macro_size=macro)
-    period_s = 1.0 / config.laser.rep_rate_hz  # type: ignore[attr-defined]
+    period_s = 1.0 / config.laser.rep_rate_hz
     flux = constant_flux(layout, 1e6, period_s)
     simulate_into(flux, spad, lambda _ev: None, n_cycles=4, rng=np.random.default_rng(0))
 
@@ -80,22 +86,9 @@ def run(args: argparse.Namespace) -> int:
             else f"spadscan: checking the {len(kernels)} compiled kernels of scan and spad...",
             flush=True,
         )
-    from spadscan.pipeline import run_scan
-
     t0, c0 = time.perf_counter(), _cpu_s()
-    compiled = _count_compilations()
-    # one column of the preset's scan (one position of a raster), at most 100 cycles, no
-    # files: on a cold cache run_scan compiles in this process and in two helper processes
-    # beside it (the SPAD and TDC kernels); the kernels' argument types do not depend on
-    # the sizes, so they are the full scan's
-    scan = config.scan
-    small = {"fov_x_deg": scan.res_x_deg, "cycles_per_position": min(scan.cycles_per_position, 100)}
-    if scan.pattern == "raster":
-        small["fov_y_deg"] = scan.res_y_deg
-    one_column = config.replace("scan", **small)
-    scene = "lab" if args.preset == "lab" else "street"  # as spadscan scan picks it
-    run_scan(one_column, scene, workers=1, progress=False)
-    _spad_bench(config)
+    with _counting_compilations() as compiled:
+        _small_runs(config, "lab" if args.preset == "lab" else "street")  # as scan picks
     left = cold_kernels(kernels)
     if not args.quiet:
         print(
@@ -108,8 +101,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _count_compilations() -> list[int]:
-    """A counter of the kernels numba compiles (not loads) in this process from now on.
+def _small_runs(config: Config, scene: str) -> None:
+    """The scan's and the bench's code on small inputs: every kernel they call, compiled."""
+    from spadscan.pipeline import run_scan
+
+    # one column of the preset's scan (one position of a raster), at most 100 cycles, no
+    # files: on a cold cache run_scan compiles in this process and in two helper processes
+    # beside it (the SPAD and TDC kernels); the kernels' argument types do not depend on
+    # the sizes, so they are the full scan's
+    scan = config.scan
+    small = {"fov_x_deg": scan.res_x_deg, "cycles_per_position": min(scan.cycles_per_position, 100)}
+    if scan.pattern == "raster":
+        small["fov_y_deg"] = scan.res_y_deg
+    run_scan(config.replace("scan", **small), scene, workers=1, progress=False)
+    _spad_bench(config)
+
+
+@contextlib.contextmanager
+def _counting_compilations() -> Iterator[list[int]]:
+    """A counter of the kernels numba compiles (not loads) in this process meanwhile.
 
     Kernels called from Python only: the helpers a kernel calls (and numba's own
     implementations of numpy functions) compile inside it and are not counted.
@@ -127,5 +137,5 @@ def _count_compilations() -> list[int]:
             if depth[0] == 0:
                 count[0] += 1
 
-    ev.register("numba:compile", _Counter())
-    return count
+    with ev.install_listener("numba:compile", _Counter()):
+        yield count
