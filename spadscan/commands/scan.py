@@ -62,7 +62,9 @@ def summary_lines(metrics: dict) -> list[str]:
     for name, m in metrics["architectures"].items():
 
         def fmt(v: object, spec: str) -> str:
-            return format(v, spec) if isinstance(v, int | float) else "-"
+            # a missing figure keeps its column: "-" at the number's width
+            width = int(spec.split(".")[0])
+            return format(v, spec) if isinstance(v, int | float) else "-".rjust(width)
 
         lines.append(
             f"{name:<14}{fmt(m['within_15cm_fraction'], '14.3f')}"

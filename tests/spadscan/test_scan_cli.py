@@ -197,3 +197,14 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path: Path, case: s
     assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
     assert fragment in lines[0]
     assert not (out / "metrics.json").exists() and not (out / "frame.exr").exists()
+
+
+def test_summary_keeps_its_columns_when_a_figure_is_missing():
+    """An architecture without valid pixels has no bias or RMSE: "-" in its column."""
+    from spadscan.commands.scan import summary_lines
+
+    arch = {"within_15cm_fraction": 0.0, "valid_fraction": 0.0, "bias_m": None, "rmse_m": None}
+    full = {"within_15cm_fraction": 0.2, "valid_fraction": 0.2, "bias_m": -0.06, "rmse_m": 1.2}
+    lines = summary_lines({"architectures": {"first_photon": arch, "sst": full}})
+    assert len({len(line) for line in lines}) == 1
+    assert lines[1].split() == ["first_photon", "0.000", "0.000", "-", "-"]
