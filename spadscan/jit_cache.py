@@ -52,6 +52,9 @@ SPAD_KERNELS = (
 )  # laser off (spadscan spad); a laser's pulse adds fold_signal
 SCAN_KERNELS = (
     *RAY_KERNELS,
+    # the scan's per-SPAD background quadrature (raycast.estimator.adaptive_background)
+    "raycast._kernels.probe_cells",
+    "raycast._kernels.tree_level",
     "optics.photon_flux._deposit_convolve",
     "optics.photon_flux._rows",
     *SPAD_KERNELS,
