@@ -1,4 +1,5 @@
-"""Fixtures for the raycast tests: the lab instrument with and without galvos."""
+"""Fixtures for the raycast tests: the lab instrument with and without galvos, and the
+automotive preset's config and instrument (one thread)."""
 
 from __future__ import annotations
 
@@ -36,3 +37,10 @@ def bare_instrument(bare_config):
 @pytest.fixture(scope="session")
 def galvo_instrument(galvo_config):
     return instrument_from_config(galvo_config)
+
+
+@pytest.fixture(scope="module")
+def automotive():
+    """The automotive preset (one thread) and its instrument, one per test module."""
+    config = resolve_config(load_config("automotive", None, ["numerics.threads=1"]))
+    return config, instrument_from_config(config)

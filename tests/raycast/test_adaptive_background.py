@@ -24,15 +24,8 @@ from raycast.estimator import (
 from raycast.scene import Scene, SceneObject
 from raycast.targets import plane_target
 from spadscan.build import instrument_from_config
-from spadscan.config import load_config, resolve_config
 
 RHO = 0.4
-
-
-@pytest.fixture(scope="module")
-def automotive():
-    config = resolve_config(load_config("automotive", None, ["numerics.threads=1"]))
-    return config, instrument_from_config(config)
 
 
 def _camera_equation(config, instrument) -> tuple[np.ndarray, float]:

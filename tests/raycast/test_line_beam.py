@@ -11,16 +11,8 @@ from raycast.estimator import centre_rays, trace_position
 from raycast.geometry import Pose
 from raycast.scene import Scene
 from raycast.targets import plane_target
-from spadscan.build import instrument_from_config
-from spadscan.config import load_config, resolve_config
 
 FAN_RAD = 0.2618  # the automotive preset's 15 deg line
-
-
-@pytest.fixture(scope="module")
-def automotive():
-    config = resolve_config(load_config("automotive", None, ["numerics.threads=1"]))
-    return config, instrument_from_config(config)
 
 
 def _line(instrument, fan_rad: float = FAN_RAD) -> LineBeam:
