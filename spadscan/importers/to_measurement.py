@@ -12,13 +12,14 @@ keeps and ignores. ``spadscan import`` (``spadscan/commands/import_data.py``) is
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from spadbase.constants import C_M_S
+from spadscan.importers._common import RawDataError
 from spadscan.measurement import Measurement, Run
 
 if TYPE_CHECKING:
@@ -33,6 +34,7 @@ __all__ = [
     "tmf8820_measurement",
     "ZONE_ROW_OF_TMF8829_HISTOGRAMS",
     "nearest_macro_pixel",
+    "tmf8829_filled_bins",
     "tmf8829_measurement",
     "tcspc_irf_measurement",
     "irf_pre_bins",
@@ -177,6 +179,41 @@ in all 416 (frame, histogram) pairs to 0.024 bins rms (the next best reading, 0.
 logger files them so is not documented: the log holds zone row 0's 16 histograms a frame."""
 
 
+def tmf8829_filled_bins(configuration: Mapping[str, Any]) -> int:
+    """[inferred] The logged bins that hold whole TDC bins: ``histogram_bins >> bin_shift``.
+
+    The log's configuration says ``histogram_bins = 218`` raw TDC bins summed ``2^bin_shift``
+    = 4 to a logged bin: 54 whole bins (0-53), bin 54 holding 2 raw bins, bins 55-63 none.
+    The data agree: bins 55-63 are zero in every zone and reference histogram of the log, and
+    bin 54 holds 0.5004 of the mean of bins 45-53 (pooled over the 416 zone histograms;
+    median 0.499), as half a bin of flat background must (docs/real_data.md). The importer keeps
+    the whole bins; a model of a 54.5-bin window has no half bin.
+
+    >>> tmf8829_filled_bins({"histogram_bins": 218, "bin_shift": 2})
+    54
+
+    Raises
+    ------
+    ValueError
+        One line naming the key, when either is missing or the bins do not fit the 64 logged.
+    """
+    try:
+        n = int(configuration["histogram_bins"]) >> int(configuration["bin_shift"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(
+            "configuration: histogram_bins and bin_shift must be integers (the filled bins)"
+        ) from None
+    if not 0 < n <= N_TMF8829_LOGGED_BINS:
+        raise ValueError(
+            f"configuration: histogram_bins >> bin_shift = {n} is not 1-{N_TMF8829_LOGGED_BINS}"
+        )
+    return n
+
+
+N_TMF8829_LOGGED_BINS = 64
+"""Bins per logged TMF8829 histogram."""
+
+
 def nearest_macro_pixel(config: Config, tan_x: float, tan_y: float) -> tuple[int, float, float]:
     r"""The preset's macro-pixel looking nearest a direction, up to the grid's mirror symmetry.
 
@@ -243,15 +280,21 @@ def tmf8829_measurement(
     Returns
     -------
     Measurement
-        Runs of a ``histogram`` [64] and the sum of the frame's 8 reference histograms as
-        ``reference_histogram`` (the 8 kept in ``reference_histograms``).
+        Runs of a ``histogram`` [54] (the logged bins that hold whole TDC bins,
+        :func:`tmf8829_filled_bins`; the logged 64 kept in ``logged_histogram``) and the sum
+        of the frame's 8 reference histograms, on the same bins, as ``reference_histogram``
+        (the 8 of 64 bins kept in ``reference_histograms``).
     """
     bin_s = float(config.tdc.bin_s)
     zr = ZONE_ROW_OF_TMF8829_HISTOGRAMS
+    try:
+        n_bins = tmf8829_filled_bins(log.configuration)
+    except ValueError as e:
+        raise RawDataError(Path(log.path), str(e)) from None
     runs = []
     for f in log.frames:
         ref = f.reference_histograms.sum(axis=0)
-        peak = subbin_peak(ref.astype(np.float64), float(np.median(ref[40:55])))
+        peak = subbin_peak(ref.astype(np.float64), float(np.median(ref[40:n_bins])))
         t0 = _t0_from_peak(peak, bin_s)
         for c in range(f.zone_histograms.shape[0]):
             d = float(f.distances_m[zr, c, 0])
@@ -268,12 +311,12 @@ def tmf8829_measurement(
                     architecture="multi_event",
                     n_cycles=int(config.scan.cycles_per_position),
                     bin_s=bin_s,
-                    histogram=f.zone_histograms[c, 0],
+                    histogram=f.zone_histograms[c, 0, :n_bins],
                     t0_s=t0,
                     ambient_irradiance_w_m2=float(config.ambient.irradiance_w_m2),
                     distance_m=depth if depth is not None else float(config.target.distance_m),
                     reflectivity=float(config.target.reflectivity),
-                    reference_histogram=ref,
+                    reference_histogram=ref[:n_bins],
                     attrs={
                         "frame_number": f.frame_number,
                         "zone_row": zr,
@@ -295,6 +338,13 @@ def tmf8829_measurement(
                         "sensor_noise": float(f.noise[zr, c]),
                         "sensor_temperature_c": f.temperature_c,
                         "reference_histograms": f.reference_histograms,
+                        "logged_histogram": f.zone_histograms[c, 0],
+                        "histogram_source": (
+                            f"[inferred] bins 0-{n_bins - 1} of the logged 64 "
+                            "(logged_histogram), those that hold whole TDC bins: "
+                            "histogram_bins >> bin_shift [log]; bin "
+                            f"{n_bins} holds part of one, the rest none (docs/real_data.md)"
+                        ),
                         "reference_peak_bin": peak,
                         "distance_source": (
                             "a plane perpendicular to the axis at the depth that puts the "

@@ -122,9 +122,11 @@ def test_tmf8829_log_becomes_one_run_per_frame_and_zone_of_row_0(
         ref = f.reference_histograms.sum(axis=0)
         for c in range(16):
             r = by_name[f"frame_{f.frame_number:03d}_zone_r00_c{c:02d}"]
-            assert r.histogram.shape == (64,) and r.architecture == "multi_event"
-            np.testing.assert_array_equal(r.histogram, f.zone_histograms[c, 0])
-            np.testing.assert_array_equal(r.reference_histogram, ref)
+            # the 54 logged bins that hold whole TDC bins (218 raw bins >> 2), the 64 kept
+            assert r.histogram.shape == (54,) and r.architecture == "multi_event"
+            np.testing.assert_array_equal(r.histogram, f.zone_histograms[c, 0, :54])
+            np.testing.assert_array_equal(r.attrs["logged_histogram"], f.zone_histograms[c, 0])
+            np.testing.assert_array_equal(r.reference_histogram, ref[:54])
             np.testing.assert_array_equal(r.attrs["reference_histograms"], f.reference_histograms)
             assert r.bin_s == pytest.approx(816e-12) and r.n_cycles == 1_800_000
             # the reference peak (sub-bin 3.09 +- 0.04) at time zero
@@ -135,7 +137,7 @@ def test_tmf8829_log_becomes_one_run_per_frame_and_zone_of_row_0(
             # the inferred key: a return of the histogram is where zone (0, c) reports one,
             # 2 d / c after the reference peak, within a quarter bin (the fit: 0.024 rms)
             h = r.histogram.astype(float) - np.median(r.histogram[40:54])
-            ks = [k for k in range(4, 54) if h[k] >= max(h[k - 1], h[k + 1]) and h[k] > 50]
+            ks = [k for k in range(4, 53) if h[k] >= max(h[k - 1], h[k + 1]) and h[k] > 50]
             peaks_s = []
             for k in ks:
                 a, b, e = np.log(np.maximum(h[k - 1 : k + 2], 1.0))
@@ -247,3 +249,28 @@ def test_a_users_file_under_the_scene_name_is_kept(tmp_path: Path, capsys) -> No
     assert main([*argv, "-q"]) == 0 and main([*argv, "-q"]) == 0  # its own file is replaced
     assert read_measurement(tmp_path / "o.h5").runs[0].scene == "o.scene.toml"
     assert 'mesh = "mesh.stl"' in mine.read_text()
+
+
+def test_tmf8829_window_is_the_filled_bins_of_the_log(tmp_path: Path, capsys) -> None:
+    """histogram_bins >> bin_shift (218 >> 2 = 54) is what the data fill: bins 55-63 are empty
+    in every histogram of the log, bin 54 holds half a bin of background (2 of its 4 raw bins,
+    to 5 Poisson sigma of the pooled counts); the preset's window is those 54 bins."""
+    from spadscan.importers.to_measurement import tmf8829_filled_bins
+
+    log = read_tmf8829(TMF8829_LOG)
+    n = tmf8829_filled_bins(log.configuration)
+    assert n == 54 == resolve_config(load_config("tmf8829")).tdc.n_bins
+    h = log.zone_histograms[:, :, 0].astype(np.float64)  # the 16 distinct histograms a frame
+    assert (log.zone_histograms[..., n + 1 :] == 0).all()
+    assert (log.reference_histograms[..., n + 1 :] == 0).all()
+    full = h[..., 45:n].sum() / (n - 45)  # flat background: the wall's returns end by bin 30
+    half = h[..., n].sum()
+    assert abs(half - 0.5 * full) < 5 * np.sqrt(0.5 * full), half / full
+    # a log whose configuration cannot say it is refused in one line naming the file
+    data = json.loads(gzip.decompress(TMF8829_LOG.read_bytes()))
+    data["Result_Set"] = data["Result_Set"][:1]
+    del data["configuration"]["bin_shift"]
+    bad = tmp_path / "nobinshift.json.gz"
+    bad.write_bytes(gzip.compress(json.dumps(data).encode()))
+    _refused(capsys, ["import", "tmf8829", str(bad), "--out", str(tmp_path / "o.h5")],
+             str(bad), "bin_shift")  # fmt: skip

@@ -19,7 +19,7 @@ INSTRUMENTS = ("tmf8820", "tmf8829", "tcspc")
 def test_instrument_preset_resolves(preset: str) -> None:
     assert preset in PRESETS
     cfg = resolve_config(load_config(preset))
-    assert cfg.tdc.n_bins >= 64
+    assert cfg.tdc.n_bins >= 54  # the TMF8829 fills 54 whole bins of its 64 (docs/real_data.md)
     assert cfg.tdc.window_s < cfg.laser.period_s  # the histogram fits in one cycle
 
 
@@ -52,7 +52,7 @@ def test_every_value_names_its_source(preset: str) -> None:
 
 
 def test_flash_presets_hold_the_inferred_bins() -> None:
-    """TMF8820: 94.4 ps = 14.15 mm per bin, 128 bins; TMF8829: 816 ps = 122.3 mm, 64 bins."""
+    """TMF8820: 94.4 ps = 14.15 mm per bin, 128 bins; TMF8829: 816 ps = 122.3 mm, 54 bins."""
     a = resolve_config(load_config("tmf8820"))
     assert a.laser.is_flash and not a.galvo.enabled and a.receiver.type == "lens"
     assert C_M_S * a.tdc.bin_s / 2 == pytest.approx(14.15e-3, rel=1e-3)
@@ -64,7 +64,7 @@ def test_flash_presets_hold_the_inferred_bins() -> None:
     fov = 2 * math.degrees(math.atan(0.5 * side / a.receiver.lens_focal_length_m))
     assert fov == pytest.approx(33.0, abs=0.01)
     b = resolve_config(load_config("tmf8829"))
-    assert C_M_S * b.tdc.bin_s / 2 == pytest.approx(0.12231, rel=1e-3) and b.tdc.n_bins == 64
+    assert C_M_S * b.tdc.bin_s / 2 == pytest.approx(0.12231, rel=1e-3) and b.tdc.n_bins == 54
     assert (b.receiver.sensor_rows // b.receiver.macro_size) == 16
 
 
