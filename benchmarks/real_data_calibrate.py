@@ -22,7 +22,8 @@ of a 36-zone file):
   pyramid's calibration (the same instrument in another scene): one trace per capture, 9
   zones each, nuisances shared; the held-out peak-bin errors per zone (``peak_bin_error``);
 - ``tmf8829``: the 16 zones of zone row 0 (the zones the logged histograms are,
-  docs/real_data.md) of frame 120 (fit) and of frames 126, 132 and 135 (held out), each a plane
+  docs/real_data.md) of frames 120, 141, 162 and 183 (fit) and of the other 22 frames of the
+  log (held out), each a plane
   at the zone's reported distance seen by the preset's nearest macro-pixel (the importer);
 - ``wisc_irf`` and ``wisc_unimodal``: face_scanning, free-running; the ``tlen-10000ps`` record
   (fit) and the other record lengths of the same IRF (held out).
@@ -74,11 +75,13 @@ RAYS = 20_000
 TMF8820_FIT = tuple(range(0, 128, 16))  # 8 pyramid captures, 72 zone models
 TMF8820_HELD = tuple(range(1, 128, 8))  # 16 other pyramid captures
 TMF8820_OTHER_SCENE = tuple(range(0, 128, 8))  # 16 tall_block captures, the pyramid's calibration
-# zone (0, 8) reports the object in 111, 117 and 129 (module notes); one frame of a stationary
-# scene: the frames' histograms differ by their counting noise only, and two frames with up to
-# two effects ran over 45 min at load 8-9
-TMF8829_FIT_FRAMES = (120,)
-TMF8829_HELD_FRAMES = (126, 132, 135)
+# 4 of the 26 frames of a stationary scene, spread over the log (the frames' histograms differ
+# by their counting noise only); the other 22 held out, among them 111, 117 and 129, where
+# zone (0, 8) reports the object (module notes)
+TMF8829_FIT_FRAMES = (120, 141, 162, 183)
+TMF8829_HELD_FRAMES = tuple(
+    f for f in range(111, 190, 3) if f not in TMF8829_FIT_FRAMES and f != 114
+)
 WISC = "20190207_face_scanning_low_mu__free__"
 EFFECTS = {  # the candidates that can answer the data set's question (module notes)
     "tmf8820": "timing_tail,ghost,stray_light",

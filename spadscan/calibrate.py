@@ -328,12 +328,20 @@ class RunModel:
         return 2.0 * float(self.run.distance_m or 0.0) / C_M_S
 
     def base_flux(self) -> Any:
-        """The run's flux as believed (no effect, no nuisance): made once."""
+        """The run's flux as believed (no effect, no nuisance): made once.
+
+        Only the rows of the SPADs the macro-pixel's solution reads are kept: its own and
+        their eight neighbours (the crosstalk halo, ``expected.macro_pixel``). The others
+        change no bin of this macro-pixel, and every effect of :meth:`flux` costs in
+        proportion to the rows (a timing tail convolves each): a flash sensor of 64 x 64
+        SPADs traces all 4096, of which a macro-pixel of 4 x 4 reads at most 36. The kept
+        rows keep their order, so the solution is the same (tested).
+        """
         import optics
 
         if "flux" not in self.cache:
             c = self.config
-            self.cache["flux"] = optics.photon_flux(
+            f = optics.photon_flux(
                 self.response,
                 c.laser,
                 c.ambient,
@@ -341,6 +349,7 @@ class RunModel:
                 c.instrument,
                 time_step_s=c.numerics.time_step_s,
             )
+            self.cache["flux"] = _rows_read_by(f, self.macro)
         return self.cache["flux"]
 
     def flux(
@@ -463,6 +472,30 @@ class RunModel:
             var = sst_moments(sol, tdc, grid)[1]
             self.cache["sst_var"] = self.n_cycles * np.maximum(var, 1e-12)
         return self.n_cycles * np.asarray(mu, dtype=np.float64)
+
+
+def _rows_read_by(f: Any, macro: int) -> Any:
+    """The flux's rows of macro-pixel ``macro``'s SPADs and their 8 neighbours, in order."""
+    from expected.macro_pixel import macro_spads
+
+    lay = f.layout
+    spads = np.asarray(macro_spads(lay, macro), dtype=np.int64)
+    r, col = np.divmod(spads, int(lay.n_cols))
+    near = np.zeros((int(lay.n_rows) + 2, int(lay.n_cols) + 2), dtype=bool)
+    for dr in (0, 1, 2):
+        for dc in (0, 1, 2):
+            near[r + dr, col + dc] = True
+    keep_spad = near[1:-1, 1:-1].reshape(-1)
+    rs = np.asarray(f.row_spad_index(), dtype=np.int64)
+    keep = np.flatnonzero(keep_spad[rs])
+    if keep.size == rs.size:
+        return f
+    return dataclasses.replace(
+        f,
+        signal_rate_cps=np.asarray(f.signal_rate_cps)[keep],
+        t0_s=np.asarray(f.row_t0_s(), dtype=np.float64)[keep],
+        row_spad=rs[keep],
+    )
 
 
 def deviance(model: RunModel, mu: np.ndarray) -> float:
