@@ -17,10 +17,11 @@ calibration is fitted on and a file of held-out runs it never sees, calibrated w
 Splits (documented subsets, sized to a 2-core machine; ~0.5 s of CPU per model evaluation
 of a 36-zone file):
 
-- ``tmf8820``: the pyramid scene, captures 0, 16, ..., 112 (8, fit) and 1, 9, ..., 121 (16,
-  held out), and 16 captures of the tall_block scene (0, 8, ..., 120) held out with the
-  pyramid's calibration (the same instrument in another scene): one trace per capture, 9
-  zones each, nuisances shared; the held-out peak-bin errors per zone (``peak_bin_error``);
+- ``tmf8820``: the pyramid scene, captures 0, 16, ..., 112 (8, fit) and the other 120 (held
+  out), and all 128 captures of the tall_block scene held out with the pyramid's calibration
+  (the same instrument in another scene): one trace per capture, 9 zones each, nuisances
+  shared; the held-out peak-bin errors and shape statistic per zone (``peak_bin_error``).
+  These are all the captures with a mesh; the bust's 120 have none and cannot be modelled;
 - ``tmf8829``: the 16 zones of zone row 0 (the zones the logged histograms are,
   docs/real_data.md) of frames 120, 141, 162 and 183 (fit) and of the other 22 frames of the
   log (held out), each a plane
@@ -73,8 +74,8 @@ FIGURES = ROOT / "docs" / "figures"
 RAYS = 20_000
 
 TMF8820_FIT = tuple(range(0, 128, 16))  # 8 pyramid captures, 72 zone models
-TMF8820_HELD = tuple(range(1, 128, 8))  # 16 other pyramid captures
-TMF8820_OTHER_SCENE = tuple(range(0, 128, 8))  # 16 tall_block captures, the pyramid's calibration
+TMF8820_HELD = tuple(i for i in range(128) if i not in TMF8820_FIT)  # the other 120 pyramid ones
+TMF8820_OTHER_SCENE = tuple(range(128))  # every tall_block capture, the pyramid's calibration
 # 4 of the 26 frames of a stationary scene, spread over the log (the frames' histograms differ
 # by their counting noise only); the other 22 held out, among them 111, 117 and 129, where
 # zone (0, 8) reports the object (module notes)
@@ -305,24 +306,54 @@ def subbin(h: np.ndarray) -> float:
     return float(k + (0.5 * (a - c) / den if den < 0 else 0.0))
 
 
+SHAPE_BINS = 60
+"""Bins of the shape statistic (bench_tmf8820_reproduction.py's: the reference at bin 14 and
+every return of the TMF8820 captures)."""
+
+
+def shape_distance(measured: np.ndarray, model: np.ndarray) -> float:
+    """Total variation distance of two histograms' shapes, each less its own background.
+
+    The reproduction's statistic (``bench_tmf8820_reproduction.shape_distance``): over the first
+    ``SHAPE_BINS`` bins, each histogram less the median of its first 10 bins (clipped at 0) and
+    normalised to unit sum; half the L1 distance, 0 the same shape, 1 disjoint. Here the model
+    has a background of its own, so it is subtracted alike.
+    """
+    p, q = (
+        np.clip(h[:SHAPE_BINS] - float(np.median(h[:10])), 0.0, None)
+        for h in (np.asarray(measured, np.float64), np.asarray(model, np.float64))
+    )
+    if p.sum() <= 0 or q.sum() <= 0:
+        return 1.0
+    return float(0.5 * np.abs(p / p.sum() - q / q.sum()).sum())
+
+
 def peak_errors(rows: list[Any]) -> dict[str, Any]:
     """Model - measured sub-bin position of each run's largest bin [bins], baseline and
     calibrated: the median and 90th percentile of its magnitude per macro-pixel (the
-    TMF8820's zones: ``mpK`` is sensor zone ``TMF8820_ZONE_OF_MACRO[K]``) and over all."""
+    TMF8820's zones: ``mpK`` is sensor zone ``TMF8820_ZONE_OF_MACRO[K]``) and over all; and
+    the shape statistic (:func:`shape_distance`), its median per macro-pixel and over all."""
     err: dict[str, dict[int, list[float]]] = {"baseline": {}, "calibrated": {}}
+    tv: dict[str, dict[int, list[float]]] = {"baseline": {}, "calibrated": {}}
     for m, mub, mue, _db, _de in rows:
         meas = subbin(m.counts)
         for kind, mu in (("baseline", mub), ("calibrated", mue)):
             err[kind].setdefault(int(m.macro), []).append(subbin(mu) - meas)
+            tv[kind].setdefault(int(m.macro), []).append(shape_distance(m.counts, mu))
     out: dict[str, Any] = {}
     for kind, by in err.items():
         every = np.abs(np.concatenate([np.asarray(v) for v in by.values()]))
+        shapes = np.concatenate([np.asarray(v) for v in tv[kind].values()])
         out[kind] = {
             "all": [float(np.median(every)), float(np.percentile(every, 90)), int(every.size)],
             "median_signed": float(np.median(np.concatenate([np.asarray(v) for v in by.values()]))),
             "per_macro_pixel_median_p90": {
                 f"mp{k}": [float(np.median(np.abs(v))), float(np.percentile(np.abs(v), 90))]
                 for k, v in sorted(by.items())
+            },
+            "shape_tv_median": float(np.median(shapes)),
+            "shape_tv_per_macro_pixel_median": {
+                f"mp{k}": float(np.median(v)) for k, v in sorted(tv[kind].items())
             },
         }
     return out

@@ -484,7 +484,13 @@ def scan_starts(
     idx = len(base.effects)
     pts, effs = [], []
     for g in grid:
-        shape = {k: float(np.clip(v, *cand.limits[k])) for k, v in g.items()}
+        # strictly inside the limits (1e-3 of the span): a start on a bound (a stray path at
+        # delay 0, the TMF8829's crosstalk) stops the trust-region fit where it starts
+        shape = {
+            k: float(np.clip(v, lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo)))
+            for k, v in g.items()
+            for lo, hi in [cand.limits[k]]
+        }
         start = {**cand.start, **shape, amp: probe}
         effs.append(start)
         vals = dict(base.values)
@@ -505,7 +511,9 @@ def scan_starts(
         a_hat = float(np.clip(a_hat, lo, hi))
         stat = float(np.sum((r0 + (a_hat / probe) * dr) ** 2))
         if best is None or stat < best[0]:
-            # a start strictly inside the limits: the fit differentiates from there
-            best = (stat, {**start, amp: max(a_hat, 0.05 * probe)})
+            # a start strictly inside the limits: the fit differentiates from there; the
+            # floor is 1e-3 of the probe (the TMF8829's crosstalk, 1.2e-4 photons a cycle,
+            # started at a floor of 0.05 x probe = 20 x its size and the fit did not recover)
+            best = (stat, {**start, amp: max(a_hat, 1e-3 * probe)})
     assert best is not None
     return [best[1]]
