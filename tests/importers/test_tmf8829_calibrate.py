@@ -21,7 +21,7 @@ from spadscan import calibrate as cal
 from spadscan.cli import main
 from spadscan.measurement import read_measurement
 
-LOG = Path(__file__).resolve().parents[2] / "data" / "real" / "tmf8829" / "tmf8829_log_1770799073.json.gz"
+LOG = Path(__file__).resolve().parents[2] / "data/real/tmf8829/tmf8829_log_1770799073.json.gz"
 FRAMES = (120, 141, 162, 183)
 
 
