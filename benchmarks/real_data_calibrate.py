@@ -471,6 +471,12 @@ def main() -> None:
     ap.add_argument("--only", default=",".join(EFFECTS), help="data sets to run")
     ap.add_argument("--levels", action="store_true", help="print the presets' levels and stop")
     ap.add_argument("--figures-only", action="store_true", help="judge existing calibrations")
+    ap.add_argument(
+        "--no-predict",
+        action="store_true",
+        help="skip the `spadscan predict` commands (run them apart: each is a pass over the "
+        "held-out files, ~4 min for the TMF8820's 248 captures on the 2-core machine)",
+    )
     args = ap.parse_args()
     if args.levels:
         print(json.dumps(levels(), indent=1))
@@ -499,6 +505,7 @@ def main() -> None:
                 "--seed",
                 "0",  # fmt: skip
             )
+        if not args.figures_only and not args.no_predict:
             runs["predict_baseline"] = spadscan(
                 "predict",
                 str(held_file),
@@ -516,7 +523,7 @@ def main() -> None:
                 "-q",  # fmt: skip
             )
         other = out / OTHER_SCENE[name] if name in OTHER_SCENE else None
-        if other is not None and not args.figures_only:
+        if other is not None and not args.figures_only and not args.no_predict:
             for kind, extra in (
                 ("baseline", []),
                 ("calibrated", ["--config", str(calib / "calibrated.toml")]),
