@@ -94,6 +94,9 @@ MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "1", "wisc_irf": "1", "wisc_unimodal":
 
 
 OTHER_SCENE = {"tmf8820": "tall_block_held.h5"}  # held out in another scene, same instrument
+# frame 111 (held out): zone (0, 2) the brightest, (0, 8) reports the object at 0.26 m, (0, 14)
+# the far wall
+FIGURE_RUNS = {"tmf8829": tuple(f"frame_111_zone_r00_c{c:02d}" for c in (2, 8, 14))}
 
 CLI = "import sys; from spadscan.cli import main; sys.exit(main())"
 
@@ -287,6 +290,14 @@ def held_out(held: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[Any]
             d_e += de
             rows.append((m, mub, mue, db, de))
     n_bins = sum(int(m.counts.size) for m in models)
+    # the TMF8829's frames: where a zone reports the object, its plane is put there (the
+    # importer) while its histogram's stronger return is the wall's
+    by_frame: dict[int, list[float]] = {}
+    for m, _mub, _mue, db, de in rows:
+        if "frame_number" in m.run.attrs:
+            acc = by_frame.setdefault(int(m.run.attrs["frame_number"]), [0.0, 0.0])
+            acc[0] += db
+            acc[1] += de
     return {
         "runs": len(models),
         "bins": n_bins,
@@ -294,6 +305,7 @@ def held_out(held: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[Any]
         "statistic_extended": d_e,
         "relative_gain": (d_b - d_e) / d_b if d_b > 0 else None,
         "peak_bin_error": peak_errors(rows),
+        **({"statistic_by_frame_baseline_extended": by_frame} if by_frame else {}),
     }, rows
 
 
@@ -366,8 +378,12 @@ def figure(name: str, rows: list[Any], named: list[str], path: Path, n_panels: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    # the held-out models with the most signal (the zone or row that shows the most)
-    pick = sorted(rows, key=lambda r: -float(np.max(r[0].counts)))[:n_panels]
+    # the held-out models with the most signal (the zone or row that shows the most); the
+    # TMF8829's named zones of one frame (FIGURE_RUNS: the brightest, the object's, a far one)
+    by_name = {r[0].run.name: r for r in rows}
+    pick = [by_name[n] for n in FIGURE_RUNS.get(name, ()) if n in by_name]
+    if not pick:
+        pick = sorted(rows, key=lambda r: -float(np.max(r[0].counts)))[:n_panels]
     fig, axes = plt.subplots(
         2, len(pick), figsize=(4.2 * len(pick), 5.0), sharex="col", height_ratios=(2, 1)
     )
