@@ -14,8 +14,10 @@ calibration is fitted on and a file of held-out runs it never sees, calibrated w
 - a figure per data set, ``docs/figures/real_<name>.png``: measured, baseline and calibrated
   expected histograms of held-out runs, with the normalised residuals of both.
 
-Splits (documented subsets, sized to a 2-core machine; ~0.5 s of CPU per model evaluation
-of a 36-zone file):
+Splits (documented subsets, sized to a 2-core machine; the calibrations take 1-1.5 min of
+CPU each since the flux keeps only a macro-pixel's rows, the TMF8820's held-out judging ~9 min
+wall at load 10-14, each TMF8820 ``predict`` pass ~3 min of CPU, so ``--no-predict`` and the
+four passes apart keep every command under 15 min):
 
 - ``tmf8820``: the pyramid scene, captures 0, 16, ..., 112 (8, fit) and the other 120 (held
   out), and all 128 captures of the tall_block scene held out with the pyramid's calibration
