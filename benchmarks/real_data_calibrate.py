@@ -14,15 +14,19 @@ calibration is fitted on and a file of held-out runs it never sees, calibrated w
 - a figure per data set, ``docs/figures/real_<name>.png``: measured, baseline and calibrated
   expected histograms of held-out runs, with the normalised residuals of both.
 
-Splits (documented subsets, sized to a 2-core machine; ~0.5 s of CPU per model evaluation
-of a 36-zone file):
+Splits (documented subsets, sized to a 2-core machine; the calibrations take 1-1.5 min of
+CPU each since the flux keeps only a macro-pixel's rows, the TMF8820's held-out judging ~9 min
+wall at load 10-14, each TMF8820 ``predict`` pass ~3 min of CPU, so ``--no-predict`` and the
+four passes apart keep every command under 15 min):
 
-- ``tmf8820``: the pyramid scene, captures 0, 16, ..., 112 (8, fit) and 1, 9, ..., 121 (16,
-  held out), and 16 captures of the tall_block scene (0, 8, ..., 120) held out with the
-  pyramid's calibration (the same instrument in another scene): one trace per capture, 9
-  zones each, nuisances shared; the held-out peak-bin errors per zone (``peak_bin_error``);
+- ``tmf8820``: the pyramid scene, captures 0, 16, ..., 112 (8, fit) and the other 120 (held
+  out), and all 128 captures of the tall_block scene held out with the pyramid's calibration
+  (the same instrument in another scene): one trace per capture, 9 zones each, nuisances
+  shared; the held-out peak-bin errors and shape statistic per zone (``peak_bin_error``).
+  These are all the captures with a mesh; the bust's 120 have none and cannot be modelled;
 - ``tmf8829``: the 16 zones of zone row 0 (the zones the logged histograms are,
-  docs/real_data.md) of frame 120 (fit) and of frames 126, 132 and 135 (held out), each a plane
+  docs/real_data.md) of frames 120, 141, 162 and 183 (fit) and of the other 22 frames of the
+  log (held out), each a plane
   at the zone's reported distance seen by the preset's nearest macro-pixel (the importer);
 - ``wisc_irf`` and ``wisc_unimodal``: face_scanning, free-running; the ``tlen-10000ps`` record
   (fit) and the other record lengths of the same IRF (held out).
@@ -72,13 +76,15 @@ FIGURES = ROOT / "docs" / "figures"
 RAYS = 20_000
 
 TMF8820_FIT = tuple(range(0, 128, 16))  # 8 pyramid captures, 72 zone models
-TMF8820_HELD = tuple(range(1, 128, 8))  # 16 other pyramid captures
-TMF8820_OTHER_SCENE = tuple(range(0, 128, 8))  # 16 tall_block captures, the pyramid's calibration
-# zone (0, 8) reports the object in 111, 117 and 129 (module notes); one frame of a stationary
-# scene: the frames' histograms differ by their counting noise only, and two frames with up to
-# two effects ran over 45 min at load 8-9
-TMF8829_FIT_FRAMES = (120,)
-TMF8829_HELD_FRAMES = (126, 132, 135)
+TMF8820_HELD = tuple(i for i in range(128) if i not in TMF8820_FIT)  # the other 120 pyramid ones
+TMF8820_OTHER_SCENE = tuple(range(128))  # every tall_block capture, the pyramid's calibration
+# 4 of the 26 frames of a stationary scene, spread over the log (the frames' histograms differ
+# by their counting noise only); the other 22 held out, among them 111, 117 and 129, where
+# zone (0, 8) reports the object (module notes)
+TMF8829_FIT_FRAMES = (120, 141, 162, 183)
+TMF8829_HELD_FRAMES = tuple(
+    f for f in range(111, 190, 3) if f not in TMF8829_FIT_FRAMES and f != 114
+)
 WISC = "20190207_face_scanning_low_mu__free__"
 EFFECTS = {  # the candidates that can answer the data set's question (module notes)
     "tmf8820": "timing_tail,ghost,stray_light",
@@ -90,6 +96,9 @@ MAX_EFFECTS = {"tmf8820": "1", "tmf8829": "1", "wisc_irf": "1", "wisc_unimodal":
 
 
 OTHER_SCENE = {"tmf8820": "tall_block_held.h5"}  # held out in another scene, same instrument
+# frame 111 (held out): zone (0, 2) the brightest, (0, 8) reports the object at 0.26 m, (0, 14)
+# the far wall
+FIGURE_RUNS = {"tmf8829": tuple(f"frame_111_zone_r00_c{c:02d}" for c in (2, 8, 14))}
 
 CLI = "import sys; from spadscan.cli import main; sys.exit(main())"
 
@@ -283,6 +292,14 @@ def held_out(held: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[Any]
             d_e += de
             rows.append((m, mub, mue, db, de))
     n_bins = sum(int(m.counts.size) for m in models)
+    # the TMF8829's frames: where a zone reports the object, its plane is put there (the
+    # importer) while its histogram's stronger return is the wall's
+    by_frame: dict[int, list[float]] = {}
+    for m, _mub, _mue, db, de in rows:
+        if "frame_number" in m.run.attrs:
+            acc = by_frame.setdefault(int(m.run.attrs["frame_number"]), [0.0, 0.0])
+            acc[0] += db
+            acc[1] += de
     return {
         "runs": len(models),
         "bins": n_bins,
@@ -290,6 +307,7 @@ def held_out(held: Path, doc: dict[str, Any]) -> tuple[dict[str, Any], list[Any]
         "statistic_extended": d_e,
         "relative_gain": (d_b - d_e) / d_b if d_b > 0 else None,
         "peak_bin_error": peak_errors(rows),
+        **({"statistic_by_frame_baseline_extended": by_frame} if by_frame else {}),
     }, rows
 
 
@@ -302,24 +320,54 @@ def subbin(h: np.ndarray) -> float:
     return float(k + (0.5 * (a - c) / den if den < 0 else 0.0))
 
 
+SHAPE_BINS = 60
+"""Bins of the shape statistic (bench_tmf8820_reproduction.py's: the reference at bin 14 and
+every return of the TMF8820 captures)."""
+
+
+def shape_distance(measured: np.ndarray, model: np.ndarray) -> float:
+    """Total variation distance of two histograms' shapes, each less its own background.
+
+    The reproduction's statistic (``bench_tmf8820_reproduction.shape_distance``): over the first
+    ``SHAPE_BINS`` bins, each histogram less the median of its first 10 bins (clipped at 0) and
+    normalised to unit sum; half the L1 distance, 0 the same shape, 1 disjoint. Here the model
+    has a background of its own, so it is subtracted alike.
+    """
+    p, q = (
+        np.clip(h[:SHAPE_BINS] - float(np.median(h[:10])), 0.0, None)
+        for h in (np.asarray(measured, np.float64), np.asarray(model, np.float64))
+    )
+    if p.sum() <= 0 or q.sum() <= 0:
+        return 1.0
+    return float(0.5 * np.abs(p / p.sum() - q / q.sum()).sum())
+
+
 def peak_errors(rows: list[Any]) -> dict[str, Any]:
     """Model - measured sub-bin position of each run's largest bin [bins], baseline and
     calibrated: the median and 90th percentile of its magnitude per macro-pixel (the
-    TMF8820's zones: ``mpK`` is sensor zone ``TMF8820_ZONE_OF_MACRO[K]``) and over all."""
+    TMF8820's zones: ``mpK`` is sensor zone ``TMF8820_ZONE_OF_MACRO[K]``) and over all; and
+    the shape statistic (:func:`shape_distance`), its median per macro-pixel and over all."""
     err: dict[str, dict[int, list[float]]] = {"baseline": {}, "calibrated": {}}
+    tv: dict[str, dict[int, list[float]]] = {"baseline": {}, "calibrated": {}}
     for m, mub, mue, _db, _de in rows:
         meas = subbin(m.counts)
         for kind, mu in (("baseline", mub), ("calibrated", mue)):
             err[kind].setdefault(int(m.macro), []).append(subbin(mu) - meas)
+            tv[kind].setdefault(int(m.macro), []).append(shape_distance(m.counts, mu))
     out: dict[str, Any] = {}
     for kind, by in err.items():
         every = np.abs(np.concatenate([np.asarray(v) for v in by.values()]))
+        shapes = np.concatenate([np.asarray(v) for v in tv[kind].values()])
         out[kind] = {
             "all": [float(np.median(every)), float(np.percentile(every, 90)), int(every.size)],
             "median_signed": float(np.median(np.concatenate([np.asarray(v) for v in by.values()]))),
             "per_macro_pixel_median_p90": {
                 f"mp{k}": [float(np.median(np.abs(v))), float(np.percentile(np.abs(v), 90))]
                 for k, v in sorted(by.items())
+            },
+            "shape_tv_median": float(np.median(shapes)),
+            "shape_tv_per_macro_pixel_median": {
+                f"mp{k}": float(np.median(v)) for k, v in sorted(tv[kind].items())
             },
         }
     return out
@@ -332,8 +380,12 @@ def figure(name: str, rows: list[Any], named: list[str], path: Path, n_panels: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    # the held-out models with the most signal (the zone or row that shows the most)
-    pick = sorted(rows, key=lambda r: -float(np.max(r[0].counts)))[:n_panels]
+    # the held-out models with the most signal (the zone or row that shows the most); the
+    # TMF8829's named zones of one frame (FIGURE_RUNS: the brightest, the object's, a far one)
+    by_name = {r[0].run.name: r for r in rows}
+    pick = [by_name[n] for n in FIGURE_RUNS.get(name, ()) if n in by_name]
+    if not pick:
+        pick = sorted(rows, key=lambda r: -float(np.max(r[0].counts)))[:n_panels]
     fig, axes = plt.subplots(
         2, len(pick), figsize=(4.2 * len(pick), 5.0), sharex="col", height_ratios=(2, 1)
     )
@@ -437,6 +489,12 @@ def main() -> None:
     ap.add_argument("--only", default=",".join(EFFECTS), help="data sets to run")
     ap.add_argument("--levels", action="store_true", help="print the presets' levels and stop")
     ap.add_argument("--figures-only", action="store_true", help="judge existing calibrations")
+    ap.add_argument(
+        "--no-predict",
+        action="store_true",
+        help="skip the `spadscan predict` commands (run them apart: each is a pass over the "
+        "held-out files, ~4 min for the TMF8820's 248 captures on the 2-core machine)",
+    )
     args = ap.parse_args()
     if args.levels:
         print(json.dumps(levels(), indent=1))
@@ -465,6 +523,7 @@ def main() -> None:
                 "--seed",
                 "0",  # fmt: skip
             )
+        if not args.figures_only and not args.no_predict:
             runs["predict_baseline"] = spadscan(
                 "predict",
                 str(held_file),
@@ -482,7 +541,7 @@ def main() -> None:
                 "-q",  # fmt: skip
             )
         other = out / OTHER_SCENE[name] if name in OTHER_SCENE else None
-        if other is not None and not args.figures_only:
+        if other is not None and not args.figures_only and not args.no_predict:
             for kind, extra in (
                 ("baseline", []),
                 ("calibrated", ["--config", str(calib / "calibrated.toml")]),
