@@ -677,7 +677,10 @@ def fit(
     for i, (name, vals) in enumerate(effects):
         cand = CANDIDATES[name]
         lim = effect_limits(name, models)
+        held = vals.get("held", ())
         for p in cand.params:
+            if p in held:  # held at its value in ``vals``: no parameter of the fit
+                continue
             key = f"{i}.{name}.{p}"
             init[key] = float(vals.get(p, cand.start[p]))
             limits[key] = lim[p]
@@ -909,14 +912,25 @@ def _ic_penalty(n_params: int, n_bins: int) -> float:
     return n_params * math.log(max(n_bins, 2))
 
 
+def _n_effect_params(effect: tuple[str, Mapping[str, Any]]) -> int:
+    """Free parameters of one effect in a fit: its catalogue parameters less the held ones."""
+    name, values = effect
+    held = values.get("held", ())
+    return sum(p not in held for p in CANDIDATES[name].params)
+
+
 def _report_params(name: str, f: Fit, index: int) -> tuple[dict[str, Any], dict[str, Any]]:
     vals: dict[str, Any] = {}
     errs: dict[str, Any] = {}
     eff = dict(f.effects[index][1])
     for p in CANDIDATES[name].params:
         key = f"{index}.{name}.{p}"
-        vals[p] = f.values[key]
-        errs[p] = f.errors[key]
+        if key in f.values:
+            vals[p] = f.values[key]
+            errs[p] = f.errors[key]
+        else:  # held at its given value (``held``): not fitted, no error
+            vals[p] = eff[p]
+            errs[p] = None
     if name == "tdc_phase_skew":
         off = np.array(_phase_offsets(vals))
         # the 16th offset's error from the 15 free ones (taken as uncorrelated: approximate)
@@ -958,28 +972,38 @@ def fit_candidate(
     fixed = tuple(base.values) if not joint else ()
     tries: list[tuple[tuple[str, dict[str, Any]], ...]] = []
     if name == "dead_time_model":
-        configured = models[0].config.spad.dead_time_model
+        # each other model twice: at the configured dead time (no free parameter) and with
+        # the dead time fitted (one); the better delta IC (docs/calibration.md, Dead-time swap)
+        spad = models[0].config.spad
         for model in DEAD_TIME_MODELS:
-            if model != configured:
-                tries.append(
-                    (
-                        *base.effects,
-                        (name, {"model": model, "dead_time_s": models[0].config.spad.dead_time_s}),
-                    )
-                )
+            if model != spad.dead_time_model:
+                for held in (("dead_time_s",), ()):
+                    values: dict[str, Any] = {"model": model, "dead_time_s": spad.dead_time_s}
+                    if held:
+                        values["held"] = held
+                    tries.append((*base.effects, (name, values)))
     else:
         from spadscan.calibrate_fit import scan_starts
 
         for s in scan_starts(name, models, base, structure, progress):
             tries.append((*base.effects, (name, s)))
     best: Fit | None = None
+    k = 0
     for effects in tries:
         f = fit(models, effects, start=start, fix=fixed, progress=progress)
-        if best is None or f.statistic < best.statistic:
-            best = f
+        k_f = _n_effect_params(effects[-1])
+        if (
+            best is None
+            or (k_f == k and f.statistic < best.statistic)
+            or (
+                k_f != k
+                and f.statistic + _ic_penalty(k_f, n_bins)
+                < best.statistic + _ic_penalty(k, n_bins)
+            )
+        ):
+            best, k = f, k_f
     assert best is not None
     params, errors = _report_params(name, best, idx)
-    k = len(CANDIDATES[name].params)
     dstat = base.statistic - best.statistic
     return CandidateResult(
         effect=name,
