@@ -8,6 +8,7 @@ full matrix over the catalogue and seeds is ``benchmarks/bench_calibrate.py``.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -292,3 +293,71 @@ def test_phase_skew_limits_are_the_domain_of_the_runs_bin() -> None:
         except ConfigError:
             accepted = False
         assert accepted == ok, amp
+
+
+# a white and a black plane at 2 m under 100 klux in multi_event: where the dead-time models
+# differ (Asimov delta statistics of a swap ~500-800, docs/calibration.md, Dead-time swap)
+PLAN_100KLUX = """
+cycles = 10000
+architecture = "multi_event"
+[grid]
+distances_m = [2.0]
+targets = { white = 0.99, black = 0.10 }
+ambients_w_m2 = { "100klux" = 19.62 }
+"""
+
+
+@pytest.fixture(scope="module")
+def dead_time_files(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("cal_dead_time")
+    plan = d / "plan.toml"
+    plan.write_text(PLAN_100KLUX)
+    out = {}
+    for name in ("clean", "paralyzable", "nonparalyzable"):
+        inject = [] if name == "clean" else ["--inject", f"dead_time_model:model={name}"]
+        path = d / f"{name}.h5"
+        rc = main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", "3",
+                   "--out", str(path), "-q"])  # fmt: skip
+        assert rc == 0
+        out[name] = path
+    return out
+
+
+@pytest.mark.parametrize("model", ["paralyzable", "nonparalyzable"])
+def test_either_dead_time_swap_is_named_with_its_model(dead_time_files, model) -> None:
+    """The lab preset is passive; a file made with either other model names the swap and
+    that model. The candidate's penalty counts what was fitted: none at the configured
+    dead time (``dead_time_s`` reported without error), one with it free."""
+    models = cal.build_models(read_measurement(dead_time_files[model]), seed=1)
+    r = cal.calibrate(models, max_effects=1, candidates=("dead_time_model", "stray_light"))
+    assert r.named == ("dead_time_model",)
+    c = next(c for c in r.candidates if c.effect == "dead_time_model")
+    assert c.params["model"] == model and c.joint
+    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
+    assert c.delta_ic == pytest.approx(c.delta_statistic - c.n_params * math.log(n_bins))
+    if c.n_params == 0:
+        assert c.params["dead_time_s"] == models[0].config.spad.dead_time_s
+        assert c.param_errors["dead_time_s"] is None
+    else:
+        # the configured 10 ns was injected: within 4 reported errors
+        err = c.param_errors["dead_time_s"]
+        assert err > 0 and abs(c.params["dead_time_s"] - 10e-9) < 4 * err
+    assert r.gain["relative_gain"] > 0
+
+
+def test_a_clean_bright_file_names_no_dead_time_swap(dead_time_files) -> None:
+    models = cal.build_models(read_measurement(dead_time_files["clean"]), seed=1)
+    r = cal.calibrate(models, max_effects=1, candidates=("dead_time_model", "stray_light"))
+    assert r.named == ()
+    assert all(c.delta_ic <= r.threshold for c in r.candidates)
+
+
+def test_a_held_parameter_is_no_parameter_of_the_fit(files) -> None:
+    """``held``: the dead time stays at its given value and is not among the free keys."""
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    eff = [("dead_time_model", {"model": "paralyzable", "dead_time_s": 10e-9,
+                                "held": ("dead_time_s",)})]  # fmt: skip
+    f = cal.fit(models, eff)
+    assert f.free == cal.NUISANCES and f.effects[0][1]["dead_time_s"] == 10e-9
+    assert cal._n_effect_params(f.effects[0]) == 0
+    assert cal._n_effect_params(("dead_time_model", {"model": "paralyzable"})) == 1
