@@ -997,8 +997,7 @@ def fit_candidate(
             or (k_f == k and f.statistic < best.statistic)
             or (
                 k_f != k
-                and f.statistic + _ic_penalty(k_f, n_bins)
-                < best.statistic + _ic_penalty(k, n_bins)
+                and f.statistic + _ic_penalty(k_f, n_bins) < best.statistic + _ic_penalty(k, n_bins)
             )
         ):
             best, k = f, k_f
