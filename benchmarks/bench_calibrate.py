@@ -63,6 +63,25 @@ reflectivity = 0.99
 architecture = "multi_event"
 """
 )
+# ``--plan klux``: two more multi_event runs under the issue's 100 klux (19.62 W/m^2): the
+# dead-time models differ most at a high ambient rate (docs/calibration.md, Dead-time swap)
+PLAN_KLUX = (
+    PLAN
+    + """
+[[runs]]
+name = "white_2m_100klux"
+distance_m = 2.0
+reflectivity = 0.99
+ambient_irradiance_w_m2 = 19.62
+architecture = "multi_event"
+[[runs]]
+name = "black_2m_100klux"
+distance_m = 2.0
+reflectivity = 0.10
+ambient_irradiance_w_m2 = 19.62
+architecture = "multi_event"
+"""
+)
 # ``--plan sst``: the paper's architecture, the runs of PLAN (each once)
 PLAN_SST = """
 cycles = 10000
@@ -142,7 +161,7 @@ def main() -> int:
     ap.add_argument("--clean-seeds", type=int, default=None)
     ap.add_argument("--effects", default=",".join(cal.CANDIDATES))
     ap.add_argument("--max-effects", type=int, default=1)
-    ap.add_argument("--plan", default=None, help="a plan file, 'bright' or 'sst' [PLAN]")
+    ap.add_argument("--plan", default=None, help="a plan file, 'bright', 'klux' or 'sst' [PLAN]")
     ap.add_argument("--workers", type=int, default=2, help="processes per calibration [2]")
     ap.add_argument("--out", default=None, help="also write the JSON here (rows as they come)")
     ap.add_argument("--seed0", type=int, default=0, help="first seed [0]")
@@ -158,7 +177,7 @@ def main() -> int:
     effects = [e for e in args.effects.split(",") if e]
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        named_plan = {None: PLAN, "bright": PLAN_BRIGHT, "sst": PLAN_SST}
+        named_plan = {None: PLAN, "bright": PLAN_BRIGHT, "sst": PLAN_SST, "klux": PLAN_KLUX}
         plan = Path(d) / "plan.toml" if args.plan in named_plan else Path(args.plan)
         if args.plan in named_plan:
             plan.write_text(named_plan[args.plan])

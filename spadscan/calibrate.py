@@ -1232,6 +1232,8 @@ class CalibrationResult:
     gain: dict[str, Any]
     threshold: float
     steps: tuple[dict[str, Any], ...]
+    detection: tuple[dict[str, Any], ...] = ()
+    """This file's detection limits (:func:`detection_limits`), for ``report.md``."""
 
     def to_dict(self, config_path: str | None) -> dict[str, Any]:
         """The JSON of issue 12, exactly its keys."""
@@ -1270,6 +1272,105 @@ class CalibrationResult:
             },
             "gain": self.gain,
         }
+
+
+REFERENCE_MAGNITUDES: dict[str, dict[str, Any]] = {
+    "afterpulsing": {"prob": 0.005, "tau_s": 100e-9},
+    "timing_tail": {"fraction": 0.05, "tau_s": 1e-9},
+    "stray_light": {"delay_s": 10e-9, "photons_per_cycle": 0.005},
+    "ghost": {"delay_s": 3e-9, "ratio": 0.05},
+    "tdc_phase_skew": {"offsets_s": [20e-12 * (-1) ** p for p in range(_N_PHASES)]},
+}
+"""The magnitude at which :func:`detection_limits` asks whether a file could show an
+effect: the small ends of issue 12's ranges (a phase skew of 20 ps rms, alternating).
+``dead_time_model``: each other model at the configured dead time."""
+
+
+def detection_limits(
+    models: Sequence[RunModel],
+    base: Fit,
+    threshold: float = 10.0,
+    candidates: Sequence[str] = tuple(CANDIDATES),
+) -> list[dict[str, Any]]:
+    r"""What this file could have shown: each candidate's Asimov delta statistic at
+    :data:`REFERENCE_MAGNITUDES`, against what naming it needs.
+
+    The Asimov data set (Cowan, Cranmer, Gross & Vitells, EPJ C 71, 1554 (2011)) is the
+    expected histogram with the effect, :math:`\mu_A`, at the baseline's nuisances; its
+    delta statistic is the baseline's statistic on it with the nuisances refitted,
+    :math:`\min_\delta |r_0 + J \delta|^2` to first order: :math:`r_0` the residuals of
+    the baseline expectation against :math:`\mu_A`, :math:`J` their derivative in the three
+    nuisances (forward differences, steps of the baseline's errors). That costs three
+    model evaluations plus one per entry (``benchmarks/calibrate_asimov.py`` refits
+    instead). Below ``needed`` (threshold plus the candidate's BIC penalty) the effect
+    at that magnitude cannot be named from this file, however good the fit; it is the
+    median of what a file with the effect would show (docs/calibration.md, Detection
+    power).
+
+    Returns
+    -------
+    list of dict
+        ``effect``, ``params``, ``asimov_delta_statistic``, ``needed`` and
+        ``median_named`` (the Asimov value above ``needed``: a file with the effect at
+        that magnitude would be named more often than not).
+    """
+    from spadscan.calibrate_fit import residuals
+
+    nuis = dict(base.nuisance)
+    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
+    mu0 = [m.expected(nuis) for m in models]
+    steps = {"s_sig": 0.01, "s_bg": 0.01, "t_off": 10e-12}
+    dmu: list[list[np.ndarray]] = []
+    for k in NUISANCES:
+        h = float(base.errors.get(k) or 0.0) or steps[k]
+        dmu.append(
+            [m.expected({**nuis, k: nuis[k] + h}) - mu for m, mu in zip(models, mu0, strict=True)]
+        )
+    spad = models[0].config.spad
+    entries: list[tuple[str, dict[str, Any]]] = []
+    for name in candidates:
+        if name == "dead_time_model":
+            entries += [
+                (name, {"model": m, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)})
+                for m in DEAD_TIME_MODELS
+                if m != spad.dead_time_model
+            ]
+        elif name in REFERENCE_MAGNITUDES:
+            entries.append((name, dict(REFERENCE_MAGNITUDES[name])))
+    out: list[dict[str, Any]] = []
+    for name, values in entries:
+        r0: list[np.ndarray] = []
+        cols: list[list[np.ndarray]] = [[] for _ in NUISANCES]
+        asimov: float | None = None
+        try:
+            for i, m in enumerate(models):
+                run = m.run
+                mu_a = m.expected(nuis, [(name, values)])
+                m.run = dataclasses.replace(run, histogram=mu_a)
+                try:
+                    r = residuals(m, mu0[i])
+                    r0.append(r)
+                    for j in range(len(NUISANCES)):
+                        cols[j].append(residuals(m, mu0[i] + dmu[j][i]) - r)
+                finally:
+                    m.run = run
+            res = np.concatenate(r0)
+            jac = np.column_stack([np.concatenate(c) for c in cols])
+            delta = np.linalg.lstsq(jac, -res, rcond=None)[0]
+            asimov = float(np.sum((res + jac @ delta) ** 2))
+        except Exception:  # a magnitude the simulator refuses on these runs: no limit
+            asimov = None
+        need = threshold + _ic_penalty(_n_effect_params((name, values)), n_bins)
+        out.append(
+            {
+                "effect": name,
+                "params": {p: v for p, v in values.items() if p != "held"},
+                "asimov_delta_statistic": asimov,
+                "needed": need,
+                "median_named": None if asimov is None else asimov > need,
+            }
+        )
+    return out
 
 
 DEFAULT_THRESHOLD = 10.0
@@ -1342,6 +1443,7 @@ def _calibrate(
     tick(1)
     base_gof = gof(models, base)
     structure = residual_structure(models, base)
+    detection = detection_limits(models, base, threshold, candidates)
     current = base
     named: list[str] = []
     ranked: list[CandidateResult] = []
@@ -1398,6 +1500,7 @@ def _calibrate(
         gain=gain,
         threshold=threshold,
         steps=tuple(steps),
+        detection=tuple(detection),
     )
 
 

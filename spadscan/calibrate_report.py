@@ -157,6 +157,25 @@ def report_markdown(
             f"| {c['effect']} | {p} | {e} | {c['delta_statistic']:.1f} | {c['delta_ic']:.1f} | "
             f"{'yes' if cr.joint else 'no (screen: a lower bound)'} |"
         )
+    if result.detection:
+        lines += [
+            "",
+            "What this file could have shown (detection limits): each candidate's Asimov delta "
+            "statistic at a small magnitude (the median improvement a file with that effect "
+            "would show, nuisances refitted to first order) against what naming it needs; "
+            "below it, a candidate not named says nothing about that magnitude.",
+            "",
+            "| effect | at | Asimov delta statistic | needed | named at the median |",
+            "|---|---|---|---|---|",
+        ]
+        for d in result.detection:
+            at = ", ".join(f"{k}={_fmt(v)}" for k, v in d["params"].items() if k != "offsets_s")
+            at = at or "20 ps rms"
+            named = {None: "n/a", True: "yes", False: "**no**"}[d["median_named"]]
+            lines.append(
+                f"| {d['effect']} | {at} | {_f(d['asimov_delta_statistic'], '.1f')} | "
+                f"{d['needed']:.1f} | {named} |"
+            )
     calls = ", ".join(f"{c.effect} {c.fit.calls}" for c in result.candidates)
     lines += ["", f"Model evaluations per fit: baseline {result.baseline.calls}; {calls}."]
     named = doc["named_cause"]

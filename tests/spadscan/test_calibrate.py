@@ -361,3 +361,31 @@ def test_a_held_parameter_is_no_parameter_of_the_fit(files) -> None:
     assert f.free == cal.NUISANCES and f.effects[0][1]["dead_time_s"] == 10e-9
     assert cal._n_effect_params(f.effects[0]) == 0
     assert cal._n_effect_params(("dead_time_model", {"model": "paralyzable"})) == 1
+
+
+def test_detection_limits_agree_with_the_refitted_asimov_value(files) -> None:
+    """The first-order Asimov delta statistic of ``detection_limits`` against the baseline
+    refitted on the noise-free expected histograms with the effect (Cowan et al. 2011), and
+    the structural zero: first_photon runs cannot show a dead-time swap (one conversion a
+    cycle, the SPAD recharged long before the next; docs/calibration.md)."""
+    import dataclasses
+
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    base = cal.fit(models)
+    lims = {(d["effect"], d["params"].get("model")): d for d in cal.detection_limits(models, base)}
+    dead = [d for (e, _), d in lims.items() if e == "dead_time_model"]
+    assert len(dead) == 2 and all(d["asimov_delta_statistic"] < 0.5 for d in dead)
+    assert all(d["median_named"] is False and d["needed"] == 10.0 for d in dead)
+    ghost = lims[("ghost", None)]
+    saved = [m.run for m in models]
+    try:
+        for m in models:
+            mu = m.expected(base.nuisance, [("ghost", ghost["params"])])
+            m.run = dataclasses.replace(m.run, histogram=mu)
+        refit = cal.fit(models, start=base.nuisance).statistic
+    finally:
+        for m, run in zip(models, saved, strict=True):
+            m.run = run
+            m.cache.clear()
+    assert ghost["asimov_delta_statistic"] == pytest.approx(refit, rel=0.03)
+    assert ghost["median_named"] == (refit > ghost["needed"])
