@@ -98,6 +98,34 @@ def plot_predict(models: Sequence[RunModel], path: str) -> None:
     _save(fig, Path(path))
 
 
+TIE_BIC = 2.0
+"""Delta BIC below which two candidates are reported as not told apart (Kass & Raftery,
+JASA 90, 773 (1995): a BIC difference of 0-2 is "not worth more than a bare mention")."""
+
+
+def near_ties(result: CalibrationResult) -> list[tuple[str, float, str, float]]:
+    """The named cause and every other candidate within :data:`TIE_BIC` of it (step 1).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as NS
+    >>> r = NS(named=("ghost",), threshold=10.0, candidates=(NS(effect="ghost", delta_ic=74.84),
+    ...        NS(effect="timing_tail", delta_ic=74.65), NS(effect="stray_light", delta_ic=24.5)))
+    >>> near_ties(r)  # type: ignore[arg-type]
+    [('ghost', 74.84, 'timing_tail', 74.65)]
+    """
+    if not result.named or not result.candidates:
+        return []
+    top = result.candidates[0]
+    if top.effect != result.named[0]:
+        return []
+    return [
+        (top.effect, top.delta_ic, c.effect, c.delta_ic)
+        for c in result.candidates[1:]
+        if c.delta_ic > result.threshold and top.delta_ic - c.delta_ic < TIE_BIC
+    ]
+
+
 def _f(x: Any, fmt: str = ".4g") -> str:
     return "n/a" if x is None else format(float(x), fmt)
 
@@ -185,6 +213,12 @@ def report_markdown(
         "",
         ("**" + ", ".join(named) + "**" if named else "None: the data agree with the model."),
         "",
+        *[
+            f"Not told apart: `{a}` (delta BIC {da:.2f}) and `{b}` ({db:.2f}) differ by less "
+            f"than {TIE_BIC:g} (Kass & Raftery 1995: not worth more than a bare mention); "
+            "this file names the first only by rank.\n"
+            for a, da, b, db in near_ties(result)
+        ],
         f"Extended model: `{doc['extended']['config_path']}`, a `--config` file naming its "
         "base preset (`spadscan scan --config calibrated.toml`); the signal scale is in "
         "`laser.avg_power_w`, the background scale and the time offset in "
