@@ -74,6 +74,7 @@ avalanche in it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -221,19 +222,30 @@ def _g(spad: SpadParams, age_s: np.ndarray) -> np.ndarray:
     return relative_pdp(excess_bias_fraction(age_s, spad.recharge_tau_s))
 
 
-@lru_cache(maxsize=64)
-def chain_tables(spad: SpadParams, dt_s: float, tail_k: float = 1.5) -> ChainTables:
-    """Build the chain's tables for ``spad`` at step ``dt_s`` (cached).
+_NO_TRAPS = {"afterpulse_prob": 0.0, "afterpulse_tau_s": 1e-7, "afterpulse_weights": 1.0}
+"""The afterpulse keys at one value: the cache key of :func:`_recharge_tables`."""
 
-    Parameters
-    ----------
-    spad : SpadParams
-        Dead-time model, dead time, comparator, traps.
-    dt_s : float
-        Step [s].
-    tail_k : float
-        Passive: the tail starts at ``max(t_d, h) + tail_k * tau_r`` [-].
-    """
+
+@dataclass(frozen=True, eq=False)
+class _RechargeTables:
+    """The part of :class:`ChainTables` the afterpulse keys do not change (read-only)."""
+
+    h: float
+    passive: bool
+    paralyzable: bool
+    fixed: bool
+    n_c: int
+    ages: np.ndarray
+    w: np.ndarray
+    g: np.ndarray
+    gl: np.ndarray
+    ef: np.ndarray
+    hf: np.ndarray
+
+
+@lru_cache(maxsize=8)
+def _recharge_tables(spad: SpadParams, dt_s: float, tail_k: float) -> _RechargeTables:
+    """The trap-free tables of :func:`chain_tables` (``spad``'s afterpulse keys unused)."""
     h = output_high_s(spad)
     t_d = spad.dead_time_s
     passive = spad.dead_time_model == "passive"
@@ -256,6 +268,31 @@ def chain_tables(spad: SpadParams, dt_s: float, tail_k: float = 1.5) -> ChainTab
     if paralyzable:
         ef = edge @ w  # every carrier "avalanches" (restart or edge)
     hf = np.clip((h - np.arange(n_c) * dt_s) / dt_s, 0.0, 1.0)
+    return _RechargeTables(h, passive, paralyzable, fixed, n_c, ages, w, g, gl, ef, hf)
+
+
+@lru_cache(maxsize=64)
+def chain_tables(spad: SpadParams, dt_s: float, tail_k: float = 1.5) -> ChainTables:
+    """Build the chain's tables for ``spad`` at step ``dt_s`` (cached).
+
+    Parameters
+    ----------
+    spad : SpadParams
+        Dead-time model, dead time, comparator, traps.
+    dt_s : float
+        Step [s].
+    tail_k : float
+        Passive: the tail starts at ``max(t_d, h) + tail_k * tau_r`` [-].
+
+    The tables the traps do not change (the ages' quadrature, ``g``, ``gl``, ``ef``,
+    ``hf``: most of the work) come from :func:`_recharge_tables`, cached apart, so that
+    a fit of the afterpulse parameters rebuilds only the trap tables (the same
+    arithmetic on the same arrays: identical tables).
+    """
+    rt = _recharge_tables(dataclasses.replace(spad, **_NO_TRAPS), dt_s, tail_k)
+    h, passive, paralyzable, fixed, n_c = rt.h, rt.passive, rt.paralyzable, rt.fixed, rt.n_c
+    ages, w, g, gl, ef, hf = rt.ages, rt.w, rt.g, rt.gl, rt.ef, rt.hf
+    t_d = spad.dead_time_s
     taus = np.asarray(spad.trap_tau_s) if spad.afterpulse_prob > 0.0 else np.zeros(0)
     weights = np.asarray(spad.trap_weights)[: taus.size]
     # release density of the last avalanche's trap at age a, times g(a): first order

@@ -408,3 +408,25 @@ def test_whitening_turns_the_covariance_into_the_identity() -> None:
     np.testing.assert_allclose(w @ cov @ w.T, np.eye(30), atol=1e-9)
     r = rng.normal(size=30)
     assert np.isclose(float(r @ np.linalg.solve(cov, r)), float(np.sum((w @ r) ** 2)))
+
+
+@pytest.mark.parametrize("model", ["nonparalyzable", "paralyzable", "passive"])
+def test_trap_tables_built_on_cached_recharge_tables_equal_a_fresh_build(model) -> None:
+    """chain_tables reuses the trap-free tables across afterpulse keys (spad_chain
+    ``_recharge_tables``): after a build with other traps, every table equals the one
+    built with empty caches, and the recharge part does change with the dead time."""
+    from expected import spad_chain
+
+    first = _spad(model, afterpulse_prob=0.05, afterpulse_tau_s=100e-9)
+    other = _spad(model, afterpulse_prob=0.01, afterpulse_tau_s=30e-9, pulse_width_s=4e-9)
+    chain_tables(first, 250e-12)
+    reused = chain_tables(other, 250e-12)
+    chain_tables.cache_clear()
+    spad_chain._recharge_tables.cache_clear()
+    fresh = chain_tables(other, 250e-12)
+    for f in dataclasses.fields(fresh):
+        a, b = getattr(reused, f.name), getattr(fresh, f.name)
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b, f.name
+    assert np.array_equal(reused.trap_values[0], fresh.trap_values[0])
+    longer = chain_tables(dataclasses.replace(other, dead_time_s=12e-9), 250e-12)
+    assert longer.gl.size > fresh.gl.size
