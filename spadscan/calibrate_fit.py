@@ -371,7 +371,7 @@ def least_squares_fit(
         h_rel[0] = 0.003
         return j
 
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # non-log entries: discarded
         u_lo = np.where(log, np.log(np.where(log, lo, 1.0) / x0) / s, (lo - x0) / s)
         u_hi = np.where(log, np.log(np.where(log, hi, 1.0) / x0) / s, (hi - x0) / s)
     if free:

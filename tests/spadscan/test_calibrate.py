@@ -389,3 +389,16 @@ def test_detection_limits_agree_with_the_refitted_asimov_value(files) -> None:
             m.cache.clear()
     assert ghost["asimov_delta_statistic"] == pytest.approx(refit, rel=0.03)
     assert ghost["median_named"] == (refit > ghost["needed"])
+
+
+def test_a_negative_start_warns_nothing(files) -> None:
+    """The fit's coordinates of a parameter not fitted in its logarithm are not logs: a
+    negative start (t_off < 0, as every joint refit after a baseline with t_off < 0) used
+    to print 'spadscan: warning: invalid value encountered in log'."""
+    import warnings
+
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        f = cal.fit(models, start={"t_off": -20e-12}, fix=("s_sig", "s_bg"))
+    assert f.free == ("t_off",)
