@@ -109,6 +109,10 @@ def test_cli_json_has_exactly_the_issue_keys_and_writes_a_config(files, tmp_path
     names = {p.name for p in out.iterdir()}
     assert {"calibrated.toml", "report.md", "calibration.json", "figures"} <= names
     assert len(list((out / "figures").glob("*.png"))) == 4
+    # report.md: the file's detection limits of the candidates tried (here the ghost)
+    report = (out / "report.md").read_text()
+    assert "What this file could have shown" in report
+    assert "| ghost | delay_s=3e-09, ratio=0.05 |" in report
     # calibrated.toml is a config every command takes, and carries the ghost
     text = (out / "calibrated.toml").read_text()
     assert 'preset = "lab"' in text.splitlines()
