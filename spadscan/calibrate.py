@@ -1459,10 +1459,11 @@ def detection_limits(
     expected histogram with the effect, :math:`\mu_A`, at the baseline's nuisances; its
     delta statistic is the baseline's statistic on it with the nuisances refitted,
     :math:`\min_\delta |r_0 + J \delta|^2` to first order: :math:`r_0` the residuals of
-    the baseline expectation against :math:`\mu_A`, :math:`J` their derivative in the three
-    nuisances (forward differences, steps of the baseline's errors). That costs three
-    model evaluations plus one per entry (``benchmarks/calibrate_asimov.py`` refits
-    instead). Below ``needed`` (threshold plus the candidate's BIC penalty) the effect
+    the baseline expectation against :math:`\mu_A` and the trace scales' prior terms,
+    :math:`J` their derivative in the nuisances and trace scales (forward differences,
+    steps of the baseline's errors), less the same minimum without the effect (the
+    priors' part alone). That costs one model evaluation per nuisance plus one per
+    entry (``benchmarks/calibrate_asimov.py`` refits instead). Below ``needed`` (threshold plus the candidate's BIC penalty) the effect
     at that magnitude cannot be named from this file, however good the fit; it is the
     median of what a file with the effect would show (docs/calibration.md, Detection
     power).
@@ -1479,13 +1480,20 @@ def detection_limits(
     nuis = dict(base.nuisance)
     n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
     mu0 = [m.expected(nuis) for m in models]
+    priors = trace_priors(models)
+    keys = [*NUISANCES, *(k for k in priors if k in nuis)]
     steps = {"s_sig": 0.01, "s_bg": 0.01, "t_off": 10e-12}
     dmu: list[list[np.ndarray]] = []
-    for k in NUISANCES:
-        h = float(base.errors.get(k) or 0.0) or steps[k]
+    # the trace scales' priors: rows (eps - 1) / sigma of the residual vector
+    p0 = np.array([(nuis[k] - 1.0) / priors[k] for k in keys[len(NUISANCES) :]])
+    jp = np.zeros((p0.size, len(keys)))
+    for j, k in enumerate(keys):
+        h = float(base.errors.get(k) or 0.0) or steps.get(k, 0.01)
         dmu.append(
             [m.expected({**nuis, k: nuis[k] + h}) - mu for m, mu in zip(models, mu0, strict=True)]
         )
+        if j >= len(NUISANCES):
+            jp[j - len(NUISANCES), j] = h / priors[k]
     spad = models[0].config.spad
     entries: list[tuple[str, dict[str, Any]]] = []
     for name in candidates:
@@ -1500,7 +1508,7 @@ def detection_limits(
     out: list[dict[str, Any]] = []
     for name, values in entries:
         r0: list[np.ndarray] = []
-        cols: list[list[np.ndarray]] = [[] for _ in NUISANCES]
+        cols: list[list[np.ndarray]] = [[] for _ in keys]
         asimov: float | None = None
         try:
             for i, m in enumerate(models):
@@ -1510,14 +1518,21 @@ def detection_limits(
                 try:
                     r = residuals(m, mu0[i])
                     r0.append(r)
-                    for j in range(len(NUISANCES)):
+                    for j in range(len(keys)):
                         cols[j].append(residuals(m, mu0[i] + dmu[j][i]) - r)
                 finally:
                     m.run = run
-            res = np.concatenate(r0)
-            jac = np.column_stack([np.concatenate(c) for c in cols])
-            delta = np.linalg.lstsq(jac, -res, rcond=None)[0]
-            asimov = float(np.sum((res + jac @ delta) ** 2))
+            jac = np.vstack([np.column_stack([np.concatenate(c) for c in cols]), jp])
+            # min over the nuisances of the statistic with the effect, less the same
+            # without it (only the priors' rows then): both to first order
+            stats_ = []
+            for res in (
+                np.concatenate([*r0, p0]),
+                np.concatenate([np.zeros(jac.shape[0] - p0.size), p0]),
+            ):
+                delta = np.linalg.lstsq(jac, -res, rcond=None)[0]
+                stats_.append(float(np.sum((res + jac @ delta) ** 2)))
+            asimov = stats_[0] - stats_[1]
         except Exception:  # a magnitude the simulator refuses on these runs: no limit
             asimov = None
         need = threshold + _ic_penalty(_n_effect_params((name, values)), n_bins)

@@ -371,7 +371,8 @@ def test_a_held_parameter_is_no_parameter_of_the_fit(files) -> None:
     eff = [("dead_time_model", {"model": "paralyzable", "dead_time_s": 10e-9,
                                 "held": ("dead_time_s",)})]  # fmt: skip
     f = cal.fit(models, eff)
-    assert f.free == cal.NUISANCES and f.effects[0][1]["dead_time_s"] == 10e-9
+    assert set(f.free) == {*cal.NUISANCES, *cal.trace_priors(models)}
+    assert f.effects[0][1]["dead_time_s"] == 10e-9
     assert cal._n_effect_params(f.effects[0]) == 0
     assert cal._n_effect_params(("dead_time_model", {"model": "paralyzable"})) == 1
 
@@ -391,15 +392,19 @@ def test_detection_limits_agree_with_the_refitted_asimov_value(files) -> None:
     assert all(d["median_named"] is False and d["needed"] == 10.0 for d in dead)
     ghost = lims[("ghost", None)]
     saved = [m.run for m in models]
+    refits = []
     try:
-        for m in models:
-            mu = m.expected(base.nuisance, [("ghost", ghost["params"])])
-            m.run = dataclasses.replace(m.run, histogram=mu)
-        refit = cal.fit(models, start=base.nuisance).statistic
+        for effects in ([], [("ghost", ghost["params"])]):
+            for m in models:
+                m.run = dataclasses.replace(m.run, histogram=m.expected(base.nuisance, effects))
+            refits.append(cal.fit(models, start=base.values).statistic)
     finally:
         for m, run in zip(models, saved, strict=True):
             m.run = run
             m.cache.clear()
+    # the baseline refitted on the Asimov data, less its refit without the effect (the
+    # trace scales' priors only)
+    refit = refits[1] - refits[0]
     assert ghost["asimov_delta_statistic"] == pytest.approx(refit, rel=0.03)
     assert ghost["median_named"] == (refit > ghost["needed"])
 
@@ -414,4 +419,4 @@ def test_a_negative_start_warns_nothing(files) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         f = cal.fit(models, start={"t_off": -20e-12}, fix=("s_sig", "s_bg"))
-    assert f.free == ("t_off",)
+    assert "t_off" in f.free and "s_sig" not in f.free
