@@ -1463,10 +1463,10 @@ def detection_limits(
     :math:`J` their derivative in the nuisances and trace scales (forward differences,
     steps of the baseline's errors), less the same minimum without the effect (the
     priors' part alone). That costs one model evaluation per nuisance plus one per
-    entry (``benchmarks/calibrate_asimov.py`` refits instead). Below ``needed`` (threshold plus the candidate's BIC penalty) the effect
-    at that magnitude cannot be named from this file, however good the fit; it is the
-    median of what a file with the effect would show (docs/calibration.md, Detection
-    power).
+    entry (``benchmarks/calibrate_asimov.py`` refits instead). Below ``needed``
+    (threshold plus the candidate's BIC penalty) the effect at that magnitude cannot be
+    named from this file, however good the fit; it is the median of what a file with
+    the effect would show (docs/calibration.md, Detection power).
 
     Returns
     -------
