@@ -1176,14 +1176,47 @@ def refit_joint(
     base: Fit,
     progress: Callable[[], Any] | None = None,
 ) -> CandidateResult:
-    """The candidate with the nuisances freed, from its screened values."""
+    """The candidate with the nuisances freed, from its screened values.
+
+    ``dead_time_model``: every variant of :func:`fit_candidate` (each other model, held
+    and free) is refitted, and the best delta IC kept: the screen's choice of the model
+    was made at the baseline's nuisances, which the wrong model's misfit has pulled
+    (a paralyzable file at 100 klux screened best as non-paralyzable with the trace
+    scales free; the joint fits tell them apart by 160).
+    """
     n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
     steps = {k: e for k, e in {**base.errors, **c.fit.errors}.items() if e > 0}
-    f = fit(models, c.fit.effects, start=c.fit.values, progress=progress, steps=steps)
-    if f.statistic > c.fit.statistic:  # Migrad stopped worse than its start: keep the screen
-        f = dataclasses.replace(
-            c.fit, errors={**c.fit.errors, **{k: f.errors[k] for k in f.errors}}
-        )
+    tries = [c.fit.effects]
+    if c.effect == "dead_time_model":
+        spad = models[0].config.spad
+        tries = [
+            (*base.effects, (c.effect, v))
+            for model in DEAD_TIME_MODELS
+            if model != spad.dead_time_model
+            for v in (
+                {"model": model, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)},
+                {"model": model, "dead_time_s": spad.dead_time_s},
+            )
+        ]
+    best: tuple[float, Fit, int] | None = None
+    for effects in tries:
+        k = _n_effect_params(effects[-1])
+        start = {**c.fit.values}
+        if effects != c.fit.effects:  # another variant: from the screen's nuisances
+            start = {
+                key: v for key, v in start.items() if "." not in key or key.startswith(TRACE_SCALE)
+            }
+        f = fit(models, effects, start=start, progress=progress, steps=steps)
+        if effects == c.fit.effects and f.statistic > c.fit.statistic:
+            # the fit stopped worse than its start: keep the screen
+            f = dataclasses.replace(
+                c.fit, errors={**c.fit.errors, **{key: f.errors[key] for key in f.errors}}
+            )
+        score = f.statistic + _ic_penalty(k, n_bins)
+        if best is None or score < best[0]:
+            best = (score, f, k)
+    assert best is not None
+    _, f, k = best
     params, errors = _report_params(c.effect, f, len(base.effects))
     dstat = base.statistic - f.statistic
     return CandidateResult(
@@ -1192,8 +1225,8 @@ def refit_joint(
         params=params,
         param_errors=errors,
         delta_statistic=dstat,
-        delta_ic=dstat - _ic_penalty(c.n_params, n_bins),
-        n_params=c.n_params,
+        delta_ic=dstat - _ic_penalty(k, n_bins),
+        n_params=k,
         joint=True,
     )
 
