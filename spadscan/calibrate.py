@@ -879,7 +879,10 @@ def fit(
     for i, (name, vals) in enumerate(effects):
         cand = CANDIDATES[name]
         lim = effect_limits(name, models)
+        held = vals.get("held", ())
         for p in cand.params:
+            if p in held:  # held at its value in ``vals``: no parameter of the fit
+                continue
             key = f"{i}.{name}.{p}"
             init[key] = float(vals.get(p, cand.start[p]))
             limits[key] = lim[p]
@@ -1121,14 +1124,25 @@ def _ic_penalty(n_params: int, n_bins: int) -> float:
     return n_params * math.log(max(n_bins, 2))
 
 
+def _n_effect_params(effect: tuple[str, Mapping[str, Any]]) -> int:
+    """Free parameters of one effect in a fit: its catalogue parameters less the held ones."""
+    name, values = effect
+    held = values.get("held", ())
+    return sum(p not in held for p in CANDIDATES[name].params)
+
+
 def _report_params(name: str, f: Fit, index: int) -> tuple[dict[str, Any], dict[str, Any]]:
     vals: dict[str, Any] = {}
     errs: dict[str, Any] = {}
     eff = dict(f.effects[index][1])
     for p in CANDIDATES[name].params:
         key = f"{index}.{name}.{p}"
-        vals[p] = f.values[key]
-        errs[p] = f.errors[key]
+        if key in f.values:
+            vals[p] = f.values[key]
+            errs[p] = f.errors[key]
+        else:  # held at its given value (``held``): not fitted, no error
+            vals[p] = eff[p]
+            errs[p] = None
     if name == "tdc_phase_skew":
         off = np.array(_phase_offsets(vals))
         # the 16th offset's error from the 15 free ones (taken as uncorrelated: approximate)
@@ -1170,28 +1184,37 @@ def fit_candidate(
     fixed = tuple(base.values) if not joint else ()
     tries: list[tuple[tuple[str, dict[str, Any]], ...]] = []
     if name == "dead_time_model":
-        configured = models[0].config.spad.dead_time_model
+        # each other model twice: at the configured dead time (no free parameter) and with
+        # the dead time fitted (one); the better delta IC (docs/calibration.md, Dead-time swap)
+        spad = models[0].config.spad
         for model in DEAD_TIME_MODELS:
-            if model != configured:
-                tries.append(
-                    (
-                        *base.effects,
-                        (name, {"model": model, "dead_time_s": models[0].config.spad.dead_time_s}),
-                    )
-                )
+            if model != spad.dead_time_model:
+                for held in (("dead_time_s",), ()):
+                    values: dict[str, Any] = {"model": model, "dead_time_s": spad.dead_time_s}
+                    if held:
+                        values["held"] = held
+                    tries.append((*base.effects, (name, values)))
     else:
         from spadscan.calibrate_fit import scan_starts
 
         for s in scan_starts(name, models, base, structure, progress):
             tries.append((*base.effects, (name, s)))
     best: Fit | None = None
+    k = 0
     for effects in tries:
         f = fit(models, effects, start=start, fix=fixed, progress=progress)
-        if best is None or f.statistic < best.statistic:
-            best = f
+        k_f = _n_effect_params(effects[-1])
+        if (
+            best is None
+            or (k_f == k and f.statistic < best.statistic)
+            or (
+                k_f != k
+                and f.statistic + _ic_penalty(k_f, n_bins) < best.statistic + _ic_penalty(k, n_bins)
+            )
+        ):
+            best, k = f, k_f
     assert best is not None
     params, errors = _report_params(name, best, idx)
-    k = len(CANDIDATES[name].params)
     dstat = base.statistic - best.statistic
     return CandidateResult(
         effect=name,
@@ -1211,14 +1234,47 @@ def refit_joint(
     base: Fit,
     progress: Callable[[], Any] | None = None,
 ) -> CandidateResult:
-    """The candidate with the nuisances freed, from its screened values."""
+    """The candidate with the nuisances freed, from its screened values.
+
+    ``dead_time_model``: every variant of :func:`fit_candidate` (each other model, held
+    and free) is refitted, and the best delta IC kept: the screen's choice of the model
+    was made at the baseline's nuisances, which the wrong model's misfit has pulled
+    (a paralyzable file at 100 klux screened best as non-paralyzable with the trace
+    scales free; the joint fits tell them apart by 160).
+    """
     n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
     steps = {k: e for k, e in {**base.errors, **c.fit.errors}.items() if e > 0}
-    f = fit(models, c.fit.effects, start=c.fit.values, progress=progress, steps=steps)
-    if f.statistic > c.fit.statistic:  # Migrad stopped worse than its start: keep the screen
-        f = dataclasses.replace(
-            c.fit, errors={**c.fit.errors, **{k: f.errors[k] for k in f.errors}}
-        )
+    tries = [c.fit.effects]
+    if c.effect == "dead_time_model":
+        spad = models[0].config.spad
+        tries = [
+            (*base.effects, (c.effect, v))
+            for model in DEAD_TIME_MODELS
+            if model != spad.dead_time_model
+            for v in (
+                {"model": model, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)},
+                {"model": model, "dead_time_s": spad.dead_time_s},
+            )
+        ]
+    best: tuple[float, Fit, int] | None = None
+    for effects in tries:
+        k = _n_effect_params(effects[-1])
+        start = {**c.fit.values}
+        if effects != c.fit.effects:  # another variant: from the screen's nuisances
+            start = {
+                key: v for key, v in start.items() if "." not in key or key.startswith(TRACE_SCALE)
+            }
+        f = fit(models, effects, start=start, progress=progress, steps=steps)
+        if effects == c.fit.effects and f.statistic > c.fit.statistic:
+            # the fit stopped worse than its start: keep the screen
+            f = dataclasses.replace(
+                c.fit, errors={**c.fit.errors, **{key: f.errors[key] for key in f.errors}}
+            )
+        score = f.statistic + _ic_penalty(k, n_bins)
+        if best is None or score < best[0]:
+            best = (score, f, k)
+    assert best is not None
+    _, f, k = best
     params, errors = _report_params(c.effect, f, len(base.effects))
     dstat = base.statistic - f.statistic
     return CandidateResult(
@@ -1227,8 +1283,8 @@ def refit_joint(
         params=params,
         param_errors=errors,
         delta_statistic=dstat,
-        delta_ic=dstat - _ic_penalty(c.n_params, n_bins),
-        n_params=c.n_params,
+        delta_ic=dstat - _ic_penalty(k, n_bins),
+        n_params=k,
         joint=True,
     )
 
@@ -1473,6 +1529,8 @@ class CalibrationResult:
     gain: dict[str, Any]
     threshold: float
     steps: tuple[dict[str, Any], ...]
+    detection: tuple[dict[str, Any], ...] = ()
+    """This file's detection limits (:func:`detection_limits`), for ``report.md``."""
 
     def to_dict(self, config_path: str | None) -> dict[str, Any]:
         """The JSON of issue 12, exactly its keys."""
@@ -1511,6 +1569,120 @@ class CalibrationResult:
             },
             "gain": self.gain,
         }
+
+
+REFERENCE_MAGNITUDES: dict[str, dict[str, Any]] = {
+    "afterpulsing": {"prob": 0.005, "tau_s": 100e-9},
+    "timing_tail": {"fraction": 0.05, "tau_s": 1e-9},
+    "stray_light": {"delay_s": 10e-9, "photons_per_cycle": 0.005},
+    "ghost": {"delay_s": 3e-9, "ratio": 0.05},
+    "tdc_phase_skew": {"offsets_s": [20e-12 * (-1) ** p for p in range(_N_PHASES)]},
+}
+"""The magnitude at which :func:`detection_limits` asks whether a file could show an
+effect: the small ends of issue 12's ranges (a phase skew of 20 ps rms, alternating).
+``dead_time_model``: each other model at the configured dead time."""
+
+
+def detection_limits(
+    models: Sequence[RunModel],
+    base: Fit,
+    threshold: float = 10.0,
+    candidates: Sequence[str] = tuple(CANDIDATES),
+) -> list[dict[str, Any]]:
+    r"""What this file could have shown: each candidate's Asimov delta statistic at
+    :data:`REFERENCE_MAGNITUDES`, against what naming it needs.
+
+    The Asimov data set (Cowan, Cranmer, Gross & Vitells, EPJ C 71, 1554 (2011)) is the
+    expected histogram with the effect, :math:`\mu_A`, at the baseline's nuisances; its
+    delta statistic is the baseline's statistic on it with the nuisances refitted,
+    :math:`\min_\delta |r_0 + J \delta|^2` to first order: :math:`r_0` the residuals of
+    the baseline expectation against :math:`\mu_A` and the trace scales' prior terms,
+    :math:`J` their derivative in the nuisances and trace scales (forward differences,
+    steps of the baseline's errors), less the same minimum without the effect (the
+    priors' part alone). That costs one model evaluation per nuisance plus one per
+    entry (``benchmarks/calibrate_asimov.py`` refits instead). Below ``needed``
+    (threshold plus the candidate's BIC penalty) the effect at that magnitude cannot be
+    named from this file, however good the fit; it is the median of what a file with
+    the effect would show (docs/calibration.md, Detection power).
+
+    Returns
+    -------
+    list of dict
+        ``effect``, ``params``, ``asimov_delta_statistic``, ``needed`` and
+        ``median_named`` (the Asimov value above ``needed``: a file with the effect at
+        that magnitude would be named more often than not).
+    """
+    from spadscan.calibrate_fit import residuals
+
+    nuis = dict(base.nuisance)
+    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
+    mu0 = [m.expected(nuis) for m in models]
+    priors = trace_priors(models)
+    keys = [*NUISANCES, *(k for k in priors if k in nuis)]
+    steps = {"s_sig": 0.01, "s_bg": 0.01, "t_off": 10e-12}
+    dmu: list[list[np.ndarray]] = []
+    # the trace scales' priors: rows (eps - 1) / sigma of the residual vector
+    p0 = np.array([(nuis[k] - 1.0) / priors[k] for k in keys[len(NUISANCES) :]])
+    jp = np.zeros((p0.size, len(keys)))
+    for j, k in enumerate(keys):
+        h = float(base.errors.get(k) or 0.0) or steps.get(k, 0.01)
+        dmu.append(
+            [m.expected({**nuis, k: nuis[k] + h}) - mu for m, mu in zip(models, mu0, strict=True)]
+        )
+        if j >= len(NUISANCES):
+            jp[j - len(NUISANCES), j] = h / priors[k]
+    spad = models[0].config.spad
+    entries: list[tuple[str, dict[str, Any]]] = []
+    for name in candidates:
+        if name == "dead_time_model":
+            entries += [
+                (name, {"model": m, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)})
+                for m in DEAD_TIME_MODELS
+                if m != spad.dead_time_model
+            ]
+        elif name in REFERENCE_MAGNITUDES:
+            entries.append((name, dict(REFERENCE_MAGNITUDES[name])))
+    out: list[dict[str, Any]] = []
+    for name, values in entries:
+        r0: list[np.ndarray] = []
+        cols: list[list[np.ndarray]] = [[] for _ in keys]
+        asimov: float | None = None
+        try:
+            for i, m in enumerate(models):
+                run = m.run
+                mu_a = m.expected(nuis, [(name, values)])
+                m.run = dataclasses.replace(run, histogram=mu_a)
+                try:
+                    r = residuals(m, mu0[i])
+                    r0.append(r)
+                    for j in range(len(keys)):
+                        cols[j].append(residuals(m, mu0[i] + dmu[j][i]) - r)
+                finally:
+                    m.run = run
+            jac = np.vstack([np.column_stack([np.concatenate(c) for c in cols]), jp])
+            # min over the nuisances of the statistic with the effect, less the same
+            # without it (only the priors' rows then): both to first order
+            stats_ = []
+            for res in (
+                np.concatenate([*r0, p0]),
+                np.concatenate([np.zeros(jac.shape[0] - p0.size), p0]),
+            ):
+                delta = np.linalg.lstsq(jac, -res, rcond=None)[0]
+                stats_.append(float(np.sum((res + jac @ delta) ** 2)))
+            asimov = stats_[0] - stats_[1]
+        except Exception:  # a magnitude the simulator refuses on these runs: no limit
+            asimov = None
+        need = threshold + _ic_penalty(_n_effect_params((name, values)), n_bins)
+        out.append(
+            {
+                "effect": name,
+                "params": {p: v for p, v in values.items() if p != "held"},
+                "asimov_delta_statistic": asimov,
+                "needed": need,
+                "median_named": None if asimov is None else asimov > need,
+            }
+        )
+    return out
 
 
 DEFAULT_THRESHOLD = 10.0
@@ -1583,6 +1755,7 @@ def _calibrate(
     tick(1)
     base_gof = gof(models, base)
     structure = residual_structure(models, base)
+    detection = detection_limits(models, base, threshold, candidates)
     current = base
     named: list[str] = []
     ranked: list[CandidateResult] = []
@@ -1650,6 +1823,7 @@ def _calibrate(
         gain=gain,
         threshold=threshold,
         steps=tuple(steps),
+        detection=tuple(detection),
     )
 
 

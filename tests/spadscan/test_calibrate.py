@@ -8,6 +8,7 @@ full matrix over the catalogue and seeds is ``benchmarks/bench_calibrate.py``.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -108,6 +109,10 @@ def test_cli_json_has_exactly_the_issue_keys_and_writes_a_config(files, tmp_path
     names = {p.name for p in out.iterdir()}
     assert {"calibrated.toml", "report.md", "calibration.json", "figures"} <= names
     assert len(list((out / "figures").glob("*.png"))) == 4
+    # report.md: the file's detection limits of the candidates tried (here the ghost)
+    report = (out / "report.md").read_text()
+    assert "What this file could have shown" in report
+    assert "| ghost | delay_s=3e-09, ratio=0.05 |" in report
     # calibrated.toml is a config every command takes, and carries the ghost
     text = (out / "calibrated.toml").read_text()
     assert 'preset = "lab"' in text.splitlines()
@@ -306,3 +311,117 @@ def test_phase_skew_limits_are_the_domain_of_the_runs_bin() -> None:
         except ConfigError:
             accepted = False
         assert accepted == ok, amp
+
+
+# a white and a black plane at 2 m under 100 klux in multi_event: where the dead-time models
+# differ (Asimov delta statistics of a swap ~500-800, docs/calibration.md, Dead-time swap)
+PLAN_100KLUX = """
+cycles = 10000
+architecture = "multi_event"
+[grid]
+distances_m = [2.0]
+targets = { white = 0.99, black = 0.10 }
+ambients_w_m2 = { "100klux" = 19.62 }
+"""
+
+
+@pytest.fixture(scope="module")
+def dead_time_files(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("cal_dead_time")
+    plan = d / "plan.toml"
+    plan.write_text(PLAN_100KLUX)
+    out = {}
+    for name in ("clean", "paralyzable", "nonparalyzable"):
+        inject = [] if name == "clean" else ["--inject", f"dead_time_model:model={name}"]
+        path = d / f"{name}.h5"
+        rc = main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", "3",
+                   "--out", str(path), "-q"])  # fmt: skip
+        assert rc == 0
+        out[name] = path
+    return out
+
+
+@pytest.mark.parametrize("model", ["paralyzable", "nonparalyzable"])
+def test_either_dead_time_swap_is_named_with_its_model(dead_time_files, model) -> None:
+    """The lab preset is passive; a file made with either other model names the swap and
+    that model. The candidate's penalty counts what was fitted: none at the configured
+    dead time (``dead_time_s`` reported without error), one with it free."""
+    models = cal.build_models(read_measurement(dead_time_files[model]), seed=1)
+    r = cal.calibrate(models, max_effects=1, candidates=("dead_time_model", "stray_light"))
+    assert r.named == ("dead_time_model",)
+    c = next(c for c in r.candidates if c.effect == "dead_time_model")
+    assert c.params["model"] == model and c.joint
+    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
+    assert c.delta_ic == pytest.approx(c.delta_statistic - c.n_params * math.log(n_bins))
+    if c.n_params == 0:
+        assert c.params["dead_time_s"] == models[0].config.spad.dead_time_s
+        assert c.param_errors["dead_time_s"] is None
+    else:
+        # the configured 10 ns was injected: within 4 reported errors
+        err = c.param_errors["dead_time_s"]
+        assert err > 0 and abs(c.params["dead_time_s"] - 10e-9) < 4 * err
+    assert r.gain["relative_gain"] > 0
+
+
+def test_a_clean_bright_file_names_no_dead_time_swap(dead_time_files) -> None:
+    models = cal.build_models(read_measurement(dead_time_files["clean"]), seed=1)
+    r = cal.calibrate(models, max_effects=1, candidates=("dead_time_model", "stray_light"))
+    assert r.named == ()
+    assert all(c.delta_ic <= r.threshold for c in r.candidates)
+
+
+def test_a_held_parameter_is_no_parameter_of_the_fit(files) -> None:
+    """``held``: the dead time stays at its given value and is not among the free keys."""
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    eff = [("dead_time_model", {"model": "paralyzable", "dead_time_s": 10e-9,
+                                "held": ("dead_time_s",)})]  # fmt: skip
+    f = cal.fit(models, eff)
+    assert set(f.free) == {*cal.NUISANCES, *cal.trace_priors(models)}
+    assert f.effects[0][1]["dead_time_s"] == 10e-9
+    assert cal._n_effect_params(f.effects[0]) == 0
+    assert cal._n_effect_params(("dead_time_model", {"model": "paralyzable"})) == 1
+
+
+def test_detection_limits_agree_with_the_refitted_asimov_value(files) -> None:
+    """The first-order Asimov delta statistic of ``detection_limits`` against the baseline
+    refitted on the noise-free expected histograms with the effect (Cowan et al. 2011), and
+    the structural zero: first_photon runs cannot show a dead-time swap (one conversion a
+    cycle, the SPAD recharged long before the next; docs/calibration.md)."""
+    import dataclasses
+
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    base = cal.fit(models)
+    lims = {(d["effect"], d["params"].get("model")): d for d in cal.detection_limits(models, base)}
+    dead = [d for (e, _), d in lims.items() if e == "dead_time_model"]
+    assert len(dead) == 2 and all(d["asimov_delta_statistic"] < 0.5 for d in dead)
+    assert all(d["median_named"] is False and d["needed"] == 10.0 for d in dead)
+    ghost = lims[("ghost", None)]
+    saved = [m.run for m in models]
+    refits = []
+    try:
+        for effects in ([], [("ghost", ghost["params"])]):
+            for m in models:
+                m.run = dataclasses.replace(m.run, histogram=m.expected(base.nuisance, effects))
+            refits.append(cal.fit(models, start=base.values).statistic)
+    finally:
+        for m, run in zip(models, saved, strict=True):
+            m.run = run
+            m.cache.clear()
+    # the baseline refitted on the Asimov data, less its refit without the effect (the
+    # trace scales' priors only)
+    refit = refits[1] - refits[0]
+    assert ghost["asimov_delta_statistic"] == pytest.approx(refit, rel=0.03)
+    assert ghost["median_named"] == (refit > ghost["needed"])
+
+
+def test_a_negative_start_warns_nothing(files) -> None:
+    """The fit's coordinates of a parameter not fitted in its logarithm are not logs: a
+    negative start (t_off < 0, as every joint refit after a baseline with t_off < 0) used
+    to print 'spadscan: warning: invalid value encountered in log'."""
+    import warnings
+
+    models = cal.build_models(read_measurement(files["clean"]), seed=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        f = cal.fit(models, start={"t_off": -20e-12}, fix=("s_sig", "s_bg"))
+    assert "t_off" in f.free and "s_sig" not in f.free
