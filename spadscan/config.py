@@ -43,6 +43,7 @@ __all__ = [
     "TargetParams",
     "PRESETS",
     "SCAN_PATTERNS",
+    "LINE_BACKGROUNDS",
     "SECTIONS",
     "load_config",
     "parse_set",
@@ -53,6 +54,7 @@ __all__ = [
 
 
 SCAN_PATTERNS: tuple[str, ...] = ("line", "raster")
+LINE_BACKGROUNDS: tuple[str, ...] = ("adaptive", "ratio")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -162,18 +164,30 @@ class NumericsParams:
         Fine time grid of the photon flux [50 ps].
     threads : int
         Threads that share a ray batch; 0 = one per core [0].
+    line_background : str
+        Each SPAD's background coupling in a line scan's column: ``adaptive``, the
+        quadrature of the SPADs' image refined at edges (every SPAD within ~2 % rms on
+        the street, ~+0.5 CPU-s a default frame), or ``ratio``, the column's ~5 rays
+        per SPAD scaled by a traced geometry (faster, 11-20 % rms at textures and
+        edges; ``benchmarks/bench_background.py``, docs/scan.md) [adaptive].
     """
 
     rays: int = 200_000
     max_specular_bounces: int = 4
     time_step_s: float = 50e-12
     threads: int = 0
+    line_background: str = "adaptive"
 
     def __post_init__(self) -> None:
         check_range("numerics.rays", self.rays, 1)
         check_range("numerics.max_specular_bounces", self.max_specular_bounces, 1, 16)
         check_range("numerics.time_step_s", self.time_step_s, 0.0, 1e-9, low_open=True)
         check_range("numerics.threads", self.threads, 0, 256)
+        if self.line_background not in LINE_BACKGROUNDS:
+            raise ConfigError(
+                f"numerics.line_background = {self.line_background!r} is unknown; "
+                f"valid: {', '.join(LINE_BACKGROUNDS)}"
+            )
 
 
 # Section name -> "module:Class". Imported lazily so that reading a config never

@@ -259,9 +259,10 @@ class ScanContext:
             ctx._row_order = _rows_by_elevation(ctx.instrument)
             _ = ctx.line_beam  # made once, before the workers fork
             _ = ctx.instrument.image_blur_m
-            from raycast.estimator import background_quadrature
+            if single.numerics.line_background == "adaptive":
+                from raycast.estimator import background_quadrature
 
-            background_quadrature(ctx.instrument)  # the per-SPAD background's rays, once
+                background_quadrature(ctx.instrument)  # the per-SPAD background's rays, once
         return ctx
 
     @functools.cached_property
@@ -345,7 +346,8 @@ def _position(
             pose=pose,
             # a line column has ~5 rays per SPAD: each SPAD's background from the
             # adaptive quadrature of its image (raycast.estimator.adaptive_background)
-            background="adaptive" if ctx.plan.pattern == "line" else "rays",
+            # or, by choice, the cheaper ratio estimator
+            background=config.numerics.line_background if ctx.plan.pattern == "line" else "rays",
         )
     flux = flux_from_response(response, config, timer)
     while ctx.compile_helpers:

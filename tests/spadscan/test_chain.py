@@ -92,7 +92,8 @@ def test_a_lab_point_is_the_chain_cut_into_measurements(lab_flux) -> None:
     assert np.isfinite(result.range_m).any()
 
 
-def test_a_scan_column_is_the_chain_on_its_flux() -> None:
+@pytest.mark.parametrize("line_background", ["adaptive", "ratio"])
+def test_a_scan_column_is_the_chain_on_its_flux(line_background: str) -> None:
     from raycast.brdf import lambertian
     from raycast.estimator import trace_position
     from raycast.geometry import Pose
@@ -104,7 +105,12 @@ def test_a_scan_column_is_the_chain_on_its_flux() -> None:
         load_config(
             "automotive",
             None,
-            ["scan.fov_x_deg=1.0", "numerics.rays=2000", "scan.cycles_per_position=40"],
+            [
+                "scan.fov_x_deg=1.0",
+                "numerics.rays=2000",
+                "scan.cycles_per_position=40",
+                f"numerics.line_background={line_background}",
+            ],
         )
     )
     plane = plane_target(
@@ -125,7 +131,7 @@ def test_a_scan_column_is_the_chain_on_its_flux() -> None:
         forward_rays=0,
         illumination=ctx.line_beam,
         pose=Pose.azimuth_elevation(float(ctx.plan.azimuth_rad[1])),
-        background="adaptive",  # a line column's per-SPAD background (docs/scan.md)
+        background=line_background,  # a line column's per-SPAD background (docs/scan.md)
     )
     chain = run_chain(
         flux_from_response(response, ctx.config),
