@@ -30,19 +30,28 @@ SETS = ["--set", "tdc.window_s=40e-9", "--set", "numerics.rays=50000"]
 GHOST = {"delay_s": 3e-9, "ratio": 0.3}
 
 
-@pytest.fixture(scope="module")
-def files(tmp_path_factory) -> dict[str, Path]:
-    d = tmp_path_factory.mktemp("cal")
+def _synth_files(
+    d: Path, plan_text: str, injects: dict[str, list[str]], seed: int
+) -> dict[str, Path]:
+    """One ``synth-measurement`` file per name in ``d``, on the plan ``plan_text``."""
     plan = d / "plan.toml"
-    plan.write_text(PLAN)
+    plan.write_text(plan_text)
     out = {}
-    for name, inject in (("clean", []), ("ghost", ["--inject", "ghost:delay_s=3e-9,ratio=0.3"])):
+    for name, inject in injects.items():
         path = d / f"{name}.h5"
-        rc = main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", "3",
+        rc = main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", str(seed),
                    "--out", str(path), "-q"])  # fmt: skip
         assert rc == 0
         out[name] = path
     return out
+
+
+GHOST_INJECT = {"clean": [], "ghost": ["--inject", "ghost:delay_s=3e-9,ratio=0.3"]}
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict[str, Path]:
+    return _synth_files(tmp_path_factory.mktemp("cal"), PLAN, GHOST_INJECT, seed=3)
 
 
 def _calibrate(path: Path, workers: int = 1) -> cal.CalibrationResult:
@@ -173,16 +182,7 @@ SST_PLAN = (
 
 @pytest.fixture(scope="module")
 def sst_files(tmp_path_factory) -> dict[str, Path]:
-    d = tmp_path_factory.mktemp("cal_sst")
-    plan = d / "plan.toml"
-    plan.write_text(SST_PLAN)
-    out = {}
-    for name, inject in (("clean", []), ("ghost", ["--inject", "ghost:delay_s=3e-9,ratio=0.3"])):
-        path = d / f"{name}.h5"
-        assert main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", "2",
-                     "--out", str(path), "-q"]) == 0  # fmt: skip
-        out[name] = path
-    return out
+    return _synth_files(tmp_path_factory.mktemp("cal_sst"), SST_PLAN, GHOST_INJECT, seed=2)
 
 
 def test_sst_runs_through_with_the_chain_covariance(sst_files) -> None:
@@ -327,18 +327,10 @@ ambients_w_m2 = { "100klux" = 19.62 }
 
 @pytest.fixture(scope="module")
 def dead_time_files(tmp_path_factory) -> dict[str, Path]:
-    d = tmp_path_factory.mktemp("cal_dead_time")
-    plan = d / "plan.toml"
-    plan.write_text(PLAN_100KLUX)
-    out = {}
-    for name in ("clean", "paralyzable", "nonparalyzable"):
-        inject = [] if name == "clean" else ["--inject", f"dead_time_model:model={name}"]
-        path = d / f"{name}.h5"
-        rc = main(["synth-measurement", "--plan", str(plan), *SETS, *inject, "--seed", "3",
-                   "--out", str(path), "-q"])  # fmt: skip
-        assert rc == 0
-        out[name] = path
-    return out
+    injects: dict[str, list[str]] = {"clean": []} | {
+        m: ["--inject", f"dead_time_model:model={m}"] for m in ("paralyzable", "nonparalyzable")
+    }
+    return _synth_files(tmp_path_factory.mktemp("cal_dead_time"), PLAN_100KLUX, injects, seed=3)
 
 
 @pytest.mark.parametrize("model", ["paralyzable", "nonparalyzable"])
