@@ -224,6 +224,14 @@ def _importtime(cmd: list[str], env: dict[str, str]) -> dict[str, float]:
     return dict(sorted(per.items(), key=lambda kv: -kv[1]))
 
 
+def _python_json(args: list[str], cache: str) -> dict:
+    """A Python child's result: the JSON document on the last line of its stdout."""
+    proc = subprocess.run(
+        [sys.executable, *args], env=_env(cache), capture_output=True, text=True, check=True
+    )
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def _cli_json(cache: str, args: list[str]) -> dict:
     _wall, proc = _timed([*CLI, *args, "--json", "-"], _env(cache))
     return json.loads(proc.stdout)
@@ -257,14 +265,7 @@ def main() -> None:
     if args.compile_profile:
         fresh = tempfile.mkdtemp(prefix="spadscan-numba-")
         try:
-            proc = subprocess.run(
-                [sys.executable, "-c", _COMPILE],
-                env=_env(fresh),
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-            doc["compile_one_column"] = json.loads(proc.stdout.strip().splitlines()[-1])
+            doc["compile_one_column"] = _python_json(["-c", _COMPILE], fresh)
         finally:
             shutil.rmtree(fresh, ignore_errors=True)
     if args.fresh_install:
@@ -279,16 +280,7 @@ def main() -> None:
         best = min(warm, key=lambda r: r["command_wall_s"])
         doc["scan_warm"] = best
         doc["scan_warm_command_wall_s_all_runs"] = [r["command_wall_s"] for r in warm]
-        runs = []
-        for _ in range(n):
-            proc = subprocess.run(
-                [sys.executable, "-c", _WRITERS],
-                env=_env(cache),
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-            runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        runs = [_python_json(["-c", _WRITERS], cache) for _ in range(n)]
         doc["writers_s"] = {k: min(r[k] for r in runs) for k in runs[0]}
         imp = [
             _importtime([sys.executable, "-c", "import spadscan.cli"], _env(cache))
@@ -332,7 +324,7 @@ def main() -> None:
                     text=True,
                     check=True,
                 )
-                out = json.loads(proc.stdout)
+                out = json.loads(proc.stdout)  # an indented document, not one line
                 for key in keys:
                     rates[f"{name}{' ' + ' '.join(extra) if extra else ''}:{key}"] = out[key]
                 if name == "bench_detector.py" and not extra:
