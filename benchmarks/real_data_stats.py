@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -241,20 +242,16 @@ def tmf8820_shapes() -> dict:
     return out
 
 
-def tmf8829() -> dict:
-    log = read_tmf8829(DATA / "tmf8829" / "tmf8829_log_1770799073.json.gz")
-    h = log.zone_histograms[:, :, 0, :].astype(float)  # one histogram per row (16 identical)
-    ref = log.reference_histograms.astype(float)
-    ref_pos = [subbin_peak(r, int(np.argmax(r)), 0.0) for r in ref.reshape(-1, ref.shape[-1])]
-    dist = log.distances_m[..., 0]
-    nonzero = int((h[..., 55:] != 0).sum())
-    best = None
-    per_col = {}
-    for c in range(16):
-        depths = dist[:, :, c][:, None, :]  # (frames, 1, rows)
-        bg = np.median(h[:, :, 30:50], axis=2)
-        fit = bin_width_fit(h, depths, bg, 0.12, 3.0)
-        per_col[c] = {
+def _readings(
+    h: np.ndarray, bg: np.ndarray, depths: list[np.ndarray]
+) -> tuple[dict[int, dict[str, Any]], tuple[int, dict[str, Any]] | None]:
+    """The bin-width fit of each reading of the histograms (``depths[k]``: the reported
+    distances, (frames, 1, histograms)), and the best one of those that match >= 300 peaks."""
+    per: dict[int, dict[str, Any]] = {}
+    best: tuple[int, dict[str, Any]] | None = None
+    for k, d in enumerate(depths):
+        fit = bin_width_fit(h, d, bg, 0.12, 3.0)
+        per[k] = {
             "rms_bins": round(fit["residual_rms_bins"], 3),
             "matches": fit["matched_peaks"],
             "bin_m": round(fit["bin_m"], 5),
@@ -263,24 +260,22 @@ def tmf8829() -> dict:
         if fit["matched_peaks"] >= 300 and (
             best is None or fit["residual_rms_bins"] < best[1]["residual_rms_bins"]
         ):
-            best = (c, fit)
-    # the other reading (issue 13): histogram i is zone (row R, column i) for one zone row R
-    per_zone_row = {}
-    best_row = None
-    for zr in range(16):
-        depths = dist[:, zr, :][:, None, :]  # (frames, 1, histogram index = column)
-        bg = np.median(h[:, :, 30:50], axis=2)
-        fit = bin_width_fit(h, depths, bg, 0.12, 3.0)
-        per_zone_row[zr] = {
-            "rms_bins": round(fit["residual_rms_bins"], 3),
-            "matches": fit["matched_peaks"],
-            "bin_m": round(fit["bin_m"], 5),
-            "zero_bin": round(fit["zero_distance_bin"], 3),
-        }
-        if fit["matched_peaks"] >= 300 and (
-            best_row is None or fit["residual_rms_bins"] < best_row[1]["residual_rms_bins"]
-        ):
-            best_row = (zr, fit)
+            best = (k, fit)
+    return per, best
+
+
+def tmf8829() -> dict:
+    log = read_tmf8829(DATA / "tmf8829" / "tmf8829_log_1770799073.json.gz")
+    h = log.zone_histograms[:, :, 0, :].astype(float)  # one histogram per row (16 identical)
+    ref = log.reference_histograms.astype(float)
+    ref_pos = [subbin_peak(r, int(np.argmax(r)), 0.0) for r in ref.reshape(-1, ref.shape[-1])]
+    dist = log.distances_m[..., 0]
+    nonzero = int((h[..., 55:] != 0).sum())
+    bg = np.median(h[:, :, 30:50], axis=2)
+    # histogram i as zone (row i, column C) for one zone column C ...
+    per_col, best = _readings(h, bg, [dist[:, :, c][:, None, :] for c in range(16)])
+    # ... or the other reading (issue 13): histogram i is zone (row R, column i)
+    per_zone_row, best_row = _readings(h, bg, [dist[:, zr, :][:, None, :] for zr in range(16)])
     # the zones' directions: the reported positions are a pinhole projection of each zone
     xyz = np.stack([f.xyz_m[..., 0, :] for f in log.frames])  # (frames, rows, cols, 3)
     tx = np.nanmedian(xyz[..., 0] / xyz[..., 2], axis=(0, 1))  # per column
