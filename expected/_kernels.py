@@ -47,6 +47,60 @@ _SMALL = 0.05
 _TINY = 1e-3
 
 
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _cell_survivals(r, cl, ea, surv):  # pragma: no cover - numba
+    """Each cell's survival over a step of ``r`` carriers, ``exp(-r (1 - cl_j)) ea_j``, into
+    ``surv`` (``exp(r cl)`` as a Taylor polynomial below ``_SMALL``: :func:`advance_cycle`)."""
+    n_c = cl.shape[0]
+    if r < _TINY:
+        er = math.exp(-r)
+        for j in range(n_c):
+            y = r * cl[j]
+            p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0))))
+            surv[j] = er * p * ea[j]
+    elif r < _SMALL:
+        er = math.exp(-r)
+        for j in range(n_c):
+            y = r * cl[j]
+            p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
+                1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
+            surv[j] = er * p * ea[j]
+    else:
+        for j in range(n_c):
+            surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
+
+
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _tail_avalanches(r, tail, tail_kappa, ap_rate):  # pragma: no cover - numba
+    """The avalanches of the ready tail in a step, ``tail[0] (1 - exp(-h))``, ``h`` its
+    hazard from ``r`` carriers and the pending traps' releases."""
+    g_t = 1.0 - tail[1] * tail_kappa
+    h_t = r * g_t
+    for c in range(ap_rate.shape[0]):
+        h_t += g_t * ap_rate[c] * tail[2 + c]
+    if h_t < _TINY:
+        # -expm1(-h) to degree 5 (error below 1e-3**6 / 6! = 1.4e-21)
+        return tail[0] * (h_t * (1.0 - h_t * (0.5 - h_t * (1.0 / 6.0 - h_t * (
+            1.0 / 24.0 - h_t * (1.0 / 120.0))))))  # fmt: skip
+    return tail[0] * -math.expm1(-h_t)
+
+
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _tail_join(tail, in_t, tail_cin, tail_rho, ap_cin, ap_rho):  # pragma: no cover - numba
+    """The oldest cell's mass ``in_t`` joins the tail (its carrier and trap weights averaged
+    by mass), then the weights decay one step."""
+    n_tr = ap_cin.shape[0]
+    tot = tail[0] + in_t
+    if tot > 0.0:
+        tail[1] = (tail[0] * tail[1] + in_t * tail_cin) / tot
+        for c in range(n_tr):
+            tail[2 + c] = (tail[0] * tail[2 + c] + in_t * ap_cin[c]) / tot
+    tail[0] = tot
+    tail[1] *= tail_rho
+    for c in range(n_tr):
+        tail[2 + c] *= ap_rho[c]
+
+
 @njit(cache=True, nogil=True, fastmath=True)
 def advance_cycle(
     rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, paralyzable,
@@ -70,7 +124,6 @@ def advance_cycle(
     into the other of two buffers (swapped: no copy, no loop-carried dependence).
     """
     n_c = u.shape[0]
-    n_tr = ap_rate.shape[0]
     surv = np.empty(n_c)
     cur = np.empty(n_c + 1)
     nxt = np.empty(n_c + 1)
@@ -80,32 +133,8 @@ def advance_cycle(
         r = rk[k]
         if r != r_prev:
             r_prev = r
-            if r < _TINY:
-                er = math.exp(-r)
-                for j in range(n_c):
-                    y = r * cl[j]
-                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0))))
-                    surv[j] = er * p * ea[j]
-            elif r < _SMALL:
-                er = math.exp(-r)
-                for j in range(n_c):
-                    y = r * cl[j]
-                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
-                        1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
-                    surv[j] = er * p * ea[j]
-            else:
-                for j in range(n_c):
-                    surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
-        g_t = 1.0 - tail[1] * tail_kappa
-        h_t = r * g_t
-        for c in range(n_tr):
-            h_t += g_t * ap_rate[c] * tail[2 + c]
-        if h_t < _TINY:
-            # -expm1(-h) to degree 5 (error below 1e-3**6 / 6! = 1.4e-21)
-            a_t = tail[0] * (h_t * (1.0 - h_t * (0.5 - h_t * (1.0 / 6.0 - h_t * (
-                1.0 / 24.0 - h_t * (1.0 / 120.0))))))  # fmt: skip
-        else:
-            a_t = tail[0] * -math.expm1(-h_t)
+            _cell_survivals(r, cl, ea, surv)
+        a_t = _tail_avalanches(r, tail, tail_kappa, ap_rate)
         # the cells: observables at the start of the step, then every cell moves one age on
         high = 0.0
         av = a_t
@@ -128,15 +157,7 @@ def advance_cycle(
         in_t = nxt[n_c]
         tail[0] -= a_t
         out_high[k] = high
-        tot = tail[0] + in_t
-        if tot > 0.0:
-            tail[1] = (tail[0] * tail[1] + in_t * tail_cin) / tot
-            for c in range(n_tr):
-                tail[2 + c] = (tail[0] * tail[2 + c] + in_t * ap_cin[c]) / tot
-        tail[0] = tot
-        tail[1] *= tail_rho
-        for c in range(n_tr):
-            tail[2 + c] *= ap_rho[c]
+        _tail_join(tail, in_t, tail_cin, tail_rho, ap_cin, ap_rho)
         # every avalanche restarts the age (paralyzable: every arrival, edge or restart)
         nxt[0] = (av - edge) if absorb else av
         out_av[k] = av
@@ -603,31 +624,8 @@ def _advance_traps(
             out_e[c, k] = e
         if r != r_prev:
             r_prev = r
-            if r < _TINY:
-                er = math.exp(-r)
-                for j in range(n_c):
-                    y = r * cl[j]
-                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0))))
-                    surv[j] = er * p * ea[j]
-            elif r < _SMALL:
-                er = math.exp(-r)
-                for j in range(n_c):
-                    y = r * cl[j]
-                    p = 1.0 + y * (1.0 + y * (0.5 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (
-                        1.0 / 120.0 + y * (1.0 / 720.0))))))  # fmt: skip
-                    surv[j] = er * p * ea[j]
-            else:
-                for j in range(n_c):
-                    surv[j] = math.exp(-r * (1.0 - cl[j])) * ea[j]
-        g_t = 1.0 - tail[1] * tail_kappa
-        h_t = r * g_t
-        for c in range(n_tr):
-            h_t += g_t * ap_rate[c] * tail[2 + c]
-        if h_t < _TINY:
-            a_t = tail[0] * (h_t * (1.0 - h_t * (0.5 - h_t * (1.0 / 6.0 - h_t * (
-                1.0 / 24.0 - h_t * (1.0 / 120.0))))))  # fmt: skip
-        else:
-            a_t = tail[0] * -math.expm1(-h_t)
+            _cell_survivals(r, cl, ea, surv)
+        a_t = _tail_avalanches(r, tail, tail_kappa, ap_rate)
         high = 0.0
         av = a_t
         edge = a_t
@@ -646,15 +644,7 @@ def _advance_traps(
         in_t = nxt[n_c]
         tail[0] -= a_t
         out_high[k] = high
-        tot = tail[0] + in_t
-        if tot > 0.0:
-            tail[1] = (tail[0] * tail[1] + in_t * tail_cin) / tot
-            for c in range(n_tr):
-                tail[2 + c] = (tail[0] * tail[2 + c] + in_t * ap_cin[c]) / tot
-        tail[0] = tot
-        tail[1] *= tail_rho
-        for c in range(n_tr):
-            tail[2 + c] *= ap_rho[c]
+        _tail_join(tail, in_t, tail_cin, tail_rho, ap_cin, ap_rho)
         nxt[0] = av
         out_av[k] = av
         out_edge[k] = edge
