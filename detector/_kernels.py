@@ -412,23 +412,45 @@ def _spad_pieces(
 
 @njit(cache=True, nogil=True)
 def stable_order(keys):  # pragma: no cover - numba
-    """``np.argsort(keys, kind="stable")`` for finite keys: a bottom-up merge sort.
+    """``np.argsort(keys, kind="stable")`` for finite keys: a natural merge sort.
 
-    Equal keys keep their order (a right-hand element goes first only when
-    strictly smaller), so the permutation is the one of numpy's stable sort,
-    element for element. Written out because numba's ``argsort`` mergesort
-    costs ~2 s of compilation for one short loop's work.
+    The input's maximal non-decreasing runs are found first, then neighbouring
+    runs are merged pairwise until one is left (bottom-up, as a merge sort
+    from runs of one, which it equals on input without order). Equal keys keep
+    their order (a right-hand element goes first only when strictly smaller),
+    so the permutation is the one of numpy's stable sort, element for element:
+    a stable sort's permutation is unique. The events of :func:`fold_signal`'s
+    sweep are one sorted run per signal row (or winding), so this costs
+    ``n log2(runs)`` instead of ``n log2(n)``. Written out because numba's
+    ``argsort`` mergesort costs ~2 s of compilation for one short loop's work.
     """
     n = keys.shape[0]
     a = np.empty(n, np.int64)
     for i in range(n):
         a[i] = i
+    if n < 2:
+        return a
+    # run r is a[bounds[r]:bounds[r + 1]] (at most n runs)
+    bounds = np.empty(n + 1, np.int64)
+    bounds[0] = 0
+    n_runs = 0
+    for i in range(1, n):
+        if keys[i] < keys[i - 1]:
+            n_runs += 1
+            bounds[n_runs] = i
+    n_runs += 1
+    bounds[n_runs] = n
+    if n_runs <= 1:
+        return a
     b = np.empty(n, np.int64)
-    width = 1
-    while width < n:
-        for lo in range(0, n, 2 * width):
-            mid = min(lo + width, n)
-            hi = min(lo + 2 * width, n)
+    while n_runs > 1:
+        merged = 0
+        for r in range(0, n_runs, 2):
+            lo = bounds[r]
+            mid = bounds[r + 1]
+            hi = bounds[r + 2] if r + 2 <= n_runs else mid
+            bounds[merged] = lo  # read above before written: merged <= r / 2
+            merged += 1
             i = lo
             j = mid
             k = lo
@@ -448,8 +470,9 @@ def stable_order(keys):  # pragma: no cover - numba
                 b[k] = a[j]
                 j += 1
                 k += 1
+        bounds[merged] = n
+        n_runs = merged
         a, b = b, a
-        width *= 2
     return a
 
 

@@ -110,12 +110,16 @@ def test_fold_signal_matches_numpy_windings():
 
 def test_stable_order_is_numpys_stable_argsort():
     """fold_signal's hand-written merge sort gives numpy's stable permutation, ties
-    (many equal keys, signed zeros) in input order, for lengths around powers of two."""
+    (many equal keys, signed zeros) in input order, for lengths around powers of two,
+    and for inputs made of sorted runs (its sweep's events: one run per signal row)
+    with ties across the runs, 1 to 9 runs (odd counts leave a run unmerged in a pass)."""
     rng = np.random.default_rng(7)
     for n in (0, 1, 2, 3, 7, 8, 9, 31, 64, 65, 1000):
         keys = rng.integers(0, max(1, n // 3), n).astype(np.float64) * 1e-9
         keys[rng.random(n) < 0.1] = -0.0
-        for k in (keys, rng.random(n), np.sort(keys), np.sort(keys)[::-1].copy()):
+        cut = np.sort(rng.integers(0, n + 1, rng.integers(0, 9)))
+        runs = np.concatenate([np.sort(part) for part in np.split(keys, cut)])
+        for k in (keys, rng.random(n), np.sort(keys), np.sort(keys)[::-1].copy(), runs):
             got = _kernels.stable_order(k)
             np.testing.assert_array_equal(got, np.argsort(k, kind="stable"))
             np.testing.assert_array_equal(got, _kernels.stable_order.py_func(k))
