@@ -174,7 +174,10 @@ class LineBeam:
     @cached_property
     def cross_axis(self) -> np.ndarray:
         """Unit direction across the line, ``fan_axis x direction``. Read-only."""
-        axis = np.cross(self.fan_axis, self.direction)
+        # np.cross's products and differences, written out (np.cross of two 3-vectors
+        # costs ~30 us of argument handling, once per scan column)
+        (a0, a1, a2), (b0, b1, b2) = self.fan_axis.tolist(), self.direction.tolist()
+        axis = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
         axis.flags.writeable = False
         return axis
 

@@ -153,6 +153,16 @@ class _PupilSampling:
 
     @classmethod
     def of(cls, instrument: Instrument) -> _PupilSampling:
+        """The sampling of ``instrument`` (cached on it: it depends on the instrument only)."""
+        cached = instrument.__dict__.get("_pupil_sampling")
+        if cached is not None:
+            return cached
+        sampling = cls._of(instrument)
+        instrument.__dict__["_pupil_sampling"] = sampling
+        return sampling
+
+    @classmethod
+    def _of(cls, instrument: Instrument) -> _PupilSampling:
         layout = instrument.layout
         centre, radius = instrument.pupil
         e1, e2 = instrument.beam.transverse_axes()
