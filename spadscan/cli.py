@@ -264,5 +264,25 @@ def _run(args: argparse.Namespace) -> int:
         return 2
 
 
+def run_as_main() -> None:
+    """``python -m spadscan.cli``: exit with :func:`main`'s code.
+
+    CPython (3.8 to at least 3.11, ``Python/pythonrun.c``, ``run_eval_code_obj``) sets
+    its "unhandled Ctrl-C" flag whenever a ``KeyboardInterrupt`` leaves an ``exec`` of a
+    string (dataclasses, numba and others generate code that way), even when a caller
+    catches it later, and only the next such ``exec`` clears it. Under ``python -m`` the
+    interpreter checks that flag at exit (``Modules/main.c``, ``Py_RunMain``) and kills
+    itself with SIGINT: an interrupt that :func:`main` had handled, printed as one line
+    and turned into 130 came back as death by signal (-2) when the Ctrl-C landed inside
+    such generated code. An ``exec`` of our own clears the stale flag. The console
+    script ``spadscan`` runs as a file, whose exit path does not look at the flag.
+    """
+    try:
+        code = main()
+    finally:
+        exec("pass")  # clears the stale flag (above): not a KeyboardInterrupt of ours
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run_as_main()

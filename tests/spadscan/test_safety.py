@@ -478,3 +478,25 @@ def test_an_ignored_sigint_stays_ignored_while_starting() -> None:
             _start(build)
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_python_m_keeps_130_after_an_interrupt_left_generated_code(tmp_path: Path) -> None:
+    """A Ctrl-C that ``main`` handled (printed, 130) must not come back as death by
+    SIGINT under ``python -m``: CPython marks a ``KeyboardInterrupt`` that left an
+    ``exec`` of a string as unhandled, whoever caught it (seen once in ~50 Ctrl-Cs of
+    ``histogram``: "spadscan: interrupted" on stderr and return code -2)."""
+    (tmp_path / "interrupted_in_exec.py").write_text(
+        "import spadscan.cli as cli\n"
+        "def handled_interrupt():\n"
+        "    try:\n"
+        "        exec('raise KeyboardInterrupt')  # the interrupt inside generated code\n"
+        "    except KeyboardInterrupt:\n"
+        "        return 130\n"
+        "cli.main = handled_interrupt\n"
+        "cli.run_as_main()\n"
+    )
+    env = {**ENV, "PYTHONPATH": os.pathsep.join([str(tmp_path), ENV.get("PYTHONPATH", "")])}
+    done = subprocess.run(
+        [sys.executable, "-m", "interrupted_in_exec"], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 130, (done.returncode, done.stderr)
