@@ -26,6 +26,10 @@ def orthonormal_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(a, e1)
 
 
+_EYE = np.eye(3)
+_ORTHONORMAL_TOL = 1e-12 + 1e-5 * _EYE  # np.allclose's atol + rtol |I|, elementwise
+
+
 @dataclass(frozen=True, eq=False)
 class Pose:
     """A rigid placement of the instrument in the scene: ``x_scene = R x_inst + t``.
@@ -46,7 +50,9 @@ class Pose:
         t = np.asarray(self.translation_m, dtype=np.float64)
         if r.shape != (3, 3) or t.shape != (3,):
             raise ValueError("Pose needs a (3, 3) rotation and a (3,) translation")
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-12) or np.linalg.det(r) < 0:
+        # np.allclose(r @ r.T, I, atol=1e-12) written out (|a - b| <= atol + rtol |b|, rtol =
+        # 1e-5, NaN failing it): allclose's argument handling took ~30 us per scan column
+        if not bool((np.abs(r @ r.T - _EYE) <= _ORTHONORMAL_TOL).all()) or np.linalg.det(r) < 0:
             raise ValueError("Pose.rotation must be a proper rotation matrix")
         object.__setattr__(self, "rotation", r)
         object.__setattr__(self, "translation_m", t)
@@ -80,7 +86,16 @@ class Pose:
 
     def points(self, x: np.ndarray) -> np.ndarray:
         """Instrument-frame points (n, 3) or (3,) -> scene frame."""
-        return x @ self.rotation.T + self.translation_m
+        y = x @ self.rotation.T
+        if y.ndim != 2:
+            return y + self.translation_m
+        # y + t, added column by column into y (a new array): the same sums, without
+        # numpy's broadcast of a (3,) row over n rows (~8 ns per row, ~2 here)
+        t = self.translation_m
+        for k in range(y.shape[1]):
+            column = y[:, k]
+            column += t[k]
+        return y
 
     def directions(self, d: np.ndarray) -> np.ndarray:
         """Instrument-frame directions -> scene frame."""
