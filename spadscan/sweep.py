@@ -92,6 +92,13 @@ DETECTION_LEVEL = 0.9
 POINT_FORMAT = "spadscan.sweep.point/1"
 PROGRESS_INTERVAL_S = 5.0  # one progress line this often when stderr is not a terminal
 PACKAGES = ("spadbase", "raycast", "optics", "detector", "tdc", "spadscan")
+# Dask's nanny starts its workers with glibc's MALLOC_TRIM_THRESHOLD_=65536 (to hand
+# freed memory back to the OS; distributed.yaml, nanny.pre-spawn-environ). A point
+# allocates and frees arrays of megabytes for every measurement, and with that
+# threshold each one comes back as fresh pages: ~6x the minor page faults and ~15-20 %
+# more CPU a point (measured: docs/sweep.md, Cost). The workers keep glibc's default (or the
+# variable as the user set it, which they inherit).
+_TRIM_KEY = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 
 
 class SweepError(SpadscanError):
@@ -201,6 +208,7 @@ def open_engine(scheduler: str | None, workers: int | None) -> Iterator[tuple[An
     """
     import logging
 
+    import dask
     from distributed import Client, LocalCluster
 
     t0 = time.perf_counter()
@@ -208,7 +216,7 @@ def open_engine(scheduler: str | None, workers: int | None) -> Iterator[tuple[An
         n = default_workers() if workers is None else workers
         # single-threaded processes: the kernels release the GIL but the Python between them
         # does not, and a point never shares its worker; no dashboard (no port to collide on)
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), dask.config.set({_TRIM_KEY: None}):
             # the scheduler's HTTP server takes another port when 8787 is busy: not our concern
             warnings.filterwarnings("ignore", message="Port .* is already in use")
             cluster_cm = LocalCluster(

@@ -475,3 +475,19 @@ def test_sigterm_closes_the_local_cluster(tmp_path) -> None:
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive
     assert not (tmp_path / "out" / "sweep.json").exists()
+
+
+def test_local_workers_keep_glibcs_malloc_trimming(monkeypatch) -> None:
+    """Dask's nanny would start the workers with MALLOC_TRIM_THRESHOLD_=65536, which
+    costs a point ~15-20 % more CPU in page faults (docs/sweep.md); ours do not get it,
+    and a value the user set is what they inherit."""
+    from spadscan.sweep import open_engine
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with open_engine(None, 1) as (client, _):
+        (seen,) = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()
+    assert seen is None
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "1048576")
+    with open_engine(None, 1) as (client, _):
+        (seen,) = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()
+    assert seen == "1048576"
