@@ -739,52 +739,90 @@ def tree_level(
     probe_f,
     step,
     tolerance,
+    rel_error,
     split,
     indptr,
     spad,
     weight,
     out,
+    acc_var,
 ):
-    """One level of ``estimator.adaptive_background``'s quadtree.
+    r"""One level of ``estimator.adaptive_background``'s quadtree.
 
     (``ia``, ``ib``) are the cells to decide on a grid ``ny`` cells wide, ``own``
-    their factors; with ``split``, ``level`` holds the factors of all the
+    their factors. With ``split``, ``level`` holds the factors of all the
     level's cells, and a cell whose rays land (``indptr`` of the level's
-    compressed rows) is split where its factor differs (by more than
-    ``tolerance`` times the larger) from one of its 8 neighbours' or from that
-    of a probe in it (probe cells ``probe_a``, ``probe_b`` on the finest grid,
-    ``step`` finest cells per cell of this level). Every cell not split adds
-    its factor times its rows' ``weight`` to ``out`` at ``spad``. Returns the
-    split mask.
+    compressed rows) is a candidate where its factor differs (by more than
+    ``tolerance`` times the larger; every such cell if ``tolerance < 0``) from
+    one of its 8 neighbours' or from that of a probe in it (probe cells
+    ``probe_a``, ``probe_b`` on the finest grid, ``step`` finest cells per
+    cell of this level); :math:`\Delta_c` is the largest such difference. A
+    candidate is split where, for one of its SPADs, the bound
+    :math:`\sigma_i^2 = A_i + \sum_c (w_{ci} \Delta_c)^2 / 4` (each candidate
+    taken as holding an edge at the worst place: :math:`p(1-p) \le 1/4`)
+    exceeds ``rel_error`` times the SPAD's estimate so far (``out`` plus the
+    level's factors times weights; :math:`A_i` = ``acc_var``, the bound of the
+    candidates left unsplit at coarser levels). Every cell not split adds its
+    factor times its rows' ``weight`` to ``out`` at ``spad`` (a candidate its
+    term to ``acc_var``). Returns the split mask.
     """
+    n = ia.shape[0]
     nx = level.shape[0]
-    marked = np.zeros((nx, ny) if split else (1, 1), np.bool_)
+    delta = np.zeros(n)
+    out_split = np.zeros(n, np.bool_)
     if split:
+        marked = np.zeros((nx, ny))
         for k in range(probe_a.shape[0]):
             a, b = probe_a[k] // step, probe_b[k] // step
             here, f = level[a, b], probe_f[k]
-            if abs(f - here) > tolerance * max(f, here):
-                marked[a, b] = True
-    out_split = np.zeros(ia.shape[0], np.bool_)
-    for k in range(ia.shape[0]):
-        a, b = ia[k], ib[k]
-        c = a * ny + b
-        s = False
-        if split and indptr[c + 1] > indptr[c]:
-            s = marked[a, b]
+            diff = abs(f - here)
+            if diff > tolerance * max(f, here) and diff > marked[a, b]:
+                marked[a, b] = diff
+        for k in range(n):
+            a, b = ia[k], ib[k]
+            c = a * ny + b
+            if indptr[c + 1] == indptr[c]:
+                continue
+            if tolerance < 0.0:
+                delta[k] = np.inf
+                continue
+            dk = marked[a, b]
             for da in range(-1, 2):
                 for db in range(-1, 2):
                     x, y = a + da, b + db
-                    if s or (da == 0 and db == 0) or x < 0 or y < 0 or x >= nx or y >= ny:
+                    if (da == 0 and db == 0) or x < 0 or y < 0 or x >= nx or y >= ny:
                         continue
                     other = level[x, y]
-                    if abs(other - own[k]) > tolerance * max(other, own[k]):
-                        s = True
-        if s:
-            out_split[k] = True
-        else:
+                    diff = abs(other - own[k])
+                    if diff > tolerance * max(other, own[k]) and diff > dk:
+                        dk = diff
+            delta[k] = dk
+        est = out.copy()
+        var = acc_var.copy()
+        for k in range(n):
+            c = ia[k] * ny + ib[k]
             for e in range(indptr[c], indptr[c + 1]):
-                out[spad[e]] += weight[e] * own[k]
+                est[spad[e]] += weight[e] * own[k]
+                if delta[k] > 0.0:
+                    t = weight[e] * delta[k]
+                    var[spad[e]] += 0.25 * t * t
+        for k in range(n):
+            if delta[k] > 0.0:
+                c = ia[k] * ny + ib[k]
+                for e in range(indptr[c], indptr[c + 1]):
+                    bound = rel_error * est[spad[e]]
+                    if var[spad[e]] > bound * bound:
+                        out_split[k] = True
+                        break
+    for k in range(n):
+        if out_split[k]:
+            continue
+        c = ia[k] * ny + ib[k]
+        for e in range(indptr[c], indptr[c + 1]):
+            out[spad[e]] += weight[e] * own[k]
+            if delta[k] > 0.0:
+                t = weight[e] * delta[k]
+                acc_var[spad[e]] += 0.25 * t * t
     return out_split
 
 

@@ -77,6 +77,7 @@ __all__ = [
     "BackgroundQuadrature",
     "background_quadrature",
     "adaptive_background",
+    "full_background",
 ]
 
 Beam = GaussianBeam | LineBeam | FlashBeam
@@ -99,12 +100,16 @@ _SENSOR_MARGIN_SPADS = 0.25
 _GEOMETRY_RAYS_PER_SPAD = 336
 _GEOMETRY_SEED = 20261218
 # adaptive_background: the quadtree's depth (cells of pitch / 2**levels at the finest,
-# 64 rays per SPAD where an edge crosses it) and the fixed seed of its quadrature's jitter
-_BACKGROUND_LEVELS = 3
+# 256 rays per SPAD where an edge crosses it) and the fixed seed of its quadrature's scramble
+_BACKGROUND_LEVELS = 4
 _BACKGROUND_SEED = 20261219
 # two cells "differ" (adaptive_background) where their radiance factors differ by more
 # than this fraction of the larger: equal materials give equal factors to ~1e-16
 _BACKGROUND_TOLERANCE = 1e-9
+# adaptive_background refines a SPAD's differing cells while the bound on its error
+# (sigma_i, the cells' factor jumps taken as edges at the worst place) exceeds this
+# fraction of its coupling: 3 sigma within 5 %
+_BACKGROUND_REL_ERROR = 0.015
 
 
 @dataclass
@@ -353,8 +358,11 @@ class BackgroundQuadrature:
 
     The array's image (plus a margin of whole pitches covering
     :data:`_PupilSampling`'s blur margin) is cut into cells of
-    ``pitch / 2**levels``, one jittered direction each, so that every SPAD's
-    boundary is a cell boundary; the pupil points are a permuted jittered grid.
+    ``pitch / 2**levels``, one direction each, so that every SPAD's
+    boundary is a cell boundary: in each pitch cell the directions are an
+    Owen-scrambled (0, 2 levels, 2)-net (:func:`_scrambled_net`), one point in
+    every finest cell and in every other elementary box of its area; the pupil
+    points are a permuted jittered grid.
     ``q`` and ``d`` are (kx, ky, 3) pupil points and scene directions over the
     cell grid (x along the array's columns), ``spad`` and ``weight`` the SPAD
     each ray lands on (-1 if none) and its measure :math:`W_0 T / n` [m^2 sr]
@@ -396,17 +404,58 @@ def _cell_sums(
     return indptr, (key % n_spad).astype(np.int64), sums
 
 
+def _scrambled_net(m: int, n_sets: int, rng: np.random.Generator) -> np.ndarray:
+    r"""``n_sets`` independent Owen-scrambled (0, m, 2)-nets in base 2 of :math:`2^m` points each.
+
+    The Hammersley set :math:`(i / 2^m, \phi_2(i))`, :math:`\phi_2` the
+    radical inverse in base 2, is a (0, m, 2)-net: every elementary box
+    :math:`[a 2^{-j}, (a+1) 2^{-j}) \times [b 2^{-(m-j)}, (b+1) 2^{-(m-j)})`
+    holds exactly one point (H. Niederreiter, *Random Number Generation and
+    Quasi-Monte Carlo Methods*, SIAM 1992, ch. 4). Each coordinate is
+    scrambled by a random permutation tree of its digits, the digit after the
+    prefix :math:`d_1..d_{k-1}` flipped by a random bit of that prefix, and
+    the digits past the m-th are uniform (A. B. Owen, "Randomly permuted
+    (t,m,s)-nets and (t,s)-sequences", Springer LNS 106, 299, 1995): every
+    point is then uniform on the square, the net property is kept, and the
+    variance of an integral of bounded variation falls as
+    :math:`O(n^{-3/2})` where a plain sample's is :math:`O(n^{-1})` (Owen
+    1997, "Scrambled net variance for integrals of smooth functions"). Returns
+    (n_sets, 2**m, 2) in [0, 1).
+
+    Examples
+    --------
+    >>> pts = _scrambled_net(4, 1, np.random.default_rng(0))[0]
+    >>> sorted(np.floor(pts[:, 0] * 4) * 4 + np.floor(pts[:, 1] * 4)) == list(range(16))
+    True
+    """
+    n = 1 << m
+    i = np.arange(n, dtype=np.int64)
+    rev = np.zeros(n, np.int64)
+    for k in range(m):
+        rev |= ((i >> k) & 1) << (m - 1 - k)
+    digits = np.empty((n_sets, n, 2), np.int64)
+    for c, x in enumerate((i, rev)):
+        out = np.broadcast_to(x, (n_sets, n)).copy()
+        for k in range(m):
+            prefix = x >> (m - k)  # the first k digits (k = 0: the empty prefix)
+            flips = rng.integers(0, 2, size=(n_sets, 1 << k), dtype=np.int64)
+            out ^= flips[:, prefix] << (m - 1 - k)
+        digits[:, :, c] = out
+    return (digits + rng.random((n_sets, n, 2))) / n
+
+
 def background_quadrature(
-    instrument: Instrument, levels: int = _BACKGROUND_LEVELS
+    instrument: Instrument, levels: int = _BACKGROUND_LEVELS, seed: int = _BACKGROUND_SEED
 ) -> BackgroundQuadrature:
     """The instrument's :class:`BackgroundQuadrature` with cells of ``pitch / 2**levels``.
 
     Traced through the instrument once (``Instrument.land``: galvos, OAP,
-    lens, vignetting) and cached on it per ``levels``: it depends on neither
-    the pose nor the scene. The jitter comes from a fixed seed (a quadrature
-    of the instrument, the same in every run and for every scan seed).
+    lens, vignetting) and cached on it per ``levels`` and ``seed``: it depends
+    on neither the pose nor the scene. The scramble comes from a fixed seed (a
+    quadrature of the instrument, the same in every run and for every scan
+    seed); another ``seed`` gives an independent one (a reference's own error).
     """
-    key = f"_background_quadrature_{levels}"
+    key = f"_background_quadrature_{levels}_{seed}"
     cached = instrument.__dict__.get(key)
     if cached is not None:
         return cached
@@ -417,17 +466,24 @@ def background_quadrature(
     array_half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * pitch
     margin_pitches = np.ceil((s.half_m - array_half) / pitch - 1e-9).astype(int)
     half = array_half + margin_pitches * pitch
-    kx, ky = (np.rint(2.0 * half / pitch).astype(int) * r).tolist()
+    px, py = np.rint(2.0 * half / pitch).astype(int).tolist()
+    kx, ky = px * r, py * r
     n = kx * ky
-    rng = np.random.default_rng(_BACKGROUND_SEED)
-    u = rng.random((n, 4))
-    gi, gj = np.divmod(np.arange(n), ky)
-    u[:, 2] = (gi + u[:, 2]) / kx
-    u[:, 3] = (gj + u[:, 3]) / ky
+    rng = np.random.default_rng(seed)
+    # directions: one scrambled net per pitch cell, its point in fine cell (fx, fy)
+    net = _scrambled_net(2 * levels, px * py, rng)
+    cell = np.arange(px * py)[:, None]
+    ca, cb = cell // py, cell % py
+    fine = (ca * r + np.floor(net[..., 0] * r).astype(np.int64)) * ky + (
+        cb * r + np.floor(net[..., 1] * r).astype(np.int64)
+    )
+    u = np.empty((n, 4))
+    u[fine.ravel(), 2] = ((ca + net[..., 0]) / px).ravel()
+    u[fine.ravel(), 3] = ((cb + net[..., 1]) / py).ravel()
     k = max(1, int(np.sqrt(n)))
     pupil = rng.permutation(n) % (k * k)
-    u[:, 0] = (pupil // k + u[:, 0]) / k
-    u[:, 1] = (pupil % k + u[:, 1]) / k
+    u[:, 0] = (pupil // k + rng.random(n)) / k
+    u[:, 1] = (pupil % k + rng.random(n)) / k
     spad = np.full(n, -1, np.int64)
     weight = np.zeros(n)
     q = np.empty((n, 3))
@@ -509,6 +565,7 @@ def adaptive_background(
     levels: int = _BACKGROUND_LEVELS,
     tolerance: float = _BACKGROUND_TOLERANCE,
     probes: tuple[np.ndarray, np.ndarray] | None = None,
+    rel_error: float = _BACKGROUND_REL_ERROR,
 ) -> np.ndarray:
     r"""Each SPAD's background coupling [m^2] by an adaptive quadtree over its image.
 
@@ -557,6 +614,7 @@ def adaptive_background(
         beam.kernel_params(),
         tolerance,
         probes,
+        rel_error,
     )
 
 
@@ -568,44 +626,41 @@ def _adaptive_background(
     beam_args: tuple,
     tolerance: float,
     probes: tuple[np.ndarray, np.ndarray] | None,
+    rel_error: float = _BACKGROUND_REL_ERROR,
 ) -> np.ndarray:
     """:func:`adaptive_background` on the quadrature ``quad``, the beam's kernel arguments given."""
     kx, ky = quad.q.shape[:2]
     step = quad.pitch_cells
+    nx0, ny0 = kx // step, ky // step
     fine_m = 2.0 * quad.half_m / np.array([kx, ky])
     # the factors of the current level's cells, coarse to fine; each cell that is
     # not split adds its factor times its quadrature weight (_kernels.tree_level). A
     # pitch cell that a probe fell in takes the first such probe's factor (a point of
     # the cell, like its own ray: _kernels.probe_cells); the others trace their own ray.
     out = np.zeros(quad.n_spad)
-    shape = (kx // step, ky // step)
-    level = np.zeros(shape)
-    own_ray = np.ones(shape, bool)  # the cell's factor is that of its quadrature ray
+    acc_var = np.zeros(quad.n_spad)
+    level = np.zeros((nx0, ny0))
+    own_ray = np.ones((nx0, ny0), bool)  # the cell's factor is that of its quadrature ray
     if probes is None:
         probes = (np.zeros((0, 2)), np.zeros(0))
+    probe_f = np.ascontiguousarray(probes[1], dtype=np.float64)
     probe_a, probe_b = _kernels.probe_cells(
-        np.ascontiguousarray(probes[0], dtype=np.float64),
-        np.ascontiguousarray(probes[1], dtype=np.float64),
-        quad.half_m,
-        fine_m,
-        step,
-        level,
-        own_ray,
-    )
-    probe_factor = np.ascontiguousarray(probes[1], dtype=np.float64)
+        np.ascontiguousarray(probes[0], dtype=np.float64), probe_f, quad.half_m, fine_m, step,
+        level, own_ray,
+    )  # fmt: skip
     ta, tb = np.nonzero(own_ray)
     level[ta, tb] = _radiance_factor(
         scene, quad.q[ta * step, tb * step], quad.d[ta * step, tb * step], pose, max_bounces,
         beam_args,
     )  # fmt: skip
-    ia, ib = np.indices(shape).reshape(2, -1)
+    ia, ib = np.indices((nx0, ny0)).reshape(2, -1)
     own = level.ravel()
     depth = 0
     while True:
         last = step == 1  # the finest cells: none is split, and no grid is needed
         split = _kernels.tree_level(
-            level, ia, ib, own, ky // step, probe_a, probe_b, probe_factor, step, tolerance,
-            not last, *quad.cells[depth], out,
+            level, ia, ib, own, ky // step, probe_a, probe_b, probe_f, step, tolerance,
+            rel_error, not last, *quad.cells[depth], out, acc_var,
         )  # fmt: skip
         if not split.any():
             return out
@@ -631,6 +686,44 @@ def _adaptive_background(
             level[ia, ib] = own
         else:
             level = np.zeros((1, 1))
+
+
+def full_background(
+    scene: Scene,
+    instrument: Instrument,
+    *,
+    pose: Pose | None = None,
+    max_bounces: int = 4,
+    illumination: Beam | None = None,
+    levels: int = _BACKGROUND_LEVELS,
+    seed: int = _BACKGROUND_SEED,
+) -> np.ndarray:
+    r"""Each SPAD's background coupling [m^2] from every ray of a quadrature (a reference).
+
+    :math:`\sum_r w_r\, \rho_{d,r}/\pi` over all :math:`4^{levels}` rays per
+    pitch cell of :func:`background_quadrature` (``levels``, ``seed``), each
+    traced: no cell takes another's factor, so this is an unbiased estimate of
+    the coupling (the quadrature's points are each uniform on their pitch cell
+    and the pupil) whatever the scene, with the error of a scrambled net (its
+    own error: two ``seed`` s, independent scrambles). Arguments as in
+    :func:`adaptive_background`.
+    """
+    beam = instrument.beam if illumination is None else illumination
+    if pose is not None and pose.is_identity:
+        pose = None
+    if pose is not None:
+        beam = beam.posed(pose)
+    quad = background_quadrature(instrument, levels, seed)
+    q, d = quad.q.reshape(-1, 3), quad.d.reshape(-1, 3)
+    out = np.zeros(quad.n_spad)
+    for i0 in range(0, len(q), 4 * _CHUNK_RAYS):
+        sl = slice(i0, i0 + 4 * _CHUNK_RAYS)
+        landed = np.flatnonzero(quad.spad[sl] >= 0) + i0
+        factor = _radiance_factor(
+            scene, q[landed], d[landed], pose, max_bounces, beam.kernel_params()
+        )
+        out += np.bincount(quad.spad[landed], quad.weight[landed] * factor, minlength=quad.n_spad)
+    return out
 
 
 def _forward(
@@ -876,7 +969,7 @@ def trace_position(
     _ = instrument.macro_centre_rays
     beam_args = beam.kernel_params()
     if background == "adaptive":
-        background_quadrature(instrument)
+        background_quadrature(instrument, _BACKGROUND_LEVELS)
     elif background not in ("rays", "ratio"):
         raise ValueError(f"background = {background!r}: expected 'rays', 'ratio' or 'adaptive'")
     # counted per call (and its worker threads), so that concurrent traces on shared
@@ -905,12 +998,13 @@ def trace_position(
         if background == "adaptive":
             bg_coupling = _adaptive_background(
                 scene,
-                background_quadrature(instrument),
+                background_quadrature(instrument, _BACKGROUND_LEVELS),
                 pose,
                 max_bounces,
                 beam_args,
                 _BACKGROUND_TOLERANCE,
                 probes,
+                _BACKGROUND_REL_ERROR,
             )
     if background == "ratio":
         geometry = background_geometry(instrument)  # before the count: the instrument's
