@@ -728,6 +728,59 @@ def landed_sums(spad, signal, background, scale, macro_of_spad, n_macro, n_spad)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def background_bounce(geom, prim, o, d, ray, weight, out, face_offset, f_normal, f_p0, f_parts,
+                      offset_m, shift):  # fmt: skip
+    """One scene vertex of ``estimator._radiance_factor``'s rays: :func:`backward_bounce`
+    without the next event.
+
+    Each hit adds ``weight rho_d / pi`` to ``out`` at its ``ray`` and continues a
+    perfect-mirror part (the weight times the mirror reflectance), by the same
+    arithmetic as :func:`_shade_one` (the hit recomputed in float64 on the face
+    plane, the normal facing the ray). Returns the chain's rays, float64 origins
+    and directions, and their float32 forms minus ``shift``.
+    """
+    m = 0
+    for j in range(geom.shape[0]):
+        if geom[j] >= 0:
+            f = face_offset[geom[j]] + prim[j]
+            if f_parts[f, 1] > 0.0 and not math.isfinite(f_parts[f, 2]):
+                m += 1
+    c_ray = np.empty(m, np.int64)
+    c_o = np.empty((m, 3))
+    c_d = np.empty((m, 3))
+    c_o32 = np.empty((m, 3), np.float32)
+    c_d32 = np.empty((m, 3), np.float32)
+    nc = 0
+    for j in range(geom.shape[0]):
+        if geom[j] < 0:
+            continue
+        f = face_offset[geom[j]] + prim[j]
+        r = ray[j]
+        w = weight[r]
+        out[r] += w * f_parts[f, 0] * _INV_PI
+        rs, gl = f_parts[f, 1], f_parts[f, 2]
+        if rs > 0.0 and not math.isfinite(gl):
+            o0, o1, o2, d0, d1, d2 = o[j, 0], o[j, 1], o[j, 2], d[j, 0], d[j, 1], d[j, 2]
+            n0, n1, n2 = f_normal[f, 0], f_normal[f, 1], f_normal[f, 2]
+            denom = d0 * n0 + d1 * n1 + d2 * n2
+            t = ((f_p0[f, 0] - o0) * n0 + (f_p0[f, 1] - o1) * n1 + (f_p0[f, 2] - o2) * n2) / denom
+            if denom > 0.0:  # the normal faces the ray
+                n0, n1, n2 = -n0, -n1, -n2
+            x0, x1, x2 = o0 + t * d0, o1 + t * d1, o2 + t * d2
+            dn = d0 * n0 + d1 * n1 + d2 * n2
+            m0, m1, m2 = d0 - 2.0 * dn * n0, d1 - 2.0 * dn * n1, d2 - 2.0 * dn * n2
+            s0, s1, s2 = x0 + offset_m * n0, x1 + offset_m * n1, x2 + offset_m * n2
+            weight[r] = w * rs
+            c_ray[nc] = r
+            c_o[nc, 0], c_o[nc, 1], c_o[nc, 2] = s0, s1, s2
+            c_d[nc, 0], c_d[nc, 1], c_d[nc, 2] = m0, m1, m2
+            c_o32[nc, 0], c_o32[nc, 1], c_o32[nc, 2] = s0 - shift[0], s1 - shift[1], s2 - shift[2]
+            c_d32[nc, 0], c_d32[nc, 1], c_d32[nc, 2] = m0, m1, m2
+            nc += 1
+    return c_ray, c_o, c_d, c_o32, c_d32
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def tree_level(
     level,
     ia,

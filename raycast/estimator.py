@@ -523,9 +523,11 @@ def _radiance_factor(
     r"""Per receiver ray (instrument frame): :math:`\sum_k \rho_{d,k} / \pi \prod_{j<k} \rho_{s,j}`.
 
     The background's radiance factor along the ray and its perfect-mirror
-    chain (the plain estimator's per-ray term for unit weight), by the same
-    kernel as the receiver paths (:func:`raycast._kernels.backward_bounce`,
-    whose next-event output is not used).
+    chain (the plain estimator's per-ray term for unit weight), by
+    :func:`raycast._kernels.background_bounce`: the receiver paths' kernel
+    (:func:`raycast._kernels.backward_bounce`) without the next event, the
+    same arithmetic (``tests/raycast/test_adaptive_background.py`` compares
+    them). ``beam_args`` is not used (kept for the callers' symmetry).
     """
     n = len(q)
     out = np.zeros(n)
@@ -541,17 +543,14 @@ def _radiance_factor(
     o32 = np.ascontiguousarray(o - shift, dtype=np.float32)
     d32 = np.ascontiguousarray(d, dtype=np.float32)
     ray = np.arange(n, dtype=np.int64)
-    path = np.zeros(n)
     weight = np.ones(n)
     for _ in range(max_bounces):
         if ray.size == 0:
             break
         geom, prim, _t = embree.intersect_local(o32, d32)
-        chain = _kernels.backward_bounce(
-            geom, prim, o, d, ray, path, weight, out, *faces, *beam_args, _SURFACE_OFFSET_M,
-            shift,
-        )  # fmt: skip
-        ray, path, o, d, o32, d32 = chain[6:]
+        ray, o, d, o32, d32 = _kernels.background_bounce(
+            geom, prim, o, d, ray, weight, out, *faces, _SURFACE_OFFSET_M, shift
+        )
     return out
 
 
