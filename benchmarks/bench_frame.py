@@ -160,7 +160,7 @@ import raycast._kernels as RK, raycast._embree as RE, optics
 OF = sys.modules["optics.photon_flux"]  # the module (optics.photon_flux is its function)
 for n in ("backward_bounce", "pupil_rays", "trace_init", "trace_step", "shade_hits",
           "interact_rays", "add_visible", "start_paths", "landed_sums", "tree_level",
-          "probe_cells"):
+          "probe_cells", "background_bounce"):
     wrap(RK, n, "raycast." + n)
 wrap(RE.EmbreeScene, "_run", "raycast.embree queries")
 for n in ("_rows", "_deposit_convolve"):

@@ -579,26 +579,43 @@ def adaptive_background(
     shaded display", Commun. ACM 23, 343, 1980; on stratified samples,
     D. P. Mitchell, "Generating antialiased images at low sampling densities",
     SIGGRAPH 1987). One ray per SPAD pitch first (the margin's cells included,
-    so that edges next to the array's border are seen); every cell whose
-    factor differs from one of its 8 neighbours', or from that of a
-    ``probe`` inside it, is split into 2 x 2, the new three traced (the
-    fourth keeps the parent's ray), and so on down to the finest cells. A
-    cell that was not split gives every quadrature ray in it its factor. A
-    pitch cell that a probe fell in takes the first such probe's factor (a
-    point of the cell, as its own ray is) instead of tracing its own ray.
+    so that edges next to the array's border are seen); a cell whose factor
+    differs from one of its 8 neighbours', or from that of a ``probe`` inside
+    it, is a candidate, :math:`\Delta_c` its largest difference. Where an
+    edge crosses a cell that is not split, taking the factor of its one ray
+    (a point uniform on the cell) for the whole cell has the variance
+    :math:`(w_c\Delta_c)^2 p(1-p) \le (w_c \Delta_c)^2/4`, :math:`p` the
+    cell's share on one side and :math:`w_c` its weight; a SPAD's
+    candidates are split into 2 x 2 (three new rays traced, the fourth keeps
+    the parent's) while the bound summed over its candidates, and those left
+    at coarser levels,
+
+    .. math::
+
+        \sigma_i^2 = \sum_c (w_{ci} \Delta_c)^2 / 4 ,
+
+    exceeds ``rel_error`` times its estimate (error-driven refinement: the
+    variance form of Mitchell's contrast test, as in J. Painter and K. Sloan,
+    "Antialiased ray tracing by adaptive progressive refinement", SIGGRAPH
+    1989), down to the finest cells. A cell that was not split gives every
+    quadrature ray in it its factor. A pitch cell that a probe fell in takes
+    the first such probe's factor (a point of the cell, as its own ray is)
+    instead of tracing its own ray.
 
     Where every SPAD sees surfaces of one material this is exact up to the
-    quadrature; where an edge crosses a SPAD its error is that of a
-    stratified sample of :math:`4^{levels}` rays (:math:`\propto n^{-3/4}`).
-    A feature that lies between rays one pitch apart is missed unless a
-    probe meets it: ``probes`` are other rays' sensor positions (m, 2) [m]
-    and radiance factors (m,), those of the column's own receiver rays in
-    :func:`trace_position` (~5 random ones per SPAD). Cells differ where
-    their factors differ by more than ``tolerance`` times the larger; a
-    negative ``tolerance`` splits every cell (the full quadrature,
-    :math:`4^{levels}` rays per SPAD: a reference). ``pose`` and
-    ``illumination`` as in :func:`trace_position` (the beam only fills the
-    shared kernel's arguments).
+    quadrature; where an edge crosses a SPAD its error is that of the
+    scrambled net of :math:`4^{levels}` rays (:func:`_scrambled_net`: for an
+    edge, :math:`\propto n^{-3/4}`, as a stratified sample) or the bound
+    above. A feature that lies between rays one pitch apart is missed unless
+    a probe meets it (adaptive sampling is biased there: D. Kirk and J. Arvo,
+    "Unbiased sampling techniques for image synthesis", SIGGRAPH 1991):
+    ``probes`` are other rays' sensor positions (m, 2) [m] and radiance
+    factors (m,), those of the column's own receiver rays in
+    :func:`trace_position` (~5 random ones per SPAD). Cells differ where their
+    factors differ by more than ``tolerance`` times the larger; a negative
+    ``tolerance`` splits every cell (every ray traced: :func:`full_background`
+    of the same quadrature, to rounding); ``rel_error = 0`` splits every
+    candidate. ``pose`` and ``illumination`` as in :func:`trace_position`.
     """
     beam = instrument.beam if illumination is None else illumination
     if pose is not None and pose.is_identity:

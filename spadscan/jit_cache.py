@@ -54,6 +54,7 @@ SPAD_KERNELS = (
 SCAN_KERNELS = (
     *RAY_KERNELS,
     # the scan's per-SPAD background quadrature (raycast.estimator.adaptive_background)
+    "raycast._kernels.background_bounce",
     "raycast._kernels.probe_cells",
     "raycast._kernels.tree_level",
     "optics.photon_flux._deposit_convolve",

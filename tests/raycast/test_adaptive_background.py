@@ -2,8 +2,11 @@
 
 Against the camera equation of a bare thin lens on a uniform Lambertian wall
 (per SPAD, through ``scipy.integrate.dblquad``), and against a high-ray plain
-trace on a textured wall with a sky edge, with the reference's own error
-measured from two independent halves.
+trace and a denser quadrature of every ray (``full_background``, two
+independent scrambles) on a textured wall with a sky edge, each reference's
+own error measured from its two independent halves. The scrambled nets
+against their definition and plain Monte-Carlo; the background kernel against
+the receiver paths' kernel.
 """
 
 from __future__ import annotations
@@ -15,10 +18,14 @@ import pytest
 import trimesh
 from scipy import integrate
 
-from raycast.brdf import lambertian
+from raycast import _kernels
+from raycast.brdf import Brdf, lambertian
 from raycast.estimator import (
+    _radiance_factor,
+    _scrambled_net,
     adaptive_background,
     background_quadrature,
+    full_background,
     trace_position,
 )
 from raycast.scene import Scene, SceneObject
@@ -66,6 +73,8 @@ def test_uniform_wall_gives_every_spad_its_camera_equation(automotive) -> None:
     got = adaptive_background(scene, instrument)
     np.testing.assert_allclose(got, expected, rtol=bound)
     assert bound < 5e-4
+    every_ray = full_background(scene, instrument, levels=2)  # cells 4 x as large
+    np.testing.assert_allclose(every_ray, expected, rtol=4 * bound)
     traced = trace_position(
         scene, instrument, rays=2500, rng=np.random.default_rng(3), forward_rays=0,
         background="adaptive",
@@ -160,16 +169,134 @@ def test_same_seed_same_numbers_on_any_thread_count(automotive) -> None:
     np.testing.assert_array_equal(out[0], out[1])
 
 
+def test_textured_wall_every_spad_against_a_denser_quadrature(automotive) -> None:
+    """Against ``full_background`` at 1024 rays per SPAD, every ray traced, from two
+    independent scrambles (whose half-difference gives its own error, ~0.8 % rms
+    per SPAD): the scan's estimate (2500 receiver rays as probes, the tree down
+    to 256 rays per SPAD) is within 5 % of every SPAD plus three of the
+    reference's own sigma, its rms error less the reference's under 2.5 %, where
+    the tree at a 10 % error target is off by more (the test resolves the
+    target). Errors relative to max(coupling, 1 % of the mean), as above."""
+    _config, instrument = automotive
+    scene = _textured_wall(instrument)
+    a, b = (full_background(scene, instrument, levels=5, seed=s) for s in (1, 2))
+    ref = 0.5 * (a + b)
+    lit = ref > 0.0
+    scale = np.maximum(ref, 0.01 * ref.mean())[lit]
+    ref_sigma = math.sqrt(float(np.mean((0.5 * (a - b)[lit] / scale) ** 2)))
+    assert ref_sigma < 0.015
+    r = trace_position(scene, instrument, rays=2500, rng=np.random.default_rng(5),
+                       background="adaptive", forward_rays=0)  # fmt: skip
+    err = (r.background_coupling_m2 - ref)[lit] / scale
+    assert np.max(np.abs(err)) < 0.05 + 3.0 * ref_sigma
+    assert math.sqrt(max(float(np.mean(err**2)) - ref_sigma**2, 0.0)) < 0.025
+    coarse = adaptive_background(scene, instrument, rel_error=0.1)
+    assert math.sqrt(float(np.mean(((coarse - ref)[lit] / scale) ** 2))) > 0.025
+
+
 def test_full_quadrature_is_a_reference_that_the_tree_reproduces(automotive) -> None:
-    """A negative tolerance splits every cell (all 64 rays per SPAD): on the textured
-    wall the tree (a fraction of those rays) agrees with it within 5 % rms per SPAD,
-    and exactly where a SPAD and its neighbours see one surface."""
+    """A negative tolerance splits every cell, zero-factor cells too (the sky: a
+    SPAD whose nine pitch rays all see the sky but that is partly lit was left at
+    zero before): every ray traced, i.e. ``full_background`` of the same
+    quadrature to rounding. The tree (a fraction of those rays) agrees with it
+    within 2.5 % rms per SPAD, and exactly where a SPAD sees the sky only; a
+    looser error target traces fewer rays."""
     _config, instrument = automotive
     scene = _textured_wall(instrument)
     full = adaptive_background(scene, instrument, tolerance=-1.0)
+    np.testing.assert_allclose(full, full_background(scene, instrument), rtol=1e-12, atol=0)
     tree = adaptive_background(scene, instrument)
     lit = full > 0.0
-    assert math.sqrt(float(np.mean((tree[lit] / full[lit] - 1.0) ** 2))) < 0.05
+    assert math.sqrt(float(np.mean((tree[lit] / full[lit] - 1.0) ** 2))) < 0.025
     assert np.array_equal(tree[~lit], full[~lit])
+
+    traced = []
+    original = _radiance_factor
+
+    def counted(*args):
+        traced[-1] += len(args[1])
+        return original(*args)
+
+    import raycast.estimator as estimator
+
+    for rel in (0.0, 0.015, 0.1):
+        traced.append(0)
+        estimator._radiance_factor = counted
+        try:
+            adaptive_background(scene, instrument, rel_error=rel)
+        finally:
+            estimator._radiance_factor = original
+    assert traced[0] >= traced[1] > traced[2]
     with pytest.raises(ValueError, match="background"):
         trace_position(scene, instrument, rays=10, rng=np.random.default_rng(0), background="x")
+
+
+@pytest.mark.parametrize("m", [2, 5, 8])
+def test_scrambled_nets_hold_one_point_in_every_elementary_box(m: int) -> None:
+    """(0, m, 2)-nets: for every split 2^j x 2^(m-j) of the square each box holds one
+    point of each set (Niederreiter 1992, def. 4.1), for all sets."""
+    pts = _scrambled_net(m, 5, np.random.default_rng(m))
+    assert pts.shape == (5, 2**m, 2) and pts.min() >= 0.0 and pts.max() < 1.0
+    for j in range(m + 1):
+        box = np.floor(pts[..., 0] * 2**j) * 2 ** (m - j) + np.floor(pts[..., 1] * 2 ** (m - j))
+        for one in box:
+            assert sorted(one.astype(int).tolist()) == list(range(2**m))
+
+
+def test_scrambled_nets_are_unbiased_and_beat_plain_monte_carlo() -> None:
+    """Each point is uniform on the square (Owen 1995): over 400 independent nets of
+    256 points the area of the triangle x + 0.7 y < 0.6 (exact 0.6^2 / (2 x 0.7))
+    is unbiased within 4 standard errors, and its
+    variance is under a quarter of plain Monte-Carlo's p(1-p)/n (an edge's
+    scrambled-net variance falls as n^(-3/2), Owen 1997: ~1/16 of it at n=256)."""
+    pts = _scrambled_net(8, 400, np.random.default_rng(42))
+    inside = pts[..., 0] + 0.7 * pts[..., 1] < 0.6
+    est = inside.mean(axis=1)
+    exact = 0.6**2 / (2.0 * 0.7)
+    assert abs(est.mean() - exact) < 4.0 * est.std(ddof=1) / math.sqrt(len(est))
+    assert est.var(ddof=1) < 0.25 * exact * (1.0 - exact) / 256
+
+
+def test_background_kernel_is_the_receiver_kernel_without_the_next_event(automotive) -> None:
+    """``_radiance_factor``'s kernel (``background_bounce``) against ``backward_bounce``
+    on rays that meet a partly mirroring plate (diffuse 0.2, mirror 0.5) in front of
+    the textured wall: the same background terms and mirror chains, bit for bit."""
+    _config, instrument = automotive
+    wall = _textured_wall(instrument)
+    beam = instrument.beam
+    plate = plane_target(
+        6.0, Brdf(diffuse=0.2, specular=0.5), origin=beam.origin, direction=beam.direction,
+        tilt_rad=0.3, size_m=0.4, name="plate",
+    )  # fmt: skip
+    scene = Scene((*wall.objects, plate), threads=1)
+    quad = background_quadrature(instrument, 2)
+    o = np.ascontiguousarray(quad.q.reshape(-1, 3))
+    d = np.ascontiguousarray(quad.d.reshape(-1, 3))
+    embree, faces = scene.embree, scene.packed_faces
+    shift = embree.origin_m
+    n = len(o)
+    out = []
+    for kernel in ("background", "backward"):
+        ray, weight, bg, path = np.arange(n), np.ones(n), np.zeros(n), np.zeros(n)
+        oo, dd = o.copy(), d.copy()
+        o32 = np.ascontiguousarray(oo - shift, dtype=np.float32)
+        d32 = np.ascontiguousarray(dd, dtype=np.float32)
+        chains = 0
+        for _ in range(4):
+            geom, prim, _t = embree.intersect_local(o32, d32)
+            if kernel == "background":
+                ray, oo, dd, o32, d32 = _kernels.background_bounce(
+                    geom, prim, oo, dd, ray, weight, bg, *faces, 1e-6, shift
+                )
+            else:
+                res = _kernels.backward_bounce(
+                    geom, prim, oo, dd, ray, path, weight, bg, *faces,
+                    *beam.kernel_params(), 1e-6, shift,
+                )  # fmt: skip
+                ray, path, oo, dd, o32, d32 = res[6:]
+            chains += len(ray)
+        out.append((bg, weight, chains))
+    assert out[0][2] > 100  # the plate's mirror chains are exercised
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    assert out[0][2] == out[1][2]
