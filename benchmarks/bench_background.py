@@ -16,13 +16,23 @@ max(coupling, 1 % of the column's mean) (``floor_rms_net``: a SPAD that sees
 a sliver of a surface counts by its absolute error), the SPADs left at zero,
 the array mean, the rays traced and the CPU time of the whole trace (min of 3).
 
-``--sweep`` adds every column of the frame against the full quadrature at
-256 rays per SPAD (``adaptive_background(levels=4, tolerance=-1)``, itself
-compared with the plain reference on the columns above): the distribution of
-the per-column rms of each estimator and the trace's CPU time summed over the
-frame (what the estimator costs per frame, one thread).
+``--sweep`` adds every SPAD of every column of the frame against
+``full_background`` at 1024 rays per SPAD, every ray traced (``levels=5``, a
+scramble of its own seed; compared with the plain reference on the columns
+above, and its own per-SPAD error from a second independent scramble on every
+``--reference-error-every``-th column): per estimator the per-SPAD error
+(rms, median, 99th percentile, worst, SPADs beyond 5 %, and beyond 5 % plus
+three of the reference's own sigma), the columns with a SPAD beyond 5 %, the
+per-column rms (median, columns over 5 %), the same with errors relative to
+max(coupling, 1 % of the column's mean), where the failing SPADs are (their
+coupling against the column's mean; SPADs next to a SPAD that sees the sky),
+and the trace's CPU time over the frame (one thread, per column). Earlier
+versions took the tree with ``tolerance=-1`` at 256 rays per SPAD as the
+reference, which did not split cells whose nine rays all saw zero (sky,
+windows that mirror it): SPADs partly lit there were zero in it.
 
-    python benchmarks/bench_background.py [--columns 10 96 150] [--reference-rays 4000000] [--sweep]
+    python benchmarks/bench_background.py [--columns 10 96 150] [--reference-rays 4000000]
+        [--sweep [--reference-error-every 4]]
 """
 
 from __future__ import annotations
@@ -35,6 +45,96 @@ import time
 import numpy as np
 
 MODES = ("rays", "ratio", "adaptive")
+# the sweep's reference: full_background at 1024 rays per SPAD, two independent scrambles
+REFERENCE_SEEDS = (7, 8)
+
+
+def _sweep(ctx, trace, full_quadrature, rays: int, error_every: int) -> dict:
+    """Every SPAD of every column: ratio and adaptive against the every-ray reference."""
+    n_col = len(ctx.plan.azimuth_rad)
+    n_rows, n_cols = ctx.instrument.layout.n_rows, ctx.instrument.layout.n_cols
+    refs, own = [], []
+    for j in range(n_col):
+        refs.append(full_quadrature(j))
+        if j % error_every == 0:
+            other = full_quadrature(j, REFERENCE_SEEDS[1])
+            lit = (refs[-1] > 0) & (other > 0)
+            mean = 0.5 * (refs[-1] + other)
+            scale = np.maximum(mean, 0.01 * mean.mean())
+            # one reference's error: the difference of two over sqrt(2)
+            own.append(((refs[-1] - other) / np.sqrt(2.0))[lit] / np.stack([mean, scale])[:, lit])
+    own_rel, own_floor = (np.concatenate([o[k] for o in own]) for k in (0, 1))
+    sigma = float(np.sqrt(np.mean(own_rel**2)))
+    doc: dict = {
+        "reference": "full_background, 1024 rays per SPAD, every ray traced (levels=5)",
+        "reference_own_error_per_spad": {
+            "columns": len(own),
+            "rel_rms": sigma,
+            "rel_p99": float(np.quantile(np.abs(own_rel), 0.99)),
+            "rel_worst": float(np.max(np.abs(own_rel))),
+            "spads_beyond_5pct": int(np.sum(np.abs(own_rel) > 0.05)),
+            "floor_rms": float(np.sqrt(np.mean(own_floor**2))),
+            "floor_worst": float(np.max(np.abs(own_floor))),
+        },
+        "columns": n_col,
+    }
+    for mode in MODES[1:]:
+        rel, floor, col_rms, col_floor, where, cpu, n_rays = [], [], [], [], [], 0.0, 0
+        for j in range(n_col):
+            est, c, nr = trace(j, rays, mode, 1 + j)
+            cpu, n_rays = cpu + c, n_rays + nr
+            ref = refs[j]
+            lit = ref > 0
+            if not lit.any():
+                continue
+            e = (est - ref)[lit] / ref[lit]
+            f = (est - ref)[lit] / np.maximum(ref, 0.01 * ref.mean())[lit]
+            rel.append(e)
+            floor.append(f)
+            col_rms.append(float(np.sqrt(np.mean(e**2))))
+            col_floor.append(float(np.sqrt(np.mean(f**2))))
+            # where the SPADs beyond 5 % are: coupling / column mean, next to the sky
+            grid = ref.reshape(n_rows, n_cols)
+            sky = np.zeros_like(grid, bool)
+            pad = np.pad(grid == 0, 1)
+            for da in (-1, 0, 1):
+                for db in (-1, 0, 1):
+                    sky |= pad[1 + da : 1 + da + n_rows, 1 + db : 1 + db + n_cols]
+            bad = np.abs(e) > 0.05
+            where += list(
+                zip(
+                    (ref[lit] / ref.mean())[bad].tolist(),
+                    sky.ravel()[lit][bad].tolist(),
+                    strict=True,
+                )
+            )
+        e, f = np.concatenate(rel), np.concatenate(floor)
+        share = np.array([w[0] for w in where])
+        doc[mode] = {
+            "spads": int(e.size),
+            "rel_rms": float(np.sqrt(np.mean(e**2))),
+            "rel_rms_net": float(np.sqrt(max(np.mean(e**2) - sigma**2, 0.0))),
+            "rel_median": float(np.median(np.abs(e))),
+            "rel_p99": float(np.quantile(np.abs(e), 0.99)),
+            "rel_worst": float(np.max(np.abs(e))),
+            "spads_beyond_5pct": int(np.sum(np.abs(e) > 0.05)),
+            "spads_beyond_5pct_plus_3_reference_sigma": int(np.sum(np.abs(e) > 0.05 + 3 * sigma)),
+            "columns_with_a_spad_beyond_5pct": int(sum(np.any(np.abs(x) > 0.05) for x in rel)),
+            "column_rel_rms_median": float(np.median(col_rms)),
+            "columns_rel_rms_over_5pct": int(sum(x > 0.05 for x in col_rms)),
+            "floor_worst": float(np.max(np.abs(f))),
+            "floor_spads_beyond_5pct": int(np.sum(np.abs(f) > 0.05)),
+            "columns_floor_rms_over_5pct": int(sum(x > 0.05 for x in col_floor)),
+            "beyond_5pct_coupling_over_column_mean_quartiles": (
+                np.quantile(share, [0.25, 0.5, 0.75]).tolist() if share.size else []
+            ),
+            "beyond_5pct_below_10pct_of_mean": int(np.sum(share < 0.1)),
+            "beyond_5pct_next_to_sky": int(sum(w[1] for w in where)),
+            "trace_cpu_s_whole_frame": cpu,
+            "trace_cpu_ms_per_column": 1e3 * cpu / n_col,
+            "rays_traced_per_column": n_rays / n_col,
+        }
+    return doc
 
 
 def _errors(est: np.ndarray, ref: np.ndarray, ref_half_diff: np.ndarray) -> dict:
@@ -64,12 +164,13 @@ def main() -> None:
     ap.add_argument("--reference-rays", type=int, default=4_000_000)
     ap.add_argument("--rays", type=int, default=2500)
     ap.add_argument("--sweep", action="store_true", help="every column against the quadrature")
+    ap.add_argument("--reference-error-every", type=int, default=4)
     args = ap.parse_args()
 
     from raycast.estimator import (
-        adaptive_background,
         background_geometry,
         background_quadrature,
+        full_background,
         trace_position,
     )
     from raycast.geometry import Pose
@@ -111,15 +212,15 @@ def main() -> None:
         )
         return r.background_coupling_m2, time.process_time() - t, r.rays_traced
 
-    def full_quadrature(j: int) -> np.ndarray:
-        return adaptive_background(
+    def full_quadrature(j: int, seed: int = REFERENCE_SEEDS[0]) -> np.ndarray:
+        return full_background(
             bundle.scene,
             instrument,
             pose=pose_of(j),
             max_bounces=config.numerics.max_specular_bounces,
             illumination=ctx.line_beam,
-            levels=4,
-            tolerance=-1.0,
+            levels=5,
+            seed=seed,
         )
 
     columns = []
@@ -139,7 +240,7 @@ def main() -> None:
             est, cpu, n_rays = min(runs, key=lambda x: x[1])
             row[mode] = {**_errors(est, ref, diff), "trace_cpu_s_min_of_3": cpu, "rays": n_rays}
         quad = full_quadrature(j)
-        row["full_quadrature_256_per_spad"] = _errors(quad, ref, diff)
+        row["full_quadrature_1024_per_spad"] = _errors(quad, ref, diff)
         columns.append(row)
     doc: dict = {
         "setup": f"automotive street columns, {args.rays} rays, reference "
@@ -149,33 +250,7 @@ def main() -> None:
     }
 
     if args.sweep:
-        per: dict = {m: [] for m in MODES[1:]}
-        cpu_s: dict = {m: 0.0 for m in MODES[1:]}
-        for j in range(len(ctx.plan.azimuth_rad)):
-            quad = full_quadrature(j)
-            zero = np.zeros_like(quad)
-            for mode in MODES[1:]:
-                est, c, _ = trace(j, args.rays, mode, 1 + j)
-                cpu_s[mode] += c
-                e = _errors(est, quad, zero) if quad.any() else {"rel_rms": 0.0}
-                per[mode].append((e["rel_rms"], e.get("floor_rms_net", 0.0)))
-        doc["sweep"] = {
-            "reference": "full quadrature, 256 rays per SPAD (levels=4, tolerance=-1)",
-            "columns": len(ctx.plan.azimuth_rad),
-            **{
-                mode: {
-                    "rel_rms_median": float(np.median([x[0] for x in v])),
-                    "rel_rms_p90": float(np.quantile([x[0] for x in v], 0.9)),
-                    "rel_rms_max": float(np.max([x[0] for x in v])),
-                    "columns_rel_rms_over_5pct": int(sum(x[0] > 0.05 for x in v)),
-                    "floor_rms_median": float(np.median([x[1] for x in v])),
-                    "columns_floor_rms_over_5pct": int(sum(x[1] > 0.05 for x in v)),
-                    "trace_cpu_s_whole_frame": cpu_s[mode],
-                    "trace_cpu_ms_per_column": 1e3 * cpu_s[mode] / len(v),
-                }
-                for mode, v in per.items()
-            },
-        }
+        doc["sweep"] = _sweep(ctx, trace, full_quadrature, args.rays, args.reference_error_every)
     doc["load_average_before"] = load_before
     doc["load_average_after"] = list(os.getloadavg())
     doc["times"] = "CPU seconds (time.process_time), one process, threads=1"
