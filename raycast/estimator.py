@@ -416,10 +416,15 @@ def _scrambled_net(m: int, n_sets: int, rng: np.random.Generator) -> np.ndarray:
     prefix :math:`d_1..d_{k-1}` flipped by a random bit of that prefix, and
     the digits past the m-th are uniform (A. B. Owen, "Randomly permuted
     (t,m,s)-nets and (t,s)-sequences", Springer LNS 106, 299, 1995): every
-    point is then uniform on the square, the net property is kept, and the
-    variance of an integral of bounded variation falls as
-    :math:`O(n^{-3/2})` where a plain sample's is :math:`O(n^{-1})` (Owen
-    1997, "Scrambled net variance for integrals of smooth functions"). Returns
+    point is then uniform on the square and the net property is kept. Its
+    variance is at most twice a plain sample's for any square-integrable
+    integrand (:math:`(b/(b-1))^{s-1}`, A. B. Owen, "Monte Carlo variance of
+    scrambled net quadrature", SIAM J. Numer. Anal. 34, 1884, 1997), and for
+    the indicator of a region with a smooth edge it falls at least as
+    :math:`n^{-4/3}` (Z. He and X. Wang, SIAM J. Numer. Anal. 53, 2488,
+    2015) where a plain sample's falls as :math:`n^{-1}`; measured on a
+    straight edge, :math:`n^{-3/2}` as for a jittered grid
+    (``tests/raycast/test_adaptive_background.py``). Returns
     (n_sets, 2**m, 2) in [0, 1).
 
     Examples
@@ -605,7 +610,7 @@ def adaptive_background(
     Where every SPAD sees surfaces of one material this is exact up to the
     quadrature; where an edge crosses a SPAD its error is that of the
     scrambled net of :math:`4^{levels}` rays (:func:`_scrambled_net`: for an
-    edge, :math:`\propto n^{-3/4}`, as a stratified sample) or the bound
+    edge, rms :math:`\propto n^{-3/4}` as measured, as a stratified sample's) or the bound
     above. A feature that lies between rays one pitch apart is missed unless
     a probe meets it (adaptive sampling is biased there: D. Kirk and J. Arvo,
     "Unbiased sampling techniques for image synthesis", SIGGRAPH 1991):

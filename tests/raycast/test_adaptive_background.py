@@ -248,7 +248,8 @@ def test_scrambled_nets_are_unbiased_and_beat_plain_monte_carlo() -> None:
     256 points the area of the triangle x + 0.7 y < 0.6 (exact 0.6^2 / (2 x 0.7))
     is unbiased within 4 standard errors, and its
     variance is under a quarter of plain Monte-Carlo's p(1-p)/n (an edge's
-    scrambled-net variance falls as n^(-3/2), Owen 1997: ~1/16 of it at n=256)."""
+    scrambled-net variance falls at least as n^(-4/3), He and Wang 2015; about as
+    n^(-3/2) here: ~1/20 of plain Monte-Carlo's at n = 256)."""
     pts = _scrambled_net(8, 400, np.random.default_rng(42))
     inside = pts[..., 0] + 0.7 * pts[..., 1] < 0.6
     est = inside.mean(axis=1)
