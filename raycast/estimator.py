@@ -77,6 +77,7 @@ __all__ = [
     "BackgroundQuadrature",
     "background_quadrature",
     "adaptive_background",
+    "full_background",
 ]
 
 Beam = GaussianBeam | LineBeam | FlashBeam
@@ -99,12 +100,16 @@ _SENSOR_MARGIN_SPADS = 0.25
 _GEOMETRY_RAYS_PER_SPAD = 336
 _GEOMETRY_SEED = 20261218
 # adaptive_background: the quadtree's depth (cells of pitch / 2**levels at the finest,
-# 64 rays per SPAD where an edge crosses it) and the fixed seed of its quadrature's jitter
-_BACKGROUND_LEVELS = 3
+# 256 rays per SPAD where an edge crosses it) and the fixed seed of its quadrature's scramble
+_BACKGROUND_LEVELS = 4
 _BACKGROUND_SEED = 20261219
 # two cells "differ" (adaptive_background) where their radiance factors differ by more
 # than this fraction of the larger: equal materials give equal factors to ~1e-16
 _BACKGROUND_TOLERANCE = 1e-9
+# adaptive_background refines a SPAD's differing cells while the bound on its error
+# (sigma_i, the cells' factor jumps taken as edges at the worst place) exceeds this
+# fraction of its coupling: 3 sigma within 5 %
+_BACKGROUND_REL_ERROR = 0.015
 
 
 @dataclass
@@ -363,8 +368,11 @@ class BackgroundQuadrature:
 
     The array's image (plus a margin of whole pitches covering
     :data:`_PupilSampling`'s blur margin) is cut into cells of
-    ``pitch / 2**levels``, one jittered direction each, so that every SPAD's
-    boundary is a cell boundary; the pupil points are a permuted jittered grid.
+    ``pitch / 2**levels``, one direction each, so that every SPAD's
+    boundary is a cell boundary: in each pitch cell the directions are an
+    Owen-scrambled (0, 2 levels, 2)-net (:func:`_scrambled_net`), one point in
+    every finest cell and in every other elementary box of its area; the pupil
+    points are a permuted jittered grid.
     ``q`` and ``d`` are (kx, ky, 3) pupil points and scene directions over the
     cell grid (x along the array's columns), ``spad`` and ``weight`` the SPAD
     each ray lands on (-1 if none) and its measure :math:`W_0 T / n` [m^2 sr]
@@ -406,17 +414,63 @@ def _cell_sums(
     return indptr, (key % n_spad).astype(np.int64), sums
 
 
+def _scrambled_net(m: int, n_sets: int, rng: np.random.Generator) -> np.ndarray:
+    r"""``n_sets`` independent Owen-scrambled (0, m, 2)-nets in base 2 of :math:`2^m` points each.
+
+    The Hammersley set :math:`(i / 2^m, \phi_2(i))`, :math:`\phi_2` the
+    radical inverse in base 2, is a (0, m, 2)-net: every elementary box
+    :math:`[a 2^{-j}, (a+1) 2^{-j}) \times [b 2^{-(m-j)}, (b+1) 2^{-(m-j)})`
+    holds exactly one point (H. Niederreiter, *Random Number Generation and
+    Quasi-Monte Carlo Methods*, SIAM 1992, ch. 4). Each coordinate is
+    scrambled by a random permutation tree of its digits, the digit after the
+    prefix :math:`d_1..d_{k-1}` flipped by a random bit of that prefix, and
+    the digits past the m-th are uniform (A. B. Owen, "Randomly permuted
+    (t,m,s)-nets and (t,s)-sequences", Springer LNS 106, 299, 1995): every
+    point is then uniform on the square and the net property is kept. Its
+    variance is at most twice a plain sample's for any square-integrable
+    integrand (:math:`(b/(b-1))^{s-1}`, A. B. Owen, "Monte Carlo variance of
+    scrambled net quadrature", SIAM J. Numer. Anal. 34, 1884, 1997), and for
+    the indicator of a region with a smooth edge it falls at least as
+    :math:`n^{-4/3}` (Z. He and X. Wang, SIAM J. Numer. Anal. 53, 2488,
+    2015) where a plain sample's falls as :math:`n^{-1}`; measured on a
+    straight edge, :math:`n^{-3/2}` as for a jittered grid
+    (``tests/raycast/test_adaptive_background.py``). Returns
+    (n_sets, 2**m, 2) in [0, 1).
+
+    Examples
+    --------
+    >>> pts = _scrambled_net(4, 1, np.random.default_rng(0))[0]
+    >>> sorted(np.floor(pts[:, 0] * 4) * 4 + np.floor(pts[:, 1] * 4)) == list(range(16))
+    True
+    """
+    n = 1 << m
+    i = np.arange(n, dtype=np.int64)
+    rev = np.zeros(n, np.int64)
+    for k in range(m):
+        rev |= ((i >> k) & 1) << (m - 1 - k)
+    digits = np.empty((n_sets, n, 2), np.int64)
+    for c, x in enumerate((i, rev)):
+        out = np.broadcast_to(x, (n_sets, n)).copy()
+        for k in range(m):
+            prefix = x >> (m - k)  # the first k digits (k = 0: the empty prefix)
+            flips = rng.integers(0, 2, size=(n_sets, 1 << k), dtype=np.int64)
+            out ^= flips[:, prefix] << (m - 1 - k)
+        digits[:, :, c] = out
+    return (digits + rng.random((n_sets, n, 2))) / n
+
+
 def background_quadrature(
-    instrument: Instrument, levels: int = _BACKGROUND_LEVELS
+    instrument: Instrument, levels: int = _BACKGROUND_LEVELS, seed: int = _BACKGROUND_SEED
 ) -> BackgroundQuadrature:
     """The instrument's :class:`BackgroundQuadrature` with cells of ``pitch / 2**levels``.
 
     Traced through the instrument once (``Instrument.land``: galvos, OAP,
-    lens, vignetting) and cached on it per ``levels``: it depends on neither
-    the pose nor the scene. The jitter comes from a fixed seed (a quadrature
-    of the instrument, the same in every run and for every scan seed).
+    lens, vignetting) and cached on it per ``levels`` and ``seed``: it depends
+    on neither the pose nor the scene. The scramble comes from a fixed seed (a
+    quadrature of the instrument, the same in every run and for every scan
+    seed); another ``seed`` gives an independent one (a reference's own error).
     """
-    key = f"_background_quadrature_{levels}"
+    key = f"_background_quadrature_{levels}_{seed}"
     cached = instrument.__dict__.get(key)
     if cached is not None:
         return cached
@@ -427,17 +481,24 @@ def background_quadrature(
     array_half = 0.5 * np.array([layout.n_cols, layout.n_rows]) * pitch
     margin_pitches = np.ceil((s.half_m - array_half) / pitch - 1e-9).astype(int)
     half = array_half + margin_pitches * pitch
-    kx, ky = (np.rint(2.0 * half / pitch).astype(int) * r).tolist()
+    px, py = np.rint(2.0 * half / pitch).astype(int).tolist()
+    kx, ky = px * r, py * r
     n = kx * ky
-    rng = np.random.default_rng(_BACKGROUND_SEED)
-    u = rng.random((n, 4))
-    gi, gj = np.divmod(np.arange(n), ky)
-    u[:, 2] = (gi + u[:, 2]) / kx
-    u[:, 3] = (gj + u[:, 3]) / ky
+    rng = np.random.default_rng(seed)
+    # directions: one scrambled net per pitch cell, its point in fine cell (fx, fy)
+    net = _scrambled_net(2 * levels, px * py, rng)
+    cell = np.arange(px * py)[:, None]
+    ca, cb = cell // py, cell % py
+    fine = (ca * r + np.floor(net[..., 0] * r).astype(np.int64)) * ky + (
+        cb * r + np.floor(net[..., 1] * r).astype(np.int64)
+    )
+    u = np.empty((n, 4))
+    u[fine.ravel(), 2] = ((ca + net[..., 0]) / px).ravel()
+    u[fine.ravel(), 3] = ((cb + net[..., 1]) / py).ravel()
     k = max(1, int(np.sqrt(n)))
     pupil = rng.permutation(n) % (k * k)
-    u[:, 0] = (pupil // k + u[:, 0]) / k
-    u[:, 1] = (pupil % k + u[:, 1]) / k
+    u[:, 0] = (pupil // k + rng.random(n)) / k
+    u[:, 1] = (pupil % k + rng.random(n)) / k
     spad = np.full(n, -1, np.int64)
     weight = np.zeros(n)
     q = np.empty((n, 3))
@@ -477,9 +538,11 @@ def _radiance_factor(
     r"""Per receiver ray (instrument frame): :math:`\sum_k \rho_{d,k} / \pi \prod_{j<k} \rho_{s,j}`.
 
     The background's radiance factor along the ray and its perfect-mirror
-    chain (the plain estimator's per-ray term for unit weight), by the same
-    kernel as the receiver paths (:func:`raycast._kernels.backward_bounce`,
-    whose next-event output is not used).
+    chain (the plain estimator's per-ray term for unit weight), by
+    :func:`raycast._kernels.background_bounce`: the receiver paths' kernel
+    (:func:`raycast._kernels.backward_bounce`) without the next event, the
+    same arithmetic (``tests/raycast/test_adaptive_background.py`` compares
+    them). ``beam_args`` is not used (kept for the callers' symmetry).
     """
     n = len(q)
     out = np.zeros(n)
@@ -495,17 +558,14 @@ def _radiance_factor(
     o32 = np.ascontiguousarray(o - shift, dtype=np.float32)
     d32 = np.ascontiguousarray(d, dtype=np.float32)
     ray = np.arange(n, dtype=np.int64)
-    path = np.zeros(n)
     weight = np.ones(n)
     for _ in range(max_bounces):
         if ray.size == 0:
             break
         geom, prim, _t = embree.intersect_local(o32, d32)
-        chain = _kernels.backward_bounce(
-            geom, prim, o, d, ray, path, weight, out, *faces, *beam_args, _SURFACE_OFFSET_M,
-            shift,
-        )  # fmt: skip
-        ray, path, o, d, o32, d32 = chain[6:]
+        ray, o, d, o32, d32 = _kernels.background_bounce(
+            geom, prim, o, d, ray, weight, out, *faces, _SURFACE_OFFSET_M, shift
+        )
     return out
 
 
@@ -519,6 +579,7 @@ def adaptive_background(
     levels: int = _BACKGROUND_LEVELS,
     tolerance: float = _BACKGROUND_TOLERANCE,
     probes: tuple[np.ndarray, np.ndarray] | None = None,
+    rel_error: float = _BACKGROUND_REL_ERROR,
 ) -> np.ndarray:
     r"""Each SPAD's background coupling [m^2] by an adaptive quadtree over its image.
 
@@ -533,26 +594,43 @@ def adaptive_background(
     shaded display", Commun. ACM 23, 343, 1980; on stratified samples,
     D. P. Mitchell, "Generating antialiased images at low sampling densities",
     SIGGRAPH 1987). One ray per SPAD pitch first (the margin's cells included,
-    so that edges next to the array's border are seen); every cell whose
-    factor differs from one of its 8 neighbours', or from that of a
-    ``probe`` inside it, is split into 2 x 2, the new three traced (the
-    fourth keeps the parent's ray), and so on down to the finest cells. A
-    cell that was not split gives every quadrature ray in it its factor. A
-    pitch cell that a probe fell in takes the first such probe's factor (a
-    point of the cell, as its own ray is) instead of tracing its own ray.
+    so that edges next to the array's border are seen); a cell whose factor
+    differs from one of its 8 neighbours', or from that of a ``probe`` inside
+    it, is a candidate, :math:`\Delta_c` its largest difference. Where an
+    edge crosses a cell that is not split, taking the factor of its one ray
+    (a point uniform on the cell) for the whole cell has the variance
+    :math:`(w_c\Delta_c)^2 p(1-p) \le (w_c \Delta_c)^2/4`, :math:`p` the
+    cell's share on one side and :math:`w_c` its weight; a SPAD's
+    candidates are split into 2 x 2 (three new rays traced, the fourth keeps
+    the parent's) while the bound summed over its candidates, and those left
+    at coarser levels,
+
+    .. math::
+
+        \sigma_i^2 = \sum_c (w_{ci} \Delta_c)^2 / 4 ,
+
+    exceeds ``rel_error`` times its estimate (error-driven refinement: the
+    variance form of Mitchell's contrast test, as in J. Painter and K. Sloan,
+    "Antialiased ray tracing by adaptive progressive refinement", SIGGRAPH
+    1989), down to the finest cells. A cell that was not split gives every
+    quadrature ray in it its factor. A pitch cell that a probe fell in takes
+    the first such probe's factor (a point of the cell, as its own ray is)
+    instead of tracing its own ray.
 
     Where every SPAD sees surfaces of one material this is exact up to the
-    quadrature; where an edge crosses a SPAD its error is that of a
-    stratified sample of :math:`4^{levels}` rays (:math:`\propto n^{-3/4}`).
-    A feature that lies between rays one pitch apart is missed unless a
-    probe meets it: ``probes`` are other rays' sensor positions (m, 2) [m]
-    and radiance factors (m,), those of the column's own receiver rays in
-    :func:`trace_position` (~5 random ones per SPAD). Cells differ where
-    their factors differ by more than ``tolerance`` times the larger; a
-    negative ``tolerance`` splits every cell (the full quadrature,
-    :math:`4^{levels}` rays per SPAD: a reference). ``pose`` and
-    ``illumination`` as in :func:`trace_position` (the beam only fills the
-    shared kernel's arguments).
+    quadrature; where an edge crosses a SPAD its error is that of the
+    scrambled net of :math:`4^{levels}` rays (:func:`_scrambled_net`: for an
+    edge, rms :math:`\propto n^{-3/4}` as measured, as a stratified sample's) or the bound
+    above. A feature that lies between rays one pitch apart is missed unless
+    a probe meets it (adaptive sampling is biased there: D. Kirk and J. Arvo,
+    "Unbiased sampling techniques for image synthesis", SIGGRAPH 1991):
+    ``probes`` are other rays' sensor positions (m, 2) [m] and radiance
+    factors (m,), those of the column's own receiver rays in
+    :func:`trace_position` (~5 random ones per SPAD). Cells differ where their
+    factors differ by more than ``tolerance`` times the larger; a negative
+    ``tolerance`` splits every cell (every ray traced: :func:`full_background`
+    of the same quadrature, to rounding); ``rel_error = 0`` splits every
+    candidate. ``pose`` and ``illumination`` as in :func:`trace_position`.
     """
     beam = instrument.beam if illumination is None else illumination
     if pose is not None and pose.is_identity:
@@ -567,6 +645,7 @@ def adaptive_background(
         beam.kernel_params(),
         tolerance,
         probes,
+        rel_error,
     )
 
 
@@ -578,44 +657,41 @@ def _adaptive_background(
     beam_args: tuple,
     tolerance: float,
     probes: tuple[np.ndarray, np.ndarray] | None,
+    rel_error: float = _BACKGROUND_REL_ERROR,
 ) -> np.ndarray:
     """:func:`adaptive_background` on the quadrature ``quad``, the beam's kernel arguments given."""
     kx, ky = quad.q.shape[:2]
     step = quad.pitch_cells
+    nx0, ny0 = kx // step, ky // step
     fine_m = 2.0 * quad.half_m / np.array([kx, ky])
     # the factors of the current level's cells, coarse to fine; each cell that is
     # not split adds its factor times its quadrature weight (_kernels.tree_level). A
     # pitch cell that a probe fell in takes the first such probe's factor (a point of
     # the cell, like its own ray: _kernels.probe_cells); the others trace their own ray.
     out = np.zeros(quad.n_spad)
-    shape = (kx // step, ky // step)
-    level = np.zeros(shape)
-    own_ray = np.ones(shape, bool)  # the cell's factor is that of its quadrature ray
+    acc_var = np.zeros(quad.n_spad)
+    level = np.zeros((nx0, ny0))
+    own_ray = np.ones((nx0, ny0), bool)  # the cell's factor is that of its quadrature ray
     if probes is None:
         probes = (np.zeros((0, 2)), np.zeros(0))
+    probe_f = np.ascontiguousarray(probes[1], dtype=np.float64)
     probe_a, probe_b = _kernels.probe_cells(
-        np.ascontiguousarray(probes[0], dtype=np.float64),
-        np.ascontiguousarray(probes[1], dtype=np.float64),
-        quad.half_m,
-        fine_m,
-        step,
-        level,
-        own_ray,
-    )
-    probe_factor = np.ascontiguousarray(probes[1], dtype=np.float64)
+        np.ascontiguousarray(probes[0], dtype=np.float64), probe_f, quad.half_m, fine_m, step,
+        level, own_ray,
+    )  # fmt: skip
     ta, tb = np.nonzero(own_ray)
     level[ta, tb] = _radiance_factor(
         scene, quad.q[ta * step, tb * step], quad.d[ta * step, tb * step], pose, max_bounces,
         beam_args,
     )  # fmt: skip
-    ia, ib = np.indices(shape).reshape(2, -1)
+    ia, ib = np.indices((nx0, ny0)).reshape(2, -1)
     own = level.ravel()
     depth = 0
     while True:
         last = step == 1  # the finest cells: none is split, and no grid is needed
         split = _kernels.tree_level(
-            level, ia, ib, own, ky // step, probe_a, probe_b, probe_factor, step, tolerance,
-            not last, *quad.cells[depth], out,
+            level, ia, ib, own, ky // step, probe_a, probe_b, probe_f, step, tolerance,
+            rel_error, not last, *quad.cells[depth], out, acc_var,
         )  # fmt: skip
         if not split.any():
             return out
@@ -641,6 +717,44 @@ def _adaptive_background(
             level[ia, ib] = own
         else:
             level = np.zeros((1, 1))
+
+
+def full_background(
+    scene: Scene,
+    instrument: Instrument,
+    *,
+    pose: Pose | None = None,
+    max_bounces: int = 4,
+    illumination: Beam | None = None,
+    levels: int = _BACKGROUND_LEVELS,
+    seed: int = _BACKGROUND_SEED,
+) -> np.ndarray:
+    r"""Each SPAD's background coupling [m^2] from every ray of a quadrature (a reference).
+
+    :math:`\sum_r w_r\, \rho_{d,r}/\pi` over all :math:`4^{levels}` rays per
+    pitch cell of :func:`background_quadrature` (``levels``, ``seed``), each
+    traced: no cell takes another's factor, so this is an unbiased estimate of
+    the coupling (the quadrature's points are each uniform on their pitch cell
+    and the pupil) whatever the scene, with the error of a scrambled net (its
+    own error: two ``seed`` s, independent scrambles). Arguments as in
+    :func:`adaptive_background`.
+    """
+    beam = instrument.beam if illumination is None else illumination
+    if pose is not None and pose.is_identity:
+        pose = None
+    if pose is not None:
+        beam = beam.posed(pose)
+    quad = background_quadrature(instrument, levels, seed)
+    q, d = quad.q.reshape(-1, 3), quad.d.reshape(-1, 3)
+    out = np.zeros(quad.n_spad)
+    for i0 in range(0, len(q), 4 * _CHUNK_RAYS):
+        sl = slice(i0, i0 + 4 * _CHUNK_RAYS)
+        landed = np.flatnonzero(quad.spad[sl] >= 0) + i0
+        factor = _radiance_factor(
+            scene, q[landed], d[landed], pose, max_bounces, beam.kernel_params()
+        )
+        out += np.bincount(quad.spad[landed], quad.weight[landed] * factor, minlength=quad.n_spad)
+    return out
 
 
 def _forward(
@@ -886,7 +1000,7 @@ def trace_position(
     _ = instrument.macro_centre_rays
     beam_args = beam.kernel_params()
     if background == "adaptive":
-        background_quadrature(instrument)
+        background_quadrature(instrument, _BACKGROUND_LEVELS)
     elif background not in ("rays", "ratio"):
         raise ValueError(f"background = {background!r}: expected 'rays', 'ratio' or 'adaptive'")
     # counted per call (and its worker threads), so that concurrent traces on shared
@@ -915,12 +1029,13 @@ def trace_position(
         if background == "adaptive":
             bg_coupling = _adaptive_background(
                 scene,
-                background_quadrature(instrument),
+                background_quadrature(instrument, _BACKGROUND_LEVELS),
                 pose,
                 max_bounces,
                 beam_args,
                 _BACKGROUND_TOLERANCE,
                 probes,
+                _BACKGROUND_REL_ERROR,
             )
     if background == "ratio":
         geometry = background_geometry(instrument)  # before the count: the instrument's
