@@ -16,6 +16,9 @@ max(coupling, 1 % of the column's mean) (``floor_rms_net``: a SPAD that sees
 a sliver of a surface counts by its absolute error), the SPADs left at zero,
 the array mean, the rays traced and the CPU time of the whole trace (min of 3).
 
+``--levels N`` sets ``numerics.background_levels`` (the adaptive quadrature's
+depth, the preset's 3 by default; 4 is the finer point of the trade, docs/scan.md).
+
 ``--sweep`` adds every SPAD of every column of the frame against
 ``full_background`` at 1024 rays per SPAD, every ray traced (``levels=5``, a
 scramble of its own seed; compared with the plain reference on the columns
@@ -165,6 +168,9 @@ def main() -> None:
     ap.add_argument("--rays", type=int, default=2500)
     ap.add_argument("--sweep", action="store_true", help="every column against the quadrature")
     ap.add_argument("--reference-error-every", type=int, default=4)
+    ap.add_argument(
+        "--levels", type=int, default=None, help="numerics.background_levels [the preset's]"
+    )
     args = ap.parse_args()
 
     from raycast.estimator import (
@@ -179,7 +185,8 @@ def main() -> None:
     from spadscan.scenes import load_scene
 
     load_before = list(os.getloadavg())
-    config = resolve_config(load_config("automotive", None, []))
+    sets = [] if args.levels is None else [f"numerics.background_levels={args.levels}"]
+    config = resolve_config(load_config("automotive", None, sets))
     bundle = load_scene("street", threads=1)
     ctx = ScanContext.build(config, bundle)  # makes the per-instrument tables: time them afresh
     instrument = ctx.instrument
@@ -209,6 +216,7 @@ def main() -> None:
             illumination=ctx.line_beam,
             pose=pose_of(j),
             background=mode,
+            background_levels=config.numerics.background_levels,  # the scan's
         )
         return r.background_coupling_m2, time.process_time() - t, r.rays_traced
 
@@ -245,6 +253,7 @@ def main() -> None:
     doc: dict = {
         "setup": f"automotive street columns, {args.rays} rays, reference "
         f"{args.reference_rays} plain rays in two halves",
+        "background_levels": config.numerics.background_levels,
         "one_off_cpu_s_per_instrument": one_off,
         "columns": columns,
     }

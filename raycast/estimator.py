@@ -951,6 +951,7 @@ def trace_position(
     illumination: Beam | None = None,
     pose: Pose | None = None,
     background: str = "rays",
+    background_levels: int = _BACKGROUND_LEVELS,
 ) -> OpticalResponse:
     """Optical response of one scan position (the galvos as set in ``instrument``).
 
@@ -981,6 +982,10 @@ def trace_position(
         :func:`background_ratio`), or the adaptive quadrature of each SPAD's
         image with its own rays (``adaptive``, :func:`adaptive_background`;
         what a line column with a few receiver rays per SPAD uses).
+    background_levels : int
+        The adaptive quadrature's depth (:func:`background_quadrature`): cells of
+        ``pitch / 2**background_levels`` at the finest [4]; the scan passes
+        ``numerics.background_levels``.
 
     Returns
     -------
@@ -1000,7 +1005,7 @@ def trace_position(
     _ = instrument.macro_centre_rays
     beam_args = beam.kernel_params()
     if background == "adaptive":
-        background_quadrature(instrument, _BACKGROUND_LEVELS)
+        background_quadrature(instrument, background_levels)
     elif background not in ("rays", "ratio"):
         raise ValueError(f"background = {background!r}: expected 'rays', 'ratio' or 'adaptive'")
     # counted per call (and its worker threads), so that concurrent traces on shared
@@ -1029,7 +1034,7 @@ def trace_position(
         if background == "adaptive":
             bg_coupling = _adaptive_background(
                 scene,
-                background_quadrature(instrument, _BACKGROUND_LEVELS),
+                background_quadrature(instrument, background_levels),
                 pose,
                 max_bounces,
                 beam_args,

@@ -170,6 +170,11 @@ class NumericsParams:
         the street, ~+0.5 CPU-s a default frame), or ``ratio``, the column's ~5 rays
         per SPAD scaled by a traced geometry (faster, 11-20 % rms at textures and
         edges; ``benchmarks/bench_background.py``, docs/scan.md) [adaptive].
+    background_levels : int
+        The adaptive quadrature's depth: its finest cells are ``pitch / 2**levels``.
+        3 costs a default frame about what the coarser quadrature of before did (SPADs
+        beyond 5 % of a 1024-ray reference on the street: 1203 of 91 038); 4 is ~3x more
+        accurate (584) for ~+0.3 CPU-s a frame (docs/scan.md, "Background per SPAD") [3].
     """
 
     rays: int = 200_000
@@ -177,12 +182,15 @@ class NumericsParams:
     time_step_s: float = 50e-12
     threads: int = 0
     line_background: str = "adaptive"
+    background_levels: int = 3
 
     def __post_init__(self) -> None:
         check_range("numerics.rays", self.rays, 1)
         check_range("numerics.max_specular_bounces", self.max_specular_bounces, 1, 16)
         check_range("numerics.time_step_s", self.time_step_s, 0.0, 1e-9, low_open=True)
         check_range("numerics.threads", self.threads, 0, 256)
+        # 4**levels rays per SPAD are cached per instrument: ~12 MB at 4, ~50 MB at 5
+        check_range("numerics.background_levels", self.background_levels, 1, 5)
         if self.line_background not in LINE_BACKGROUNDS:
             raise ConfigError(
                 f"numerics.line_background = {self.line_background!r} is unknown; "

@@ -262,7 +262,8 @@ class ScanContext:
             if single.numerics.line_background == "adaptive":
                 from raycast.estimator import background_quadrature
 
-                background_quadrature(ctx.instrument)  # the per-SPAD background's rays, once
+                # the per-SPAD background's rays, once
+                background_quadrature(ctx.instrument, single.numerics.background_levels)
         return ctx
 
     @functools.cached_property
@@ -348,6 +349,7 @@ def _position(
             # adaptive quadrature of its image (raycast.estimator.adaptive_background)
             # or, by choice, the cheaper ratio estimator
             background=config.numerics.line_background if ctx.plan.pattern == "line" else "rays",
+            background_levels=config.numerics.background_levels,
         )
     flux = flux_from_response(response, config, timer)
     while ctx.compile_helpers:

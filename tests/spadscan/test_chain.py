@@ -132,6 +132,7 @@ def test_a_scan_column_is_the_chain_on_its_flux(line_background: str) -> None:
         illumination=ctx.line_beam,
         pose=Pose.azimuth_elevation(float(ctx.plan.azimuth_rad[1])),
         background=line_background,  # a line column's per-SPAD background (docs/scan.md)
+        background_levels=ctx.config.numerics.background_levels,
     )
     chain = run_chain(
         flux_from_response(response, ctx.config),

@@ -40,6 +40,7 @@ def test_set_parses_toml_values_and_bare_words() -> None:
         ("spad.dead_time_s=-1e-9", r"spad\.dead_time_s"),
         ("numerics.rays=2.5", r"numerics\.rays"),
         ("numerics.line_background=fast", r"numerics\.line_background = 'fast' is unknown"),
+        ("numerics.background_levels=6", r"numerics\.background_levels"),
         ("galvo.enabled=1", r"galvo\.enabled"),
         ("target.reflectivity=1.5", r"target\.reflectivity"),
     ],
