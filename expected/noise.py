@@ -111,6 +111,7 @@ def sst_difference_covariance(
     *,
     method: str = "chain",
     crosstalk: str = "edge",
+    spad: SpadParams | None = None,
 ) -> np.ndarray:
     r"""Covariance of :func:`sst_difference` of the SST level histogram.
 
@@ -119,7 +120,8 @@ def sst_difference_covariance(
     independent SPADs, saturation included; null p-values uniform, docs/expected.md).
     ``method="pulses"``: the older closed form below (saturation neglected, the O(a^2)
     covariances of one SPAD's pulses left out: null chi2/dof 6-11 % high). ``crosstalk``:
-    which crosstalk pairs the chain method counts (:func:`sst_level_covariance`).
+    which crosstalk pairs the chain method counts, ``spad`` the jitter it takes
+    (:func:`sst_level_covariance`).
 
     Each pulse adds +1 to :math:`D` between the two samples where it starts
     and -1 a pulse width :math:`h` later, where it ends. With the starts of
@@ -139,7 +141,7 @@ def sst_difference_covariance(
     their ends kept as uncorrelated variance (first order).
     """
     if method == "chain":
-        c = sst_level_covariance(sol, p, grid, n_cycles, crosstalk=crosstalk)
+        c = sst_level_covariance(sol, p, grid, n_cycles, crosstalk=crosstalk, spad=spad)
         # D = A H, A = I - (subdiagonal): A C A^T without forming A
         d = c.copy()
         d[1:, :] -= c[:-1, :]

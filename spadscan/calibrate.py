@@ -309,6 +309,8 @@ class RunModel:
         self,
         nuisance: Mapping[str, float] | None = None,
         effects: Sequence[tuple[str, Mapping[str, Any]]] = (),
+        *,
+        jitter: bool = True,
     ) -> None:
         r"""The fit's whitening of an ``sst`` run: Cholesky factor :math:`L` of the
         covariance :math:`C = C_{noise} + C_{trace}` of the differenced level histogram at
@@ -322,14 +324,20 @@ class RunModel:
         while one pulse covers some 40 samples: a candidate's improvement was then counted
         many times over (a clean SST file named stray light at delta BIC 106;
         docs/calibration.md, SST). A diagonal of ``n_cycles * 1e-12`` is added (the floor
-        of the per-bin variance).
+        of the per-bin variance). ``jitter=False``: the chain covariance without the
+        jitter's shift of term 1 (``expected._sst_cov``), the covariance of the un-jittered
+        outputs, which :func:`refine_sst` falls back to where the jittered one is not
+        positive definite.
         """
         from expected.noise import merge_matrix, sst_difference_covariance
 
         nuisance = dict(_NUISANCE_START) if nuisance is None else dict(nuisance)
         mu0 = self.expected(nuisance, effects)
         sol, tdc = self.cache["last_sol"]
-        cov = sst_difference_covariance(sol, tdc, _grid(self), self.n_cycles)
+        spad = None
+        if not jitter:
+            spad = dataclasses.replace(sol.spad, jitter_fwhm_s=0.0, jitter_tail_fraction=0.0)
+        cov = sst_difference_covariance(sol, tdc, _grid(self), self.n_cycles, spad=spad)
         self.sst_trace_cov = self.trace_share_covariance(mu0, nuisance, effects)
         self.expected(nuisance, effects)  # last_sol back at the point
         cov = cov + self.sst_trace_cov + np.eye(cov.shape[0]) * (self.n_cycles * 1e-12)
@@ -1381,7 +1389,10 @@ def refine_sst(
                 try:
                     c.prepare_sst(g.nuisance, g.effects)
                 except np.linalg.LinAlgError:
-                    return f
+                    try:  # the jitter term's known indefiniteness (docs/calibration.md)
+                        c.prepare_sst(g.nuisance, g.effects, jitter=False)
+                    except np.linalg.LinAlgError:
+                        return f
         steps = {k: e for k, e in g.errors.items() if e > 0}
         fixed = [k for k in g.values if k not in g.free]
         g = fit(copies, g.effects, start=g.values, fix=fixed, progress=progress, steps=steps)
