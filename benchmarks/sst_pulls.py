@@ -113,6 +113,129 @@ def _truth_overrides(effect: str, params: dict[str, Any], config: Any) -> Any:
     return cal._apply(config, cal.effect_overrides(effect, vals, config))
 
 
+def directions(models: list[Any], effect: str, params: dict[str, Any], k: int, base: int) -> None:
+    """``--modes directions``: the covariance at the truth along the effect's directions.
+
+    Per SST run, whitened with the covariance at the truth (``prepare_sst`` with the
+    effect, the calibration's own trace), ``k`` Monte-Carlo replicas' residuals ``r`` at
+    the true mean; for each parameter the unit direction ``u`` of its whitened
+    derivative: ``mean (u . r)^2`` is 1 where the covariance is right along it (an
+    error that comes out too small shows as > 1), ``mean |r|^2 / cells`` the whole.
+    """
+    from spadscan import calibrate as cal
+    from spadscan.calibrate_fit import residuals
+    from spadscan.histogram import run_histogram
+    from spadscan.synth import run_seed
+
+    nuis = dict(cal._NUISANCE_START)
+    eff = [(effect, _truth_start(effect, params))]
+    keys = list(eff[0][1])
+    for m in models:
+        if m.run.architecture != "sst":
+            continue
+        c = dataclasses.replace(m)
+        c.prepare_sst(nuis, eff)
+        mu = c.expected(nuis, eff)
+        cols = {}
+        for key in keys:
+            h = 1e-3 * max(abs(float(eff[0][1][key])), 1e-12)
+            v = dict(eff[0][1])
+            v[key] = float(v[key]) + h
+            c.run = dataclasses.replace(c.run, histogram=mu)
+            cols[key] = -residuals(c, c.expected(nuis, [(effect, v)])) / h
+        cfg = _truth_overrides(effect, params, m.config)
+        rs = []
+        for j in range(k):
+            hist = run_histogram(cfg, architecture="sst", n_cycles=m.n_cycles,
+                                 seed=run_seed(base + 1000 + j, m.run.name),
+                                 response=m.response)  # fmt: skip
+            c.run = dataclasses.replace(
+                c.run, histogram=np.asarray(hist.histograms["sst"].counts[m.macro], dtype=float)
+            )
+            c.expected(nuis, eff)
+            rs.append(residuals(c, mu))
+        r = np.asarray(rs)
+        chi2 = float(np.mean(np.sum(r**2, axis=1))) / r.shape[1]
+        out = {"run": m.run.name, "replicas": k, "cells": int(r.shape[1]),
+               "chi2_per_cell": round(chi2, 4)}  # fmt: skip
+        for key, g in cols.items():
+            u = g / np.linalg.norm(g)
+            p = r @ u
+            out[f"var_along.{key}"] = round(float(np.mean(p**2)), 3)
+            out[f"se.{key}"] = round(float(np.std(p**2, ddof=1) / np.sqrt(k)), 3)
+        print(json.dumps(out), flush=True)
+
+
+def linear(
+    models: list[Any], effect: str, params: dict[str, Any], k: int, base: int, n_fits: int = 0
+) -> None:
+    """``--modes linear``: the fit linearised at the truth, on ``k`` replicas.
+
+    Every SST run whitened with the covariance at the truth (the calibration's own
+    trace), the Jacobian ``J`` of all the fit's residuals (every run, the trace priors)
+    in all its free parameters (nuisances, trace scales, the effect's) by forward
+    differences; each replica's linearised estimate ``-(J^T J)^-1 J^T r``. Prints per
+    parameter the scatter of those estimates over the error ``sqrt((J^T J)^-1)``: 1 where
+    the covariance is right for that parameter (its correlations with the nuisances
+    included), before any non-linearity of the fit.
+    """
+    from spadscan import calibrate as cal
+    from spadscan.calibrate_fit import evaluate_point
+    from spadscan.histogram import run_histogram
+    from spadscan.synth import run_seed
+
+    copies = [dataclasses.replace(m) for m in models]
+    nuis = dict(cal._NUISANCE_START)
+    eff = [(effect, _truth_start(effect, params))]
+    for c in copies:
+        c.prepare_sst(nuis, eff)
+    values = dict(nuis)
+    values.update(dict.fromkeys(cal.trace_priors(copies), 1.0))
+    values.update({f"0.{effect}.{p}": float(v) for p, v in eff[0][1].items()})
+    for c in copies:  # the data at the truth's mean: r = 0 there
+        c.run = dataclasses.replace(c.run, histogram=c.expected(nuis, eff))
+    r0, _ = evaluate_point(copies, eff, values)
+    keys = list(values)
+    cols = []
+    for key in keys:
+        h = 1e-12 if key == "t_off" else 1e-4 * max(abs(values[key]), 1e-9)
+        v = dict(values)
+        v[key] += h
+        cols.append((evaluate_point(copies, eff, v)[0] - r0) / h)
+    jac = np.stack(cols, axis=1)
+    cov = np.linalg.inv(jac.T @ jac)
+    err = np.sqrt(np.diag(cov))
+    est = []
+    for j in range(k):
+        for c, m in zip(copies, models, strict=True):
+            cfg = _truth_overrides(effect, params, m.config)
+            hist = run_histogram(cfg, architecture=m.run.architecture, n_cycles=m.n_cycles,
+                                 seed=run_seed(base + 2000 + j, m.run.name),
+                                 response=m.response)  # fmt: skip
+            c.run = dataclasses.replace(
+                c.run,
+                histogram=np.asarray(hist.histograms[m.run.architecture].counts[m.macro], float),
+            )
+        r, _ = evaluate_point(copies, eff, values)
+        est.append(-cov @ (jac.T @ r))
+        if j < n_fits:  # the fit itself on the same replica (models' believed whitening)
+            for c, m in zip(copies, models, strict=True):
+                m.run = c.run
+            row = fits(models, effect, params, path=False)
+            lin = {key: float(est[-1][i] / err[i]) for i, key in enumerate(keys) if "." in key
+                   and not key.startswith(cal.TRACE_SCALE)}  # fmt: skip
+            print(json.dumps({"replica": j, "linear_pulls": lin, "fit": row}), flush=True)
+    e = np.asarray(est)
+    out = {"replicas": k, "load_1min": os.getloadavg()[0]}
+    for i, key in enumerate(keys):
+        out[key] = {
+            "error": float(err[i]),
+            "scatter_over_error": round(float(e[:, i].std(ddof=1) / err[i]), 3),
+            "mean_over_error": round(float(e[:, i].mean() / err[i]), 3),
+        }
+    print(json.dumps({"linear": out}), flush=True)
+
+
 def summarise(rows: list[dict[str, Any]], truth: dict[str, float]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for kind in ("path_plain", "path_refined", "truth_plain", "truth_refined"):
@@ -144,6 +267,7 @@ def main() -> int:
     from spadscan.cli import main as cli
     from spadscan.histogram import STAGES, run_histogram, trace_plane_response
     from spadscan.measurement import read_measurement
+    from spadscan.synth import run_seed
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--effect", default="tdc_phase_skew")
@@ -153,6 +277,7 @@ def main() -> int:
     ap.add_argument("--cycles", type=int, default=None, help="cycles a run [the plan's]")
     ap.add_argument("--modes", default="file,asimov,replicas")
     ap.add_argument("--replicas", type=int, default=8)
+    ap.add_argument("--fits", type=int, default=0, help="linear mode: also fit this many")
     ap.add_argument("--no-path", action="store_true", help="file mode: only the fit from truth")
     ap.add_argument("--file", default=None, help="write / reuse the synthetic file here")
     ap.add_argument("--synth-seed", type=int, default=None, help="[100 + seed]")
@@ -215,15 +340,21 @@ def main() -> int:
                     ss = np.random.SeedSequence(int(m.run.attrs["synth_seed"])).spawn(len(STAGES))
                     m.response = trace_plane_response(m.config, rng=np.random.default_rng(ss[0]))
                     m.cache.clear()
-                    m.run = dataclasses.replace(m.run, attrs={
-                        k: v for k, v in m.run.attrs.items() if not k.startswith("synth_power")})
+                    m.run = dataclasses.replace(
+                        m.run,
+                        attrs={
+                            k: v for k, v in m.run.attrs.items() if not k.startswith("synth_power")
+                        },
+                    )
                     m.trace_sigma = cal.trace_sigma(m.run, m.response, m.macro)
                     m.prepare_sst()
             rows = []
             for k in range(args.replicas):
                 for m in models:
                     cfg = _truth_overrides(effect, params, m.config)
-                    s = 50000 + 97 * args.seed + k
+                    # each run its own stream, as synth-measurement's (run_seed): one seed for
+                    # all runs would draw their noise from the same numbers
+                    s = run_seed(50000 + 97 * args.seed + k, m.run.name)
                     if mode == "replicas-data" and k == 0:  # the file's own histogram
                         s = int(m.run.attrs["synth_seed"])
                     h = run_histogram(cfg, architecture=m.run.architecture,
@@ -234,6 +365,10 @@ def main() -> int:
                 print(json.dumps({"mode": mode, "k": k, **row}), flush=True)
                 rows.append(row)
             results[mode] = rows
+        if "linear" in modes:
+            linear(models, effect, params, args.replicas, 50000 + 97 * args.seed, args.fits)
+        if "directions" in modes:
+            directions(models, effect, params, args.replicas, 50000 + 97 * args.seed)
     for mode, rows in results.items():
         print(json.dumps({"summary": mode, "load_1min": os.getloadavg()[0],
                           **summarise(rows, truth)}), flush=True)  # fmt: skip

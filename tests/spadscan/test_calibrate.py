@@ -428,9 +428,9 @@ def test_a_negative_start_warns_nothing(files) -> None:
 
 
 def test_refine_sst_keeps_the_fit_where_the_covariance_is_not_positive_definite() -> None:
-    """The chain covariance at an irregular phase skew on a bright run can fail its
-    Cholesky factor (docs/calibration.md, Phase skew range): refine_sst then returns the
-    fit on the believed covariance instead of stopping the calibration."""
+    """Where the chain covariance at the fitted point has no Cholesky factor with the
+    jitter term nor without it (docs/calibration.md, Phase skew range), refine_sst
+    returns the fit on the believed covariance instead of stopping the calibration."""
     import dataclasses
     from types import SimpleNamespace
     from typing import Any
@@ -442,7 +442,7 @@ def test_refine_sst_keeps_the_fit_where_the_covariance_is_not_positive_definite(
         run: Any
         sst_whitener: Any = dataclasses.field(default_factory=lambda: np.eye(1))
 
-        def prepare_sst(self, nuisance: Any, effects: Any) -> None:
+        def prepare_sst(self, nuisance: Any, effects: Any, *, jitter: bool = True) -> None:
             raise np.linalg.LinAlgError("Matrix is not positive definite")
 
     f = SimpleNamespace(effects=(("tdc_phase_skew", {}),), nuisance={})
