@@ -185,6 +185,7 @@ def linear(
     from spadscan.synth import run_seed
 
     copies = [dataclasses.replace(m) for m in models]
+    own = [c.run for c in copies]  # the file's histograms
     nuis = dict(cal._NUISANCE_START)
     eff = [(effect, _truth_start(effect, params))]
     for c in copies:
@@ -205,12 +206,18 @@ def linear(
     jac = np.stack(cols, axis=1)
     cov = np.linalg.inv(jac.T @ jac)
     err = np.sqrt(np.diag(cov))
+    for c, run in zip(copies, own, strict=True):
+        c.run = run
+    r, _ = evaluate_point(copies, eff, values)
+    lin = -cov @ (jac.T @ r)
+    pulls = {key: round(float(lin[i] / err[i]), 3) for i, key in enumerate(keys)}
+    print(json.dumps({"file_linear_pulls": pulls}), flush=True)
     est = []
     for j in range(k):
         for c, m in zip(copies, models, strict=True):
             cfg = _truth_overrides(effect, params, m.config)
             hist = run_histogram(cfg, architecture=m.run.architecture, n_cycles=m.n_cycles,
-                                 seed=run_seed(base + 2000 + j, m.run.name),
+                                 seed=run_seed(base + 2000 + j if base >= 0 else j, m.run.name),
                                  response=m.response)  # fmt: skip
             c.run = dataclasses.replace(
                 c.run,
@@ -226,7 +233,19 @@ def linear(
                    and not key.startswith(cal.TRACE_SCALE)}  # fmt: skip
             print(json.dumps({"replica": j, "linear_pulls": lin, "fit": row}), flush=True)
     e = np.asarray(est)
-    out = {"replicas": k, "load_1min": os.getloadavg()[0]}
+    out: dict[str, Any] = {"replicas": k, "load_1min": os.getloadavg()[0]}
+    if effect == "tdc_phase_skew":  # sigma_s, linearised: its gradient in the 15 offsets
+        idx = [i for i, key in enumerate(keys) if ".offset_" in key]
+        x = np.array([values[keys[i]] for i in idx])
+        _, sig, _, e_sig = cal.skew_errors(x, cov[np.ix_(idx, idx)])
+        off = np.append(x, -x.sum())
+        g = (off[:-1] - off[-1]) / (off.size * sig)
+        d_sig = e[:, idx] @ g
+        out["sigma_s"] = {
+            "error": e_sig,
+            "scatter_over_error": round(float(d_sig.std(ddof=1) / e_sig), 3),
+            "mean_over_error": round(float(d_sig.mean() / e_sig), 3),
+        }
     for i, key in enumerate(keys):
         out[key] = {
             "error": float(err[i]),
@@ -234,6 +253,22 @@ def linear(
             "mean_over_error": round(float(e[:, i].mean() / err[i]), 3),
         }
     print(json.dumps({"linear": out}), flush=True)
+
+
+def _on_data_trace(models: list[Any]) -> None:
+    """The models re-made on the data's own traces (re-traced from each run's recorded
+    seed), without the data's trace error (``synth_power*``: the traces are the same)."""
+    from spadscan import calibrate as cal
+    from spadscan.histogram import STAGES, trace_plane_response
+
+    for m in models:
+        ss = np.random.SeedSequence(int(m.run.attrs["synth_seed"])).spawn(len(STAGES))
+        m.response = trace_plane_response(m.config, rng=np.random.default_rng(ss[0]))
+        m.cache.clear()
+        attrs = {k: v for k, v in m.run.attrs.items() if not k.startswith("synth_power")}
+        m.run = dataclasses.replace(m.run, attrs=attrs)
+        m.trace_sigma = cal.trace_sigma(m.run, m.response, m.macro)
+        m.prepare_sst()
 
 
 def summarise(rows: list[dict[str, Any]], truth: dict[str, float]) -> dict[str, Any]:
@@ -336,18 +371,7 @@ def main() -> int:
             if mode not in modes:
                 continue
             if mode == "replicas-data":  # the model on the data's own trace
-                for m in models:
-                    ss = np.random.SeedSequence(int(m.run.attrs["synth_seed"])).spawn(len(STAGES))
-                    m.response = trace_plane_response(m.config, rng=np.random.default_rng(ss[0]))
-                    m.cache.clear()
-                    m.run = dataclasses.replace(
-                        m.run,
-                        attrs={
-                            k: v for k, v in m.run.attrs.items() if not k.startswith("synth_power")
-                        },
-                    )
-                    m.trace_sigma = cal.trace_sigma(m.run, m.response, m.macro)
-                    m.prepare_sst()
+                _on_data_trace(models)
             rows = []
             for k in range(args.replicas):
                 for m in models:
@@ -365,6 +389,12 @@ def main() -> int:
                 print(json.dumps({"mode": mode, "k": k, **row}), flush=True)
                 rows.append(row)
             results[mode] = rows
+        if "linear-data" in modes:
+            _on_data_trace(models)
+            linear(models, effect, params, args.replicas, 50000 + 97 * args.seed, args.fits)
+        if "linear-fileseeds" in modes:  # replicas j: synth-measurement's seeds of file j
+            _on_data_trace(models)
+            linear(models, effect, params, args.replicas, -1, args.fits)
         if "linear" in modes:
             linear(models, effect, params, args.replicas, 50000 + 97 * args.seed, args.fits)
         if "directions" in modes:
