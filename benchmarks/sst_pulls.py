@@ -2,7 +2,7 @@
 
 For one hidden effect at ``bench_calibrate.py``'s draw of seed ``--seed`` (or the fixed
 values of ``--params``) on the SST plan, the fitted values and their reported errors
-on data whose truth is known, in four ways:
+on data whose truth is known (``--modes``, comma-separated):
 
 - ``file``: the synthetic file itself (``synth-measurement``, its own traces, seed
   100 + seed), calibrated on ``build_models(seed=seed)``: the calibrate path (baseline,
@@ -15,7 +15,19 @@ on data whose truth is known, in four ways:
   calibration's own trace at the truth (no trace error), each fitted (joint from the
   truth, then ``refine_sst``): the scatter of the fitted values against their errors,
   and their mean against the truth (the forward model's bias, within the replicas'
-  standard error).
+  standard error); each run from its own stream (``synth.run_seed``);
+  ``replicas-data`` the same with the model and the replicas on the data's own trace
+  (replica 0 is the file's own histogram);
+- ``directions``: the covariance at the truth along each parameter's whitened
+  derivative, on replicas (:func:`directions`);
+- ``linear``: the fit linearised at the truth, its scatter over its errors on
+  replicas, and the file's own linearised pulls (:func:`linear`; ``--fits N`` also
+  fits the first N replicas); ``linear-data`` on the data's own trace,
+  ``linear-fileseeds`` that with the noise streams of ``synth-measurement``'s files
+  0, 1, ... (``run_seed(j, run)``).
+
+``--synth-seed`` / ``--trace-seed`` set the file's seed and the calibration's trace
+seed (default 100 + seed and seed, as ``bench_calibrate.py``).
 
 Prints one JSON line per fit and a summary per mode: for every parameter the mean
 of (fitted - truth), its standard error, the scatter, the mean reported error and
