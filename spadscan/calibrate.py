@@ -335,7 +335,7 @@ class RunModel:
         mu0 = self.expected(nuisance, effects)
         sol, tdc = self.cache["last_sol"]
         spad = None
-        if not jitter:
+        if not jitter and sol.spad is not None:
             spad = dataclasses.replace(sol.spad, jitter_fwhm_s=0.0, jitter_tail_fraction=0.0)
         cov = sst_difference_covariance(sol, tdc, _grid(self), self.n_cycles, spad=spad)
         self.sst_trace_cov = self.trace_share_covariance(mu0, nuisance, effects)

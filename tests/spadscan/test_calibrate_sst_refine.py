@@ -43,6 +43,7 @@ def test_the_covariance_without_jitter_is_positive_definite_at_reordered_skews()
     goes when term 1's jitter is made consistent with term 2 and ``p_c``)."""
     spad = _spad()
     sol = solve_macro_pixel(_flux(spad), spad)
+    assert sol.spad is not None and sol.spad.jitter_fwhm_s > 0.0
     plain = dataclasses.replace(sol.spad, jitter_fwhm_s=0.0)
     least = []
     for seed in (0, 1, 2):
