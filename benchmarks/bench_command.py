@@ -59,7 +59,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # spadscan spad --flux-cps 5e7's workload, as bench_detector.py's options
 _SPAD_WORKLOAD = ("--rows", "4", "--cols", "4", "--cycles", "1000", "--flux-cps", "5e7")
-CLI = [sys.executable, "-c", "import sys; from spadscan.cli import main; sys.exit(main())"]
+# the program as pyproject's console script runs it (spadscan.cli.entry: main, then os._exit)
+CLI = [sys.executable, "-c", "from spadscan.cli import entry; entry()"]
 
 _WRITERS = r"""
 import json, sys, tempfile, time

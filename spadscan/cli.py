@@ -22,7 +22,7 @@ from typing import Any
 from spadbase.errors import SpadscanError
 from spadscan import __version__
 
-__all__ = ["main", "COMMANDS"]
+__all__ = ["main", "entry", "COMMANDS"]
 
 # Subcommand name -> module in spadscan.commands with add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, str] = {
@@ -264,5 +264,34 @@ def _run(args: argparse.Namespace) -> int:
         return 2
 
 
+def entry() -> None:
+    """The ``spadscan`` program (pyproject's console script, ``python -m spadscan.cli``):
+    :func:`main`, then the process ends without tearing the interpreter down.
+
+    Every file of the command is complete and closed by the time :func:`main` returns.
+    What normally follows, Python's finalization, only frees memory: its garbage
+    collections walk the ~190 000 objects a scan leaves (numba, matplotlib, the scene)
+    and it clears every module, ~0.5 CPU-s after a warm ``spadscan scan`` (issue 15).
+    So: other threads are joined, the ``atexit`` functions run (multiprocessing's,
+    concurrent.futures', logging's), stdout and stderr are flushed, then ``os._exit``.
+    An exception that escapes :func:`main` (a bug) keeps the normal exit and its traceback.
+    """
+    code = main()
+    me = threading.current_thread()
+    for thread in threading.enumerate():
+        if thread is not me and not thread.daemon:
+            thread.join()
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`| head`) or stream
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
