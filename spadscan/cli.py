@@ -21,6 +21,7 @@ from typing import Any
 
 from spadbase.errors import SpadscanError
 from spadscan import __version__
+from spadscan.held import signals_held
 
 __all__ = ["main", "entry", "COMMANDS"]
 
@@ -144,15 +145,19 @@ _HELD_IMPORTS: tuple[str, ...] = ("numpy", "trimesh")
 # ndimage it imports, ~0.5 s): only numpy is held for them, and for a bare
 # ``spadscan --help`` (tests/spadscan/test_cli_imports.py runs them and checks).
 WITHOUT_SCENES: frozenset[str] = frozenset({"spad"})
+# Commands whose scene loading holds trimesh back itself, where it first needs it
+# (spadscan.scenes): a built-in scene read from its cache needs none, so a warm
+# ``spadscan scan`` imports neither trimesh nor those scipy modules (~0.3 CPU-s, issue 15).
+SCENES_HOLD_TRIMESH: frozenset[str] = frozenset({"scan"})
 
 
 def held_imports(command: str | None) -> tuple[str, ...]:
     """What :func:`_start` imports with Ctrl-C held back for ``command``.
 
-    >>> held_imports("spad"), held_imports("scan")
-    (('numpy',), ('numpy', 'trimesh'))
+    >>> held_imports("spad"), held_imports("scan"), held_imports("lab")
+    (('numpy',), ('numpy',), ('numpy', 'trimesh'))
     """
-    if command is None or command in WITHOUT_SCENES:
+    if command is None or command in WITHOUT_SCENES | SCENES_HOLD_TRIMESH:
         return tuple(n for n in _HELD_IMPORTS if n != "trimesh")
     return _HELD_IMPORTS
 
@@ -162,27 +167,12 @@ def _start(build: Any, held: Sequence[str] = _HELD_IMPORTS) -> argparse.Argument
 
     A Ctrl-C (or SIGTERM) that arrives meanwhile is raised as ``KeyboardInterrupt`` as soon as
     the imports are done, so it is never swallowed by a library's import. A signal whose
-    inherited disposition is "ignore" is left ignored.
+    inherited disposition is "ignore" is left ignored (:func:`spadscan.held.signals_held`).
     """
-    if threading.current_thread() is not threading.main_thread():
-        return build()
-    arrived: list[int] = []
-    # a signal the caller ignores stays ignored (a background job `cmd &` of a script starts
-    # with SIGINT ignored; holding it back would turn it into an interrupt)
-    previous = {
-        sig: signal.signal(sig, lambda signum, frame: arrived.append(signum))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-        if signal.getsignal(sig) is not signal.SIG_IGN
-    }
-    try:
+    with signals_held():
         parser = build()
         for name in held:
             importlib.import_module(name)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    if arrived:
-        raise KeyboardInterrupt
     return parser
 
 

@@ -15,12 +15,37 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from raycast.scene import SceneObject
 from spadbase.errors import SceneError
 from spadscan.scenes._common import SceneBundle, brdf_of, bundle
 
 __all__ = ["SceneBundle", "SCENES", "brdf_of", "load_scene", "load_vkitti"]
 
 SCENES: tuple[str, ...] = ("street", "lab")
+
+
+def _build_street() -> list[SceneObject]:
+    from spadscan.scenes.street import build_street
+
+    return build_street()
+
+
+def _build_lab() -> list[SceneObject]:
+    from spadscan.scenes.lab import build_lab
+
+    return build_lab()
+
+
+# each built-in scene's builder: run only when its cache has nothing (spadscan.scenes._cache)
+_BUILDERS = {"street": _build_street, "lab": _build_lab}
+
+
+def _held_trimesh() -> None:
+    """Import trimesh with Ctrl-C held back (``spadscan.held``), before a scene file's
+    modules import it: a scan no longer imports it at start-up (``spadscan.cli``)."""
+    from spadscan.held import held_import
+
+    held_import("trimesh")
 
 
 def _threads(threads: int) -> int:
@@ -42,6 +67,7 @@ def load_vkitti(
     Layouts, the mesh rule and the class -> material table are in
     :mod:`spadscan.scenes.vkitti` and ``docs/scenes.md``.
     """
+    _held_trimesh()
     from spadscan.scenes.vkitti import load_vkitti_objects
 
     if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
@@ -135,13 +161,9 @@ def load_scene(spec: str | os.PathLike, *, threads: int = 1) -> SceneBundle:
     """
     threads = _threads(threads)
     if isinstance(spec, str) and spec in SCENES:
-        if spec == "street":
-            from spadscan.scenes.street import build_street
+        from spadscan.scenes._cache import cached_objects
 
-            return bundle("street", build_street(), "built-in", threads)
-        from spadscan.scenes.lab import build_lab
-
-        return bundle("lab", build_lab(), "built-in", threads)
+        return bundle(spec, cached_objects(spec, _BUILDERS[spec]), "built-in", threads)
     if not isinstance(spec, str | os.PathLike):
         raise SceneError(f"scene {spec!r} must be a name or a path")
     path = Path(spec).expanduser()
@@ -152,6 +174,7 @@ def load_scene(spec: str | os.PathLike, *, threads: int = 1) -> SceneBundle:
         )
     path = path.resolve()
     suffix = path.suffix.lower()
+    _held_trimesh()
     from spadscan.scenes.files import MESH_SUFFIXES
 
     if path.is_dir() and suffix in MESH_SUFFIXES + (".toml",):

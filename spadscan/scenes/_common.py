@@ -6,14 +6,17 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from optics.materials import MATERIALS
 from raycast.brdf import Brdf
 from raycast.scene import Scene, SceneObject
 from spadbase.errors import SceneError
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["SceneBundle", "brdf_of", "make_object", "one_line", "bundle", "rotation_matrix"]
 
@@ -74,6 +77,8 @@ def make_object(name: str, parts: Sequence[tuple[trimesh.Trimesh, str]]) -> Scen
     if len(meshes) == 1:
         mesh = meshes[0]
     else:  # plain stacking in part order (trimesh.util.concatenate also merges visuals: slow)
+        import trimesh  # here, not at the top: a cached built-in scene needs none (_cache)
+
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
         mesh = trimesh.Trimesh(
             vertices=np.concatenate([np.asarray(m.vertices, np.float64) for m in meshes]),

@@ -86,6 +86,14 @@ def test_spad_loads_no_scene_library() -> None:
     assert "trimesh" not in got["loaded"] and "matplotlib" not in got["loaded"]
 
 
+def test_scan_holds_trimesh_back_only_where_it_imports_it() -> None:
+    """``scan`` imports trimesh only for a scene file or a built-in scene's first build,
+    and ``spadscan.scenes`` holds Ctrl-C back there (spadscan.held): not at start-up."""
+    assert "scan" in cli.SCENES_HOLD_TRIMESH
+    assert cli.held_imports("scan") == ("numpy",)
+    assert cli.held_imports("lab") == ("numpy", "trimesh")
+
+
 def test_check_measurement_loads_a_scene_library(tmp_path: Path) -> None:
     """``check-measurement`` validates a run's scene (trimesh), so it is not in
     WITHOUT_SCENES: trimesh stays held back from Ctrl-C for it."""
@@ -103,12 +111,22 @@ def test_check_measurement_loads_a_scene_library(tmp_path: Path) -> None:
     assert "trimesh" in got["loaded"]
 
 
+# what trimesh imports (~0.3 CPU-s with it) and nothing of a scan needs
+TRIMESH_SCIPY = ("scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.ndimage")
+
+
 @pytest.mark.parametrize("preview", [False, True])
 def test_a_scan_imports_matplotlib_only_for_its_preview(tmp_path: Path, preview: bool) -> None:
+    from spadscan.scenes import load_scene
+
+    load_scene("street")  # its cache is written (spadscan.scenes._cache), if it was not
     argv = ["scan", "--out", str(tmp_path / "o"), "-q", "--set", "scan.fov_x_deg=2"]
     argv += ["--workers", "2"] + ([] if preview else ["--no-preview"])
     got = _modules_after(_RUN.format(argv=argv))
     assert got["rc"] == 0
+    # the built-in scene comes from its cache: no trimesh, nor the scipy it imports
+    assert "trimesh" not in got["loaded"]
+    assert not [m for m in got["modules"] if m.startswith(TRIMESH_SCIPY)]
     assert ("matplotlib" in got["loaded"]) is preview
     assert (tmp_path / "o" / "preview.png").is_file() is preview
     assert (tmp_path / "o" / "frame.exr").is_file()
