@@ -262,15 +262,17 @@ def entry() -> None:
     What normally follows, Python's finalization, only frees memory: its garbage
     collections walk the ~190 000 objects a scan leaves (numba, matplotlib, the scene)
     and it clears every module, ~0.5 CPU-s after a warm ``spadscan scan`` (issue 15).
-    So: other threads are joined, the ``atexit`` functions run (multiprocessing's,
-    concurrent.futures', logging's), stdout and stderr are flushed, then ``os._exit``.
+    So the steps of finalization that matter run as Python runs them: ``threading``'s
+    shutdown (its own exit hooks first, which tell the thread pools' idle workers to
+    stop, then every other non-daemon thread joined), the ``atexit`` functions
+    (multiprocessing's, logging's), stdout and stderr flushed; then ``os._exit``.
     An exception that escapes :func:`main` (a bug) keeps the normal exit and its traceback.
     """
     code = main()
-    me = threading.current_thread()
-    for thread in threading.enumerate():
-        if thread is not me and not thread.daemon:
-            thread.join()
+    shutdown = getattr(threading, "_shutdown", None)  # what Py_FinalizeEx calls first
+    if shutdown is None:  # not CPython: the normal exit
+        sys.exit(code)
+    shutdown()
     import atexit
     import os
 

@@ -1,7 +1,8 @@
 """``spadscan.cli.entry``, the program: ``main``, then ``os._exit`` without Python's teardown.
 
 What the teardown did that matters must still happen: the ``atexit`` functions run,
-stdout is flushed whole, other threads finish, and the exit code is ``main``'s.
+stdout is flushed whole, other threads finish (a thread pool's idle worker is told
+to stop first: joined before, it waited for ever), and the exit code is ``main``'s.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ def late():
     time.sleep(0.2)
     print("thread finished", flush=False)
 threading.Thread(target=late).start()  # not a daemon: the exit waits for it
+from concurrent.futures import ThreadPoolExecutor
+pool = ThreadPoolExecutor(1)  # never shut down: its idle worker must be told to stop
+pool.submit(int).result()
 sys.argv = ["spadscan", *{argv!r}]
 cli.entry()
 """
@@ -46,7 +50,7 @@ def _program(argv: list[str]) -> subprocess.CompletedProcess[str]:
         env=ENV,
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=300,  # a thread left waiting would keep the program from ending
     )
 
 
