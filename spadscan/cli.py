@@ -23,7 +23,7 @@ from spadbase.errors import SpadscanError
 from spadscan import __version__
 from spadscan.held import signals_held
 
-__all__ = ["main", "entry", "COMMANDS"]
+__all__ = ["main", "entry", "exit_now", "run_as_main", "COMMANDS"]
 
 # Subcommand name -> module in spadscan.commands with add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, str] = {
@@ -255,8 +255,13 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def entry() -> None:
-    """The ``spadscan`` program (pyproject's console script, ``python -m spadscan.cli``):
-    :func:`main`, then the process ends without tearing the interpreter down.
+    """The ``spadscan`` program (pyproject's console script): :func:`main`, then
+    :func:`exit_now` with its code."""
+    exit_now(main())
+
+
+def exit_now(code: int) -> None:
+    """End the process with ``code`` without tearing the interpreter down.
 
     Every file of the command is complete and closed by the time :func:`main` returns.
     What normally follows, Python's finalization, only frees memory: its garbage
@@ -266,9 +271,9 @@ def entry() -> None:
     shutdown (its own exit hooks first, which tell the thread pools' idle workers to
     stop, then every other non-daemon thread joined), the ``atexit`` functions
     (multiprocessing's, logging's), stdout and stderr flushed; then ``os._exit``.
-    An exception that escapes :func:`main` (a bug) keeps the normal exit and its traceback.
+    An exception that escapes :func:`main` (a bug) never gets here: the normal exit
+    and its traceback.
     """
-    code = main()
     shutdown = getattr(threading, "_shutdown", None)  # what Py_FinalizeEx calls first
     if shutdown is None:  # not CPython: the normal exit
         sys.exit(code)
@@ -285,5 +290,26 @@ def entry() -> None:
     os._exit(code)
 
 
+def run_as_main() -> None:
+    """``python -m spadscan.cli``: :func:`main`, then :func:`exit_now` with its code.
+
+    CPython (3.8 to at least 3.11, ``Python/pythonrun.c``, ``run_eval_code_obj``) sets
+    its "unhandled Ctrl-C" flag whenever a ``KeyboardInterrupt`` leaves an ``exec`` of a
+    string (dataclasses, numba and others generate code that way), even when a caller
+    catches it later, and only the next such ``exec`` clears it. Under ``python -m`` the
+    interpreter checks that flag at exit (``Modules/main.c``, ``Py_RunMain``) and kills
+    itself with SIGINT: an interrupt that :func:`main` had handled, printed as one line
+    and turned into 130 came back as death by signal (-2) when the Ctrl-C landed inside
+    such generated code. An ``exec`` of our own clears the stale flag (``exit_now``'s
+    ``os._exit`` never reaches that check, its normal-exit fallback does). The console
+    script ``spadscan`` runs as a file, whose exit path does not look at the flag.
+    """
+    try:
+        code = main()
+    finally:
+        exec("pass")  # clears the stale flag (above): not a KeyboardInterrupt of ours
+    exit_now(code)
+
+
 if __name__ == "__main__":
-    entry()
+    run_as_main()
