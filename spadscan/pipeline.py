@@ -360,12 +360,16 @@ def _scan_columns(
     in_worker = None if store is None else store.save
     t_cols = time.perf_counter()
     try:
-        if cold and todo:
-            # the first column compiles here, before the workers fork: they inherit the
-            # kernels instead of each compiling them, and the bar's time left starts after it;
-            # helpers on the other core meanwhile compile the SPAD and TDC kernels into the cache
+        # forked workers would each load the kernels from numba's cache on their first
+        # column (~0.2 CPU-s each, warm; issue 15): they inherit them from here instead
+        forking = backend == "process" and workers > 1 and len(todo) > 2
+        if todo and (cold or forking):
+            # the first column runs here, before the workers fork: they inherit the kernels
+            # it compiled or loaded instead of each doing it, and the bar's time left starts
+            # after it; cold, helpers on the other core meanwhile compile the SPAD and TDC
+            # kernels into the cache
             helpers = []
-            if ctx.instrument is not None:
+            if cold and ctx.instrument is not None:
                 from spadscan.jit_cache import compile_detector_ahead, compile_tdc_ahead
 
                 period_s = 1.0 / config.laser.rep_rate_hz
