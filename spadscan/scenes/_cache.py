@@ -31,7 +31,7 @@ import hashlib
 import importlib.util
 import json
 import os
-import tempfile
+import secrets
 import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -134,15 +134,16 @@ def _write(path: Path, objects: Sequence[SceneObject]) -> None:
         arrays[f"n{i}"] = o.mesh.face_normals
         meta.append([o.name, o.material if isinstance(o.material, str) else list(o.material)])
     arrays["meta"] = np.array(json.dumps(meta))
+    # a unique sibling, made with the umask's permissions (as numba's cache files are)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
         try:
-            with os.fdopen(fd, "wb") as f:
+            with open(tmp, "xb") as f:
                 np.savez(f, allow_pickle=False, **arrays)
             os.replace(tmp, path)
         except BaseException:
-            os.unlink(tmp)
+            tmp.unlink(missing_ok=True)
             raise
     except OSError:  # a read-only install: no cache, every run builds
         pass
