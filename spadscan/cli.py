@@ -21,8 +21,9 @@ from typing import Any
 
 from spadbase.errors import SpadscanError
 from spadscan import __version__
+from spadscan.held import signals_held
 
-__all__ = ["main", "COMMANDS"]
+__all__ = ["main", "entry", "exit_now", "run_as_main", "COMMANDS"]
 
 # Subcommand name -> module in spadscan.commands with add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, str] = {
@@ -144,15 +145,19 @@ _HELD_IMPORTS: tuple[str, ...] = ("numpy", "trimesh")
 # ndimage it imports, ~0.5 s): only numpy is held for them, and for a bare
 # ``spadscan --help`` (tests/spadscan/test_cli_imports.py runs them and checks).
 WITHOUT_SCENES: frozenset[str] = frozenset({"spad"})
+# Commands whose scene loading holds trimesh back itself, where it first needs it
+# (spadscan.scenes): a built-in scene read from its cache needs none, so a warm
+# ``spadscan scan`` imports neither trimesh nor those scipy modules (~0.3 CPU-s, issue 15).
+SCENES_HOLD_TRIMESH: frozenset[str] = frozenset({"scan"})
 
 
 def held_imports(command: str | None) -> tuple[str, ...]:
     """What :func:`_start` imports with Ctrl-C held back for ``command``.
 
-    >>> held_imports("spad"), held_imports("scan")
-    (('numpy',), ('numpy', 'trimesh'))
+    >>> held_imports("spad"), held_imports("scan"), held_imports("lab")
+    (('numpy',), ('numpy',), ('numpy', 'trimesh'))
     """
-    if command is None or command in WITHOUT_SCENES:
+    if command is None or command in WITHOUT_SCENES | SCENES_HOLD_TRIMESH:
         return tuple(n for n in _HELD_IMPORTS if n != "trimesh")
     return _HELD_IMPORTS
 
@@ -162,27 +167,12 @@ def _start(build: Any, held: Sequence[str] = _HELD_IMPORTS) -> argparse.Argument
 
     A Ctrl-C (or SIGTERM) that arrives meanwhile is raised as ``KeyboardInterrupt`` as soon as
     the imports are done, so it is never swallowed by a library's import. A signal whose
-    inherited disposition is "ignore" is left ignored.
+    inherited disposition is "ignore" is left ignored (:func:`spadscan.held.signals_held`).
     """
-    if threading.current_thread() is not threading.main_thread():
-        return build()
-    arrived: list[int] = []
-    # a signal the caller ignores stays ignored (a background job `cmd &` of a script starts
-    # with SIGINT ignored; holding it back would turn it into an interrupt)
-    previous = {
-        sig: signal.signal(sig, lambda signum, frame: arrived.append(signum))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-        if signal.getsignal(sig) is not signal.SIG_IGN
-    }
-    try:
+    with signals_held():
         parser = build()
         for name in held:
             importlib.import_module(name)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    if arrived:
-        raise KeyboardInterrupt
     return parser
 
 
@@ -264,8 +254,44 @@ def _run(args: argparse.Namespace) -> int:
         return 2
 
 
+def entry() -> None:
+    """The ``spadscan`` program (pyproject's console script): :func:`main`, then
+    :func:`exit_now` with its code."""
+    exit_now(main())
+
+
+def exit_now(code: int) -> None:
+    """End the process with ``code`` without tearing the interpreter down.
+
+    Every file of the command is complete and closed by the time :func:`main` returns.
+    What normally follows, Python's finalization, only frees memory: its garbage
+    collections walk the ~190 000 objects a scan leaves (numba, matplotlib, the scene)
+    and it clears every module, ~0.5 CPU-s after a warm ``spadscan scan`` (issue 15).
+    So the steps of finalization that matter run as Python runs them: ``threading``'s
+    shutdown (its own exit hooks first, which tell the thread pools' idle workers to
+    stop, then every other non-daemon thread joined), the ``atexit`` functions
+    (multiprocessing's, logging's), stdout and stderr flushed; then ``os._exit``.
+    An exception that escapes :func:`main` (a bug) never gets here: the normal exit
+    and its traceback.
+    """
+    shutdown = getattr(threading, "_shutdown", None)  # what Py_FinalizeEx calls first
+    if shutdown is None:  # not CPython: the normal exit
+        sys.exit(code)
+    shutdown()
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`| head`) or stream
+            pass
+    os._exit(code)
+
+
 def run_as_main() -> None:
-    """``python -m spadscan.cli``: exit with :func:`main`'s code.
+    """``python -m spadscan.cli``: :func:`main`, then :func:`exit_now` with its code.
 
     CPython (3.8 to at least 3.11, ``Python/pythonrun.c``, ``run_eval_code_obj``) sets
     its "unhandled Ctrl-C" flag whenever a ``KeyboardInterrupt`` leaves an ``exec`` of a
@@ -274,14 +300,15 @@ def run_as_main() -> None:
     interpreter checks that flag at exit (``Modules/main.c``, ``Py_RunMain``) and kills
     itself with SIGINT: an interrupt that :func:`main` had handled, printed as one line
     and turned into 130 came back as death by signal (-2) when the Ctrl-C landed inside
-    such generated code. An ``exec`` of our own clears the stale flag. The console
+    such generated code. An ``exec`` of our own clears the stale flag (``exit_now``'s
+    ``os._exit`` never reaches that check, its normal-exit fallback does). The console
     script ``spadscan`` runs as a file, whose exit path does not look at the flag.
     """
     try:
         code = main()
     finally:
         exec("pass")  # clears the stale flag (above): not a KeyboardInterrupt of ours
-    sys.exit(code)
+    exit_now(code)
 
 
 if __name__ == "__main__":
