@@ -1,13 +1,20 @@
 """Issue 12's speed goal: ``calibrate`` on a 10-run, 333-bin file within 60 s on 2 cores.
 
-Synthesises the file once (``first_photon``, black 10 % plane at 1.5-5 m in five steps,
-dark and room light, 10 000 cycles, the whole 83.25 ns cycle as the window: 333 bins of
-250 ps, a 3 ns / 0.3 ghost injected), then runs ``spadscan.calibrate.calibrate`` with
-every candidate and ``--max-effects 2`` as the CLI does, and prints JSON: wall and CPU
-time (this process and its worker processes, ``resource.getrusage``), the load average
-before and after, model evaluations per fit, the named cause and the ghost's parameters.
+Synthesises the file once (10 000 cycles, the whole 83.25 ns cycle as the window: 333
+bins of 250 ps, a 3 ns / 0.3 ghost injected), then runs ``spadscan.calibrate.calibrate``
+with every candidate and ``--max-effects 2`` as the CLI does, and prints JSON: wall and
+CPU time (this process and its worker processes, ``resource.getrusage``), the load
+average before and after, model evaluations per fit, the named cause and the ghost's
+parameters. ``--case``:
 
-    python benchmarks/bench_calibrate_speed.py [--workers 2] [--file F.h5] [--keep F.h5]
+- ``first_photon`` (default): black 10 % plane at 1.5-5 m in five steps, dark and room
+  light, ``first_photon``;
+- ``multi_event``: white 99 % and black 10 % planes at 1.5-5 m in five steps under room
+  light, ``multi_event`` (the converter beyond first order, ``expected._kernels.
+  multi_event_rate``: the white runs keep its triplet terms on).
+
+    python benchmarks/bench_calibrate_speed.py [--case multi_event] [--workers 2]
+        [--file F.h5] [--keep F.h5]
 """
 
 from __future__ import annotations
@@ -22,14 +29,24 @@ import time
 import warnings
 from pathlib import Path
 
-PLAN = """
+PLANS = {
+    "first_photon": """
 cycles = 10000
 architecture = "first_photon"
 [grid]
 distances_m = [1.5, 2.375, 3.25, 4.125, 5.0]
 targets = { black = 0.10 }
 ambients_w_m2 = { dark = 0.0, room = 1.6 }
-"""
+""",
+    "multi_event": """
+cycles = 10000
+architecture = "multi_event"
+[grid]
+distances_m = [1.5, 2.375, 3.25, 4.125, 5.0]
+targets = { white = 0.99, black = 0.10 }
+ambients_w_m2 = { room = 1.6 }
+""",
+}
 
 
 def _cpu() -> tuple[float, float]:
@@ -44,6 +61,7 @@ def main() -> int:
     from spadscan.measurement import read_measurement
 
     ap = argparse.ArgumentParser()
+    ap.add_argument("--case", choices=sorted(PLANS), default="first_photon")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--file", default=None, help="use this file instead of synthesising one")
     ap.add_argument("--keep", default=None, help="write the synthesised file here")
@@ -52,7 +70,7 @@ def main() -> int:
         path = Path(args.file or args.keep or Path(d) / "ten.h5")
         if not args.file:
             plan = Path(d) / "plan.toml"
-            plan.write_text(PLAN)
+            plan.write_text(PLANS[args.case])
             rc = cli(["synth-measurement", "--plan", str(plan), "--set", "tdc.window_s=83.25e-9",
                       "--inject", "ghost:delay_s=3e-9,ratio=0.3", "--seed", "5",
                       "--out", str(path), "-q"])  # fmt: skip
@@ -71,6 +89,7 @@ def main() -> int:
         c1 = _cpu()
         ghost = next((c for c in r.candidates if c.effect == "ghost"), None)
         print(json.dumps({
+            "case": None if args.file else args.case,
             "runs": len(models),
             "bins": int(measurement.runs[0].histogram.shape[-1]),
             "workers": args.workers,

@@ -47,6 +47,21 @@ _SMALL = 0.05
 _TINY = 1e-3
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _put(dst, lo, src):  # pragma: no cover - numba
+    """``dst[lo:lo + len(src)] = src`` as an element loop (a slice assigned from an array
+    makes numba compile its shape-mismatch message, ~3.6 CPU-s once per process)."""
+    for j in range(src.shape[0]):
+        dst[lo + j] = src[j]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _take(dst, src, lo):  # pragma: no cover - numba
+    """``dst[:] = src[lo:lo + len(dst)]`` as an element loop (:func:`_put`)."""
+    for j in range(dst.shape[0]):
+        dst[j] = src[lo + j]
+
+
 @njit(cache=True, nogil=True, fastmath=True, inline="always")
 def _cell_survivals(r, cl, ea, surv):  # pragma: no cover - numba
     """Each cell's survival over a step of ``r`` carriers, ``exp(-r (1 - cl_j)) ea_j``, into
@@ -127,7 +142,7 @@ def advance_cycle(
     surv = np.empty(n_c)
     cur = np.empty(n_c + 1)
     nxt = np.empty(n_c + 1)
-    cur[:n_c] = u
+    _put(cur, 0, u)
     r_prev = -1.0  # carriers are >= 0: the first step computes the survivals
     for k in range(rk.shape[0]):
         r = rk[k]
@@ -163,7 +178,7 @@ def advance_cycle(
         out_av[k] = av
         out_edge[k] = edge
         cur, nxt = nxt, cur
-    u[:] = cur[:n_c]
+    _take(u, cur, 0)
 
 
 @njit(cache=True, nogil=True)
@@ -210,13 +225,13 @@ def steady_state(
     d_old = np.zeros(n_s)
     have_old = False
     for it in range(max_cycles):
-        prev[:n_c] = u
-        prev[n_c:] = tail
+        _put(prev, 0, u)
+        _put(prev, n_c, tail)
         advance_cycle(rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho,
                       tail_cin, paralyzable, False, u, tail, out_av, out_edge, out_high,
                       out_mass)  # fmt: skip
-        x[:n_c] = u
-        x[n_c:] = tail
+        _put(x, 0, u)
+        _put(x, n_c, tail)
         d = 0.0
         for j in range(n_c + 1):
             d = max(d, abs(x[j] - prev[j]))
@@ -279,34 +294,29 @@ def saturated_sum_moments(p, max_level):  # pragma: no cover - numba
     return mean, var
 
 
-@njit(cache=True, nogil=True, fastmath=True)
-def _pair_factors(bb, n_lags):  # pragma: no cover - numba
-    """``x[k, m, i]``, ``y[k, m, i]``: the pair factors of :func:`multi_event_rate`
-    between steps ``u = k - m`` and ``t = k`` (periodic), ``m = 1 .. n_lags - 1``:
-    ``rho_ij(u, t) = x[k, m, i] * y[k, m, j]`` for ``i != j``. With ``r_k = 1 / (1 -
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _step_pair_factors(bb, p_one, k, n_lags, x, y):  # pragma: no cover - numba
+    """``x[m, i]``, ``y[m, i]``: the pair factors of :func:`multi_event_rate` between
+    steps ``u = k - m`` and ``t = k`` (periodic), ``m = 1 .. n_lags - 1``, for one step
+    ``k``: ``rho_ij(u, t) = x[m, i] * y[m, j]`` for ``i != j``. With ``r_k = 1 / (1 -
     b_k(u) - b_k(t))``: ``x_i = Q (1 - b_i(t)) r_i``, ``y_j = (1 - b_j(u)) r_j``, ``Q =
-    prod_k q_k = prod_k (1 - b_k(u) - b_k(t)) / (P(u) P(t))``, ``P = prod_k (1 - b_k)``."""
-    n, ns = bb.shape
-    x = np.zeros((ns, n_lags, n))
-    y = np.zeros((ns, n_lags, n))
-    p_one = np.ones(ns)
-    for k in range(ns):
-        for j in range(n):
-            p_one[k] *= 1.0 - bb[j, k]
+    prod_k q_k = prod_k (1 - b_k(u) - b_k(t)) / (P(u) P(t))``, ``P = prod_k (1 - b_k)``
+    (``p_one``); ``bb`` (n_steps, n). Per step, not as a table over all steps: the
+    table (2 x 1.6 MB at 16 SPADs, 334 steps, 38 lags) cost more in page faults of
+    its fresh memory than the arithmetic."""
+    ns, n = bb.shape
     for m in range(1, n_lags):
-        for k in range(ns):
-            u = (k - m) % ns
-            p_ut = 1.0
-            for j in range(n):
-                f = max(1.0 - bb[j, u] - bb[j, k], 1e-300)
-                p_ut *= f
-                y[k, m, j] = 1.0 / f
-            big_q = p_ut / (p_one[u] * p_one[k])
-            for j in range(n):
-                r = y[k, m, j]
-                x[k, m, j] = big_q * (1.0 - bb[j, k]) * r
-                y[k, m, j] = (1.0 - bb[j, u]) * r
-    return x, y
+        u = (k - m) % ns
+        p_ut = 1.0
+        for j in range(n):
+            f = max(1.0 - bb[u, j] - bb[k, j], 1e-300)
+            p_ut *= f
+            y[m, j] = 1.0 / f
+        big_q = p_ut / (p_one[u] * p_one[k])
+        for j in range(n):
+            r = y[m, j]
+            x[m, j] = big_q * (1.0 - bb[k, j]) * r
+            y[m, j] = (1.0 - bb[u, j]) * r
 
 
 # a step's triplet terms are left out when (its conversions) x (the earlier conversions
@@ -376,115 +386,149 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight, v_steps):  # p
     ``span[0]`` (``w`` below a step) is solved implicitly with :math:`\rho_{ij} = 1`.
     Two passes carry the dead time across the cycle's end; the first (pair terms
     only) gives the window's last steps that the second's first steps see.
+
+    Memory: the pair factors are computed per step for its lags
+    (:func:`_step_pair_factors`) and the triplet terms' sums are kept for the last
+    ``len(span)`` steps only (a ring), the SPADs the inner index: fresh tables over the
+    whole cycle cost more in page faults than the arithmetic (4.3 -> 1.3 ms at 16 SPADs,
+    334 steps, 19 lags; the same sums in the same order).
     """
     n, ns = edge.shape
-    bb = np.minimum(block, 1.0 - 1e-9)
+    bb = np.empty((ns, n))
+    for k in range(ns):
+        for j in range(n):
+            bb[k, j] = min(block[j, k], 1.0 - 1e-9)
     n_span = span.shape[0]
     triplets = False
     for m in range(2, 2 * n_span):
         triplets = triplets or lag_weight[m] > 0.0
-    x, y = _pair_factors(bb, 2 * n_span if triplets else n_span)
-    o = np.zeros((n, ns))
+    n_lags = 2 * n_span if triplets else n_span
+    x = np.zeros((n_lags, n))
+    y = np.zeros((n_lags, n))
+    p_one = np.empty(ns)
+    o = np.empty((ns, n))
     for k in range(ns):
         prod = 1.0
         for j in range(n):
-            prod *= 1.0 - bb[j, k]
+            prod *= 1.0 - bb[k, j]
+        p_one[k] = prod
         for i in range(n):
-            o[i, k] = edge[i, k] * prod / (1.0 - bb[i, k])
-    c = np.zeros((n, ns))
-    # the triplet terms' earlier conversions v = u - m2 in blocks of v_steps steps (odd),
-    # the factors at each block's middle step; per (block, u), once step u is known:
-    # sum_m2 span[m2] c_l(u - m2) y[u, m2, l], c_l(u) / (1 - E0_l(u)) x[u, mid, l]
+            o[k, i] = edge[i, k] * prod / (1.0 - bb[k, i])
+    c = np.zeros((ns, n))
     n_blk = (n_span - 2) // v_steps + 1 if triplets else 1
     mid = np.zeros(n_blk, np.int64)
     for q in range(n_blk):
         mid[q] = min(1 + q * v_steps + v_steps // 2, n_span - 1)
-    ca = np.zeros((n_blk, ns, n) if triplets else (1, 1, n))
-    cz = np.zeros((n_blk, ns, n) if triplets else (1, 1, n))
-    sa = np.zeros((n_blk, ns) if triplets else (1, 1))
-    sv = np.zeros(ns)  # sum_q sa[q, u]: the earlier conversions the triplets of u see
+    # the triplets' sums of the last n_span steps, at (sweep ns + step) % nr (a ring: a
+    # later step reads back fewer than n_span steps; the whole cycle when it is shorter)
+    nr = min(n_span, ns)
+    ca = np.zeros((n_blk, nr, n) if triplets else (1, 1, n))
+    cz = np.zeros((n_blk, nr, n) if triplets else (1, 1, n))
+    cza = np.zeros((n_blk, nr, n) if triplets else (1, 1, n))
+    sa = np.zeros((n_blk, nr) if triplets else (1, 1))
+    sv = np.zeros(nr)
     d_i = np.zeros(n)
     g_i = np.zeros(n)
     tt = np.zeros(n)
     z = np.zeros(n)
+    mass = np.zeros(n)
     s0 = span[0]
     for sweep in range(2):
         third = triplets and sweep == 1
         for k in range(ns):
+            ab = sweep * ns + k
             if k >= window_steps:
-                c[:, k] = 0.0
+                c[k, :] = 0.0
+                if triplets:
+                    sa[:, ab % nr] = 0.0
+                    sv[ab % nr] = 0.0
                 continue
             d_i[:] = 0.0
+            _step_pair_factors(bb, p_one, k, n_lags if third else n_span, x, y)
             for m in range(1, n_span):
                 s = span[m]
                 if s == 0.0:
                     continue
                 u = (k - m) % ns
+                ur = (ab - m) % nr
                 wp = lag_weight[m]
                 tot = 0.0
                 plain = 0.0
                 for j in range(n):
-                    tot += c[j, u] * y[k, m, j]
-                    plain += c[j, u]
+                    tot += c[u, j] * y[m, j]
+                    plain += c[u, j]
                 if plain == 0.0:
                     continue
                 for i in range(n):
-                    rho = x[k, m, i] * (tot - c[i, u] * y[k, m, i])
+                    rho = x[m, i] * (tot - c[u, i] * y[m, i])
                     d_i[i] += s * (wp * rho + (1.0 - wp) * plain)
                 if not third:
                     continue
-                # faded out (continuously) where they are negligible
-                w_neg = min(max(plain * sv[u] / _TRIPLET_NEGLIGIBLE - 1.0, 0.0), 1.0)
+                w_neg = min(max(plain * sv[ur] / _TRIPLET_NEGLIGIBLE - 1.0, 0.0), 1.0)
                 if w_neg == 0.0:
                     continue
-                # sum_{j != i} rho_ij(u,t) c_j(u) / (1 - E0_j(u)) (E_ji(u,t) - E0_j(u))
                 g_i[:] = 0.0
                 for q in range(n_blk):
                     mv = m + mid[q]
                     w3 = lag_weight[mv]
-                    if w3 == 0.0 or sa[q, u] == 0.0:
+                    if w3 == 0.0 or sa[q, ur] == 0.0:
                         continue
                     st = 0.0
                     zs = 0.0
                     zt = 0.0
                     za = 0.0
                     for el in range(n):
-                        tt[el] = ca[q, u, el] * y[k, mv, el]
-                        z[el] = y[k, m, el] * cz[q, u, el]
+                        tt[el] = ca[q, ur, el] * y[mv, el]
+                        z[el] = y[m, el] * cz[q, ur, el]
                         st += tt[el]
                         zs += z[el]
                         zt += z[el] * tt[el]
-                        za += z[el] * ca[q, u, el]
-                    sav = sa[q, u]
+                        za += y[m, el] * cza[q, ur, el]
+                    sav = sa[q, ur]
                     for i in range(n):
                         zi = zs - z[i]
-                        g = x[k, mv, i] * ((st - tt[i]) * zi - (zt - z[i] * tt[i]))
-                        g_i[i] += w3 * (g + za - z[i] * ca[q, u, i] - sav * zi)
+                        g = x[mv, i] * ((st - tt[i]) * zi - (zt - z[i] * tt[i]))
+                        g_i[i] += w3 * (g + za - y[m, i] * cza[q, ur, i] - sav * zi)
                 for i in range(n):
-                    d_i[i] -= s * wp * w_neg * x[k, m, i] * g_i[i]
-            # own step: c_i (1 - s0 o_i) = o_i (1 - D_i - s0 C), C = sum_i c_i
+                    d_i[i] -= s * wp * w_neg * x[m, i] * g_i[i]
             num = 0.0
             den = 1.0
             for i in range(n):
-                r = o[i, k] / (1.0 - s0 * o[i, k])
+                r = o[k, i] / (1.0 - s0 * o[k, i])
                 num += r * max(1.0 - d_i[i], 0.0)
                 den += s0 * r
             big_c = num / den
             for i in range(n):
-                c[i, k] = o[i, k] * max(1.0 - d_i[i] - s0 * big_c, 0.0) / (1.0 - s0 * o[i, k])
-            if triplets:
+                c[k, i] = o[k, i] * max(1.0 - d_i[i] - s0 * big_c, 0.0) / (1.0 - s0 * o[k, i])
+            # the first sweep's sums are read only by the second's first steps
+            if triplets and (sweep == 1 or k > ns - n_span):
+                sk = 0.0
+                kr = ab % nr
                 for q in range(n_blk):
+                    mass[:] = 0.0
+                    for m2 in range(1 + q * v_steps, min(1 + (q + 1) * v_steps, n_span)):
+                        sm = span[m2]
+                        u2 = (k - m2) % ns
+                        for el in range(n):
+                            mass[el] += sm * c[u2, el] * y[m2, el]
+                    mq = mid[q]
                     acc = 0.0
                     for el in range(n):
-                        mass = 0.0
-                        for m2 in range(1 + q * v_steps, min(1 + (q + 1) * v_steps, n_span)):
-                            mass += span[m2] * c[el, (k - m2) % ns] * y[k, m2, el]
-                        ca[q, k, el] = mass
-                        cz[q, k, el] = c[el, k] / max(1.0 - d_i[el], 1e-12) * x[k, mid[q], el]
-                        acc += mass
-                    sa[q, k] = acc
-                sv[k] = sa[:, k].sum()
-    return c.sum(axis=0)
+                        ca[q, kr, el] = mass[el]
+                        f = c[k, el] / max(1.0 - d_i[el], 1e-12) * x[mq, el]
+                        cz[q, kr, el] = f
+                        cza[q, kr, el] = f * mass[el]
+                        acc += mass[el]
+                    sa[q, kr] = acc
+                    sk += acc
+                sv[kr] = sk
+    out = np.zeros(ns)
+    for k in range(ns):
+        t = 0.0
+        for i in range(n):
+            t += c[k, i]
+        out[k] = t
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -615,8 +659,8 @@ def solve_rows(
             for j in range(tail.shape[1]):
                 tail[r, j] = max(t_start[r, j] + new_t[j] - old_t[j], 0.0)
         else:
-            u[r] = new_u
-            tail[r] = new_t
+            _put(u[r], 0, new_u)
+            _put(tail[r], 0, new_t)
         cycles[r] = steady_state(
             rk, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin,
             paralyzable, tol, max_cycles, u[r], tail[r], out_av[r], out_edge[r], out_high[r],
@@ -771,7 +815,7 @@ def _advance_traps(
     n_tr = ap_rate.shape[0]
     cur = np.empty(n_c + 1)
     nxt = np.empty(n_c + 1)
-    cur[:n_c] = u
+    _put(cur, 0, u)
     cv0 = cell_v[0]
     r_prev = -1.0  # carriers are >= 0: the first step computes the survivals
     for k in range(rk.shape[0]):
@@ -809,7 +853,7 @@ def _advance_traps(
         out_av[k] = av
         out_edge[k] = edge
         cur, nxt = nxt, cur
-    u[:] = cur[:n_c]
+    _take(u, cur, 0)
 
 
 @njit(cache=True, nogil=True)
@@ -866,9 +910,9 @@ def steady_state_traps(
     new_extra = np.empty(n)
     have_old = False
     for it in range(max_cycles):
-        prev[:n_c] = u
-        prev[n_c:n_s] = tail
-        prev[n_s:] = out_extra
+        _put(prev, 0, u)
+        _put(prev, n_c, tail)
+        _put(prev, n_s, out_extra)
         for k in range(n):
             r[k] = rk[k] + out_extra[k]
         _advance_traps(r, cl, ea, ef, hf, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho,
@@ -880,9 +924,9 @@ def steady_state_traps(
         for k in range(n):
             dx = max(dx, abs(new_extra[k] - out_extra[k]))
             out_extra[k] = new_extra[k]
-        x[:n_c] = u
-        x[n_c:n_s] = tail
-        x[n_s:] = out_extra
+        _put(x, 0, u)
+        _put(x, n_c, tail)
+        _put(x, n_s, out_extra)
         d = 0.0
         for j in range(n_c + 1):
             d = max(d, abs(x[j] - prev[j]))

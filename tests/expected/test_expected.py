@@ -329,22 +329,24 @@ def _multi_event_rate_by_definition(
     return c.sum(axis=0)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_multi_event_kernel_is_its_definition(seed: int) -> None:
+@pytest.mark.parametrize(("seed", "ns", "ws"), [(0, 30, 26), (1, 30, 26), (2, 30, 30)])
+def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int) -> None:
     """The kernel's shared sums (the pair factors split into per-SPAD parts, the
-    triplet terms' sums over SPADs taken once per earlier conversion) against the
-    equations written out term by term, on random edges: 4 SPADs, 30 steps, a dead
-    time of 5 steps, lag weights falling to 0 within the triplets' reach."""
+    triplet terms' sums over SPADs taken once per earlier conversion, kept for the last
+    dead time only) against the equations written out term by term, on random edges:
+    4 SPADs, 30 steps, a dead time of 5 steps, lag weights falling to 0 within the
+    triplets' reach; and with the whole cycle converting (the first sweep's last steps
+    seen by the second's first)."""
     rng = np.random.default_rng(seed)
-    n, ns = 4, 30
+    n = 4
     edge = rng.uniform(0.0, 0.25, (n, ns))
     block = rng.uniform(0.0, 0.3, (n, ns))
     span = np.array([0.2, 1.0, 1.0, 1.0, 0.7, 0.1])
     lag_weight = np.clip(9.5 - np.arange(2 * span.size), 0.0, 1.0)
-    got = _kernels.multi_event_rate(edge, block, span, 26, lag_weight, 1)
-    ref = _multi_event_rate_by_definition(edge, block, span, 26, lag_weight)
+    got = _kernels.multi_event_rate(edge, block, span, ws, lag_weight, 1)
+    ref = _multi_event_rate_by_definition(edge, block, span, ws, lag_weight)
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-14)
-    assert got[26:].max() == 0.0 and got[:26].min() > 0.0
+    assert np.all(got[ws:] == 0.0) and got[:ws].min() > 0.0
 
 
 # Beyond the first-order converter: several SPAD edges per converter dead time

@@ -47,3 +47,23 @@ def test_periodic_convolve_is_a_sum_of_rolls() -> None:
     weight = rng.uniform(size=shift.size)
     ref = sum(w * np.roll(x, s, axis=1) for s, w in zip(shift, weight, strict=True))
     np.testing.assert_allclose(_kernels.periodic_convolve(x, shift, weight), ref, atol=1e-13)
+
+
+def test_the_kernels_compile_no_error_message() -> None:
+    """No slice of ``expected._kernels`` is assigned from an array, and no lazily typed
+    helper is called with a literal int (``tests/spadscan/test_jit_cache.py``'s check):
+    numba would compile its shape-mismatch message (``str`` of tuples) on each
+    process's first call even with a warm cache, ~3.6 CPU-s on calibrate's path."""
+    import importlib.util
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    spec = importlib.util.spec_from_file_location(
+        "_jit_habits", here.parent / "spadscan" / "test_jit_cache.py"
+    )
+    assert spec is not None and spec.loader is not None
+    habits = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(habits)
+    path = _kernels.__file__
+    assert path is not None
+    assert habits._compile_habits(Path(path).read_text(encoding="utf-8")) == []
