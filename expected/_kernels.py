@@ -754,6 +754,16 @@ def coincidence_crosstalk(pa, pb, y, z, open_prob, edge, k_need):  # pragma: no 
 
 
 @njit(cache=True, nogil=True)
+def subtract_rows(out, rows, x):  # pragma: no cover - numba
+    """``out[rows[r]] -= x[r]`` for each row ``r`` of ``x`` in turn (``np.subtract.at(out,
+    rows, x)``, the same sums in the same order, without its per-element dispatch)."""
+    for r in range(x.shape[0]):
+        dst = out[rows[r]]
+        for k in range(x.shape[1]):
+            dst[k] -= x[r, k]
+
+
+@njit(cache=True, nogil=True)
 def window_sums(x, width_steps):  # pragma: no cover - numba
     """(m, n): the sum of each row of ``x`` (m, n), periodic, uniform within each step, over
     ``(k + 1/2 - width_steps, k + 1/2)``, clipped to [0, 1] (the expected edges in a

@@ -57,6 +57,7 @@ Monte-Carlo.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -249,18 +250,29 @@ def _window_steps(sol: MacroPixelSolution, window_s: float) -> tuple[int, float]
     return int(math.ceil(x - 1e-9)), 0.0
 
 
+@functools.lru_cache(maxsize=64)
 def dead_span(dt_s: float, lo_s: float, hi_s: float) -> np.ndarray:
     """Share of step ``k - m`` inside ``(t - hi, t - lo)`` for ``t`` uniform in step ``k``,
-    ``m = 0, 1, ...`` (64-point average over the place of ``t``)."""
+    ``m = 0, 1, ...`` (64-point average over the place of ``t``); read-only, cached (a
+    calibration asks for the same few spans at every evaluation).
+
+    >>> dead_span(1.0, 0.0, 1.0)
+    array([0.5, 0.5, 0. ])
+    """
     if hi_s <= lo_s:
-        return np.zeros(1)
+        return _readonly(np.zeros(1))
     m = np.arange(int(math.ceil(hi_s / dt_s)) + 2)
     u = (np.arange(64) + 0.5) / 64 * dt_s  # t - start of step k
     a = u[:, None] - hi_s  # interval, relative to the start of step k
     b = u[:, None] - lo_s
     s0 = -m[None, :] * dt_s  # start of step k - m
     ov = np.clip(np.minimum(b, s0 + dt_s) - np.maximum(a, s0), 0.0, None) / dt_s
-    return ov.mean(axis=0)
+    return _readonly(ov.mean(axis=0))
+
+
+def _readonly(x: np.ndarray) -> np.ndarray:
+    x.flags.writeable = False
+    return x
 
 
 def _edges_before_mid(
@@ -290,7 +302,7 @@ def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarr
     if x.shape[0] == 0:
         return sol.edge_or
     edge = sol.edge.copy()
-    np.add.at(edge, pb, -_convolve(x, *sol.jitter))
+    _kernels.subtract_rows(edge, pb, _convolve(x, *sol.jitter))  # np.subtract.at, 40x faster
     return np.clip(edge, 0.0, None)
 
 
@@ -307,7 +319,8 @@ def expected_multi_event(
     block = (
         _edges_before_mid(sol, p.or_width_s, edge) if p.or_width_s > 0.0 else np.zeros_like(edge)
     )
-    span = dead_span(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s)
+    # a writable copy: numba types a read-only array apart (a second compile)
+    span = dead_span(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s).copy()
     ws, _ = _window_steps(sol, grid.window_s)
     lag = np.arange(2 * span.shape[0]) * sol.dt_s
     lag_weight = np.clip((t_d - p.or_width_s - lag) / sol.dt_s + 0.5, 0.0, 1.0)

@@ -322,6 +322,7 @@ def least_squares_fit(
         ``errors`` from :math:`(J^T J)^{-1}`; ``valid`` when scipy reports convergence.
     """
     from scipy.optimize import least_squares
+    from threadpoolctl import threadpool_limits
 
     from spadscan.calibrate import Fit, split_values
 
@@ -386,18 +387,22 @@ def least_squares_fit(
         u_lo = np.where(log, np.log(np.where(log, lo, 1.0) / x0) / s, (lo - x0) / s)
         u_hi = np.where(log, np.log(np.where(log, hi, 1.0) / x0) / s, (hi - x0) / s)
     if free:
-        res = least_squares(
-            fun,
-            np.zeros(len(free)),
-            jac=jac,
-            bounds=(u_lo, u_hi),
-            method="trf",
-            x_scale=1.0,
-            ftol=1e-6,
-            xtol=1e-5,
-            gtol=1e-8,
-            max_nfev=60,
-        )
+        # one BLAS thread: the trust region's SVD of the Jacobian (3330 x 15 on a 10-run
+        # file) takes 1.5 ms on one thread and 150 ms of CPU on two at load 10
+        # (OpenBLAS's threads wait for a core; benchmarks/bench_calibrate_speed.py)
+        with threadpool_limits(limits=1, user_api="blas"):
+            res = least_squares(
+                fun,
+                np.zeros(len(free)),
+                jac=jac,
+                bounds=(u_lo, u_hi),
+                method="trf",
+                x_scale=1.0,
+                ftol=1e-6,
+                xtol=1e-5,
+                gtol=1e-8,
+                max_nfev=60,
+            )
         u_best = res.x
         jac_best = np.asarray(res.jac)
         valid = bool(res.success)
