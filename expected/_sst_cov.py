@@ -212,18 +212,26 @@ def term2(
     # the unconditional state at every instant of the cycle (periodic steady state)
     us = np.empty((n + 1, n_c))
     ts = np.empty((n + 1, n_tl))
+    # element loops, not slices assigned from arrays, and the column index an int64, not
+    # the literal 0: no shape-mismatch message nor Literal[int] signature for numba to
+    # compile in each process (tests/expected/test_kernels_reference.py)
+    c0 = np.int64(0)
     cu = np.empty((n_c, 1))
     ct = np.empty((n_tl, 1))
-    cu[:, 0] = u0
-    ct[:, 0] = tail0
+    for j in range(n_c):
+        cu[j, 0] = u0[j]
+    for j in range(n_tl):
+        ct[j, 0] = tail0[j]
     surv_all = np.empty((n, n_c))
     q_all = np.empty(n)
     for k in range(n):
-        us[k] = cu[:, 0]
-        ts[k] = ct[:, 0]
+        for j in range(n_c):
+            us[k, j] = cu[j, 0]
+        for j in range(n_tl):
+            ts[k, j] = ct[j, 0]
         _survival(rk[k], cl, ea, surv_all[k])
-        q_all[k] = _tail_hazard(rk[k], ct, 0, tail_kappa, ap_rate)
-        _advance(rk[k], cu, ct, 0, surv_all[k], q_all[k], tail_cin, tail_rho, ap_cin, ap_rho, cu)
+        q_all[k] = _tail_hazard(rk[k], ct, c0, tail_kappa, ap_rate)
+        _advance(rk[k], cu, ct, c0, surv_all[k], q_all[k], tail_cin, tail_rho, ap_cin, ap_rho, cu)
     # samples per step
     first = np.full(n + 1, ns, np.int64)
     for b in range(ns - 1, -1, -1):
@@ -233,9 +241,11 @@ def term2(
     p_c = np.empty(ns)
     for b in range(ns):
         m = int(math.floor(s[b]))
-        cu[:, 0] = us[m]
-        ct[:, 0] = ts[m]
-        p_c[b] = read_high(cu, ct, 0, surv_all[m], q_all[m], s[b] - m, hc)
+        for j in range(n_c):
+            cu[j, 0] = us[m, j]
+        for j in range(n_tl):
+            ct[j, 0] = ts[m, j]
+        p_c[b] = read_high(cu, ct, c0, surv_all[m], q_all[m], s[b] - m, hc)
     t2 = np.zeros((n_lag + 1, ns, ns))
     au = np.zeros((n_c, 1))
     at = np.zeros((n_tl, 1))
@@ -252,8 +262,9 @@ def term2(
         at[:, 0] = 0.0
         bu[:, 0] = 0.0
         bt[:, 0] = 0.0
-        at[1:, 0] = ts[m, 1:]
-        bt[1:, 0] = ts[m, 1:]
+        for j in range(1, n_tl):
+            at[j, 0] = ts[m, j]
+            bt[j, 0] = ts[m, j]
         aval = ts[m, 0] * q_all[m]
         bsum = 0.0
         for j in range(n_c):
@@ -291,11 +302,11 @@ def term2(
                 if tb <= s[a]:
                     continue
                 fb = s[b] - k
-                v = read_high(bu, bt, 0, surv_all[k], _tail_hazard(rk[k], bt, 0, tail_kappa,
-                                                                   ap_rate), fb, hc)  # fmt: skip
+                v = read_high(bu, bt, c0, surv_all[k], _tail_hazard(rk[k], bt, c0, tail_kappa,
+                                                                    ap_rate), fb, hc)  # fmt: skip
                 if not merged:
                     # A's avalanches before the sample are new pulses: high at it
-                    v += fb * (at[0, 0] * _tail_hazard(rk[k], at, 0, tail_kappa, ap_rate))
+                    v += fb * (at[0, 0] * _tail_hazard(rk[k], at, c0, tail_kappa, ap_rate))
                     for j in range(n_c):
                         v += fb * au[j, 0] * (1.0 - surv_all[k, j])
                     if cm > 0.0:
@@ -319,12 +330,12 @@ def term2(
                                 t2[cc, a, b] = mass * p_c[b]
                     break
             surv = surv_all[k]
-            qb = _tail_hazard(rk[k], bt, 0, tail_kappa, ap_rate)
-            _advance(rk[k], bu, bt, 0, surv, qb, tail_cin, tail_rho, ap_cin, ap_rho, bu)
+            qb = _tail_hazard(rk[k], bt, c0, tail_kappa, ap_rate)
+            _advance(rk[k], bu, bt, c0, surv, qb, tail_cin, tail_rho, ap_cin, ap_rho, bu)
             steps += 1
             if not merged:
-                qa = _tail_hazard(rk[k], at, 0, tail_kappa, ap_rate)
-                _advance(rk[k], au, at, 0, surv, qa, tail_cin, tail_rho, ap_cin, ap_rho, bu)
+                qa = _tail_hazard(rk[k], at, c0, tail_kappa, ap_rate)
+                _advance(rk[k], au, at, c0, surv, qa, tail_cin, tail_rho, ap_cin, ap_rho, bu)
                 steps += 1
                 if cm > 0.0:
                     ac = cm * (1.0 - surv[min(cj, n_c - 1)])
@@ -378,7 +389,9 @@ def saturated_pair_cov(pa, pb, p11, max_level):  # pragma: no cover - numba
                 nxt[x + 1, y] += v * q10
                 nxt[x, y + 1] += v * q01
                 nxt[x + 1, y + 1] += v * q11
-        d[: i + 2, : i + 2] = nxt[: i + 2, : i + 2]
+        for x in range(i + 2):
+            for y in range(i + 2):
+                d[x, y] = nxt[x, y]
     ea = 0.0
     eb = 0.0
     eab = 0.0

@@ -49,11 +49,15 @@ def test_periodic_convolve_is_a_sum_of_rolls() -> None:
     np.testing.assert_allclose(_kernels.periodic_convolve(x, shift, weight), ref, atol=1e-13)
 
 
-def test_the_kernels_compile_no_error_message() -> None:
-    """No slice of ``expected._kernels`` is assigned from an array, and no lazily typed
-    helper is called with a literal int (``tests/spadscan/test_jit_cache.py``'s check):
-    numba would compile its shape-mismatch message (``str`` of tuples) on each
-    process's first call even with a warm cache, ~3.6 CPU-s on calibrate's path."""
+@pytest.mark.parametrize("module", ["_kernels", "_sst_cov"])
+def test_the_kernels_compile_no_error_message(module: str) -> None:
+    """No slice of ``expected._kernels`` or ``expected._sst_cov`` is assigned from an
+    array, and no lazily typed helper is called with a literal int
+    (``tests/spadscan/test_jit_cache.py``'s check): numba would compile its
+    shape-mismatch message (``str`` of tuples) on each process's first call even with a
+    warm cache (~3.6 CPU-s on calibrate's path, measured in ``_kernels``), and a helper
+    once more for ``Literal[int]``."""
+    import importlib
     import importlib.util
     from pathlib import Path
 
@@ -64,6 +68,6 @@ def test_the_kernels_compile_no_error_message() -> None:
     assert spec is not None and spec.loader is not None
     habits = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(habits)
-    path = _kernels.__file__
+    path = importlib.import_module(f"expected.{module}").__file__
     assert path is not None
     assert habits._compile_habits(Path(path).read_text(encoding="utf-8")) == []
