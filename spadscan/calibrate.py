@@ -1803,9 +1803,9 @@ def calibrate(
     -------
     CalibrationResult
     """
-    from spadscan.calibrate_fit import parallel
+    from spadscan.calibrate_fit import one_blas_thread, parallel
 
-    with parallel(models, workers):
+    with one_blas_thread(), parallel(models, workers):  # workers fork inside the limit
         return _calibrate(models, max_effects, holdout, threshold, candidates, progress)
 
 
@@ -1959,7 +1959,17 @@ def calibrated_toml(measurement: Measurement, f: Fit) -> str:
 
 
 def predict(measurement: Measurement, models: Sequence[RunModel]) -> dict[str, Any]:
-    """Every run's expected histogram under the given config, nothing refitted (issue 12 JSON)."""
+    """Every run's expected histogram under the given config, nothing refitted (issue 12 JSON).
+
+    On one BLAS thread (``calibrate_fit.one_blas_thread``).
+    """
+    from spadscan.calibrate_fit import one_blas_thread
+
+    with one_blas_thread():
+        return _predict(models)
+
+
+def _predict(models: Sequence[RunModel]) -> dict[str, Any]:
     nuis = dict(_NUISANCE_START)
     runs, total, dof = [], 0.0, 0
     fake = Fit((), nuis, dict(nuis), dict.fromkeys(nuis, 0.0), 0.0, {}, 0, True, 0)

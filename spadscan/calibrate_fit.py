@@ -50,6 +50,7 @@ __all__ = [
     "active_evaluator",
     "least_squares_fit",
     "map_fits",
+    "one_blas_thread",
     "parallel",
     "residuals",
     "scan_starts",
@@ -172,8 +173,6 @@ class Evaluator:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
-            from spadscan.workers import worker_init
-
             for m in self.models:
                 m.base_flux()  # made once here, inherited by every worker
             _WORKER_MODELS.append(self.models)
@@ -181,7 +180,7 @@ class Evaluator:
             self._pool = ProcessPoolExecutor(
                 max_workers=self.workers,
                 mp_context=multiprocessing.get_context("fork"),
-                initializer=worker_init,
+                initializer=_worker_start,
                 initargs=(os.getpid(),),
             )
 
@@ -267,6 +266,38 @@ def joint_candidate(models: Sequence[RunModel], c: Any, base: Fit) -> Any:
 
 
 @contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Inside the block BLAS/LAPACK run on one thread (``threadpoolctl``); restored after.
+
+    A calibration's linear algebra is small and many times repeated: the trust region's
+    SVD of the Jacobian (3330 x 15 on a 10-run file), the Cholesky factors of the
+    goodness of fit (``expected.noise.chi2_test``, 332 x 332 on ``sst``), the detection
+    limits' ``lstsq``. OpenBLAS's default threads (one per core) wait for a core under
+    load: the SVD took 150 ms of CPU on two threads at load 10 against 1.5 ms on one,
+    the Cholesky 0.4 s wall (docs/calibration.md, Speed). The ``calibrate`` and
+    ``predict`` commands and :func:`spadscan.calibrate.calibrate` /
+    :func:`spadscan.calibrate.predict` run inside it; worker processes forked inside
+    inherit the limit and set it again as they start (:func:`_worker_start`). Nested
+    blocks are fine (each restores what it found).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def _worker_start(parent_pid: int) -> None:
+    """Initializer of the evaluator's workers: ``spadscan.workers.worker_init``, then one
+    BLAS thread for the process's life (as :func:`one_blas_thread`)."""
+    from threadpoolctl import threadpool_limits
+
+    from spadscan.workers import worker_init
+
+    worker_init(parent_pid)
+    threadpool_limits(limits=1, user_api="blas")
+
+
+@contextmanager
 def parallel(models: Sequence[RunModel], workers: int) -> Iterator[Evaluator]:
     """Fits over ``models`` inside the block evaluate their Jacobians in ``workers`` processes."""
     ev = Evaluator(models, workers)
@@ -322,7 +353,6 @@ def least_squares_fit(
         ``errors`` from :math:`(J^T J)^{-1}`; ``valid`` when scipy reports convergence.
     """
     from scipy.optimize import least_squares
-    from threadpoolctl import threadpool_limits
 
     from spadscan.calibrate import Fit, split_values
 
@@ -387,10 +417,9 @@ def least_squares_fit(
         u_lo = np.where(log, np.log(np.where(log, lo, 1.0) / x0) / s, (lo - x0) / s)
         u_hi = np.where(log, np.log(np.where(log, hi, 1.0) / x0) / s, (hi - x0) / s)
     if free:
-        # one BLAS thread: the trust region's SVD of the Jacobian (3330 x 15 on a 10-run
-        # file) takes 1.5 ms on one thread and 150 ms of CPU on two at load 10
-        # (OpenBLAS's threads wait for a core; benchmarks/bench_calibrate_speed.py)
-        with threadpool_limits(limits=1, user_api="blas"):
+        # one BLAS thread (one_blas_thread: the SVD of the Jacobian), also when the fit
+        # is called outside calibrate / predict
+        with one_blas_thread():
             res = least_squares(
                 fun,
                 np.zeros(len(free)),

@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--threshold {args.threshold}: must be a finite number")
     if args.seed < 0:
         raise ConfigError(f"--seed {args.seed} must be >= 0")
-    from spadscan.calibrate_fit import default_workers
+    from spadscan.calibrate_fit import default_workers, one_blas_thread
 
     workers = default_workers() if args.workers is None else int(args.workers)
     if workers < 1:
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         from spadscan.progress import progress_bar
 
         t_start = time.perf_counter()
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), one_blas_thread():  # the models' algebra too
             warnings.simplefilter("ignore")
             models = cal.build_models(measurement, seed=args.seed)
             total = cal.stage_count(len(effects), args.max_effects)

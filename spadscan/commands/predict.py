@@ -29,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     import warnings
 
     from spadscan import calibrate as cal
+    from spadscan.calibrate_fit import one_blas_thread
     from spadscan.measurement import read_measurement
 
     if getattr(args, "preset_given", False) or args.sets:
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     measurement = read_measurement(args.file)
     if args.configs:
         measurement = cal.with_configs(measurement, args.configs)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), one_blas_thread():  # docs/calibration.md, Speed
         warnings.simplefilter("ignore")
         models = cal.build_models(measurement, seed=args.seed)
         doc = to_jsonable(cal.predict(measurement, models))
