@@ -20,6 +20,7 @@ parameters. ``--case``:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -57,6 +58,7 @@ def _cpu() -> tuple[float, float]:
 
 def main() -> int:
     from spadscan import calibrate as cal
+    from spadscan import calibrate_fit
     from spadscan.cli import main as cli
     from spadscan.measurement import read_measurement
 
@@ -80,7 +82,10 @@ def main() -> int:
         load0 = os.getloadavg()
         t0 = time.perf_counter()
         c0 = _cpu()
-        with warnings.catch_warnings():
+        # one BLAS thread around build_models and calibrate, as the CLI does
+        # (calibrate_fit.one_blas_thread; absent on a tree before it: no limit there)
+        limit = getattr(calibrate_fit, "one_blas_thread", contextlib.nullcontext)
+        with warnings.catch_warnings(), limit():
             warnings.simplefilter("ignore")
             models = cal.build_models(measurement, seed=0)
             t_build = time.perf_counter() - t0
@@ -93,6 +98,7 @@ def main() -> int:
             "runs": len(models),
             "bins": int(measurement.runs[0].histogram.shape[-1]),
             "workers": args.workers,
+            "one_blas_thread": hasattr(calibrate_fit, "one_blas_thread"),
             "wall_s": round(wall, 1),
             "build_models_wall_s": round(t_build, 1),
             "cpu_self_s": round(c1[0] - c0[0], 1),
