@@ -29,7 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize
+from matplotlib.collections import PathCollection
 from matplotlib.figure import Figure
+from matplotlib.markers import MarkerStyle
+from matplotlib.patches import Rectangle
+from matplotlib.transforms import Bbox, BboxTransform, IdentityTransform, TransformedBbox
 
 from spadscan.outputs._atomic import atomic_path
 from spadscan.outputs.metrics import architecture_metrics, shown_range_m, surface_mask
@@ -201,6 +205,53 @@ def _view_limits(views: list[tuple[np.ndarray, np.ndarray]]) -> tuple[tuple, tup
     return (u0 - du, u1 + du), (w0 - dw, w1 + dw)
 
 
+def _cloud_panel(
+    fig: Figure,
+    rect: tuple[float, float, float, float],
+    ulim: tuple[float, float],
+    vlim: tuple[float, float],
+    view: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+) -> PathCollection | None:
+    """One point-cloud panel drawn on the figure itself, without an Axes.
+
+    A dark rectangle at ``rect`` (figure fractions) and, for a ``view`` (u, v,
+    intensity), 1.5 pt^2 squares at the image-plane points mapped linearly from
+    ``ulim`` x ``vlim`` onto it, clipped to it: what an Axes with those limits and
+    no ticks shows, without the Axes' axis, tick and spine objects (each Axes costs
+    ~20 ms of CPU to make and draw; the five cloud panels were ~40 % of the preview).
+    """
+    box = TransformedBbox(Bbox.from_bounds(*rect), fig.transFigure)
+    fig.add_artist(
+        Rectangle(
+            rect[:2],
+            rect[2],
+            rect[3],
+            transform=fig.transFigure,
+            facecolor="0.1",
+            edgecolor="black",
+            linewidth=0.8,
+        )
+    )
+    if view is None:
+        return None
+    u, w, colour = view
+    data_to_panel = BboxTransform(Bbox([[ulim[0], vlim[0]], [ulim[1], vlim[1]]]), box)
+    art = PathCollection(
+        (MarkerStyle("s").get_path().transformed(MarkerStyle("s").get_transform()),),
+        sizes=[1.5],
+        offsets=np.column_stack([u, w]),
+        offset_transform=data_to_panel,
+        linewidths=0,
+        cmap=INTENSITY_CMAP,
+        norm=_robust_norm(colour),
+    )
+    art.set_array(colour)
+    art.set_transform(IdentityTransform())
+    art.set_clip_box(box)
+    fig.add_artist(art)
+    return art
+
+
 def write_preview(
     path: str | os.PathLike[str],
     truth_range_m: np.ndarray,
@@ -303,28 +354,18 @@ def write_preview(
             ax.set_ylabel("elev. [deg]", fontsize=7)
             if k == len(rows) - 1:
                 ax.set_xlabel("azimuth [deg]", fontsize=8)
-        cax = fig.add_axes(layout.cloud_rect(k))
-        cax.set_xticks([])
-        cax.set_yticks([])
-        cax.set_xlim(*ulim)
-        cax.set_ylim(*vlim)
-        cax.set_facecolor("0.1")
-        if name in views:
-            u, w, colour = views[name]
-            cloud_art = cax.scatter(
-                u,
-                w,
-                c=colour,
-                s=1.5,
-                marker="s",
-                linewidths=0,
-                cmap=INTENSITY_CMAP,
-                norm=_robust_norm(colour),
-                rasterized=True,
-            )
-            cax.set_title(f"{name}: {u.size} points", fontsize=8, pad=3, y=_TITLE_Y)
-        else:
-            cax.set_title(f"{name}: no points", fontsize=8, pad=3, y=_TITLE_Y)
+        cloud = _cloud_panel(fig, layout.cloud_rect(k), ulim, vlim, views.get(name))
+        cloud_art = cloud if cloud is not None else cloud_art
+        x0, y0, w, h = layout.cloud_rect(k)
+        n_points = f"{views[name][0].size} points" if name in views else "no points"
+        fig.text(
+            x0 + w / 2,
+            y0 + h + 3.0 / 72.0 / layout.height_in,  # pad=3 pt, as an Axes title's
+            f"{name}: {n_points}",
+            fontsize=8,
+            ha="center",
+            va="baseline",
+        )
     assert depth_image is not None  # rows is never empty
     cbar = fig.colorbar(depth_image, cax=fig.add_axes(layout.depth_bar_rect()))
     cbar.set_label("range [m]", fontsize=8)
@@ -335,7 +376,9 @@ def write_preview(
     if title:
         fig.suptitle(title, fontsize=10, y=1 - 0.1 / layout.height_in, va="top")
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
+        # zlib level 3 instead of PIL's 6: the same pixels, ~20 % more bytes, half the
+        # encoding CPU (0.06 -> 0.03 s for the automotive frame)
+        fig.savefig(tmp, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
 
 
 def write_intensity_images(
