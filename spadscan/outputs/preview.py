@@ -27,12 +27,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from matplotlib.axis import Axis
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PathCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.markers import MarkerStyle
 from matplotlib.patches import Rectangle
+from matplotlib.ticker import FixedLocator
 from matplotlib.transforms import Bbox, BboxTransform, IdentityTransform, TransformedBbox
 
 from spadscan.outputs._atomic import atomic_path
@@ -205,6 +207,18 @@ def _view_limits(views: list[tuple[np.ndarray, np.ndarray]]) -> tuple[tuple, tup
     return (u0 - du, u1 + du), (w0 - dw, w1 + dw)
 
 
+def _ticks_in_view(axis: Axis) -> np.ndarray:
+    """The major tick positions matplotlib's default locator picks, inside the view only.
+
+    Set on each depth strip as a fixed locator: the same ticks are drawn, but
+    matplotlib neither re-runs the locator per strip nor makes (and styles) Tick
+    objects for the positions outside the view that it would then hide.
+    """
+    lo, hi = sorted(axis.get_view_interval())
+    locs = np.asarray(axis.get_majorticklocs(), dtype=np.float64)
+    return locs[(locs >= lo) & (locs <= hi)]
+
+
 def _cloud_panel(
     fig: Figure,
     rect: tuple[float, float, float, float],
@@ -332,6 +346,7 @@ def write_preview(
     FigureCanvasAgg(fig)
     depth_norm = Normalize(0.0, float(max_range_m))
     depth_image = cloud_art = None
+    ticks: tuple[np.ndarray, np.ndarray] | None = None
     for k, (name, shown, fraction) in enumerate(rows):
         ax = fig.add_axes(layout.depth_rect(k))
         depth_image = ax.imshow(
@@ -350,6 +365,10 @@ def write_preview(
         )
         ax.set_title(label, fontsize=9, loc="left", pad=3, y=_TITLE_Y)
         ax.tick_params(labelsize=7, labelbottom=k == len(rows) - 1)
+        if ticks is None:  # every strip has the same size and limits: the same ticks
+            ticks = tuple(_ticks_in_view(a) for a in (ax.xaxis, ax.yaxis))
+        ax.xaxis.set_major_locator(FixedLocator(ticks[0]))
+        ax.yaxis.set_major_locator(FixedLocator(ticks[1]))
         if fov_deg is not None:
             ax.set_ylabel("elev. [deg]", fontsize=7)
             if k == len(rows) - 1:
