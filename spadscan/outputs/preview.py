@@ -27,6 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from matplotlib import rc_context
 from matplotlib.axis import Axis
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PathCollection
@@ -394,9 +395,10 @@ def write_preview(
         icbar.set_label("intensity (2-98 % per row)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10, y=1 - 0.1 / layout.height_in, va="top")
-    with atomic_path(path) as tmp:
-        # zlib level 3 instead of PIL's 6: the same pixels, ~20 % more bytes, half the
-        # encoding CPU (0.06 -> 0.03 s for the automotive frame)
+    # Unhinted glyphs: the same text, a few grey levels apart at the glyph edges, ~40 %
+    # less CPU per text (FreeType's auto-hinter; ~50 texts here, 0.03 s). zlib level 3
+    # instead of PIL's 6: the same pixels, ~20 % more bytes, half the encoding CPU.
+    with atomic_path(path) as tmp, rc_context({"text.hinting": "no_hinting"}):
         fig.savefig(tmp, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
 
 
