@@ -32,7 +32,7 @@ from spadscan.outputs import (
     write_preview,
 )
 from spadscan.outputs import exr as exr_module
-from spadscan.outputs.preview import _Layout
+from spadscan.outputs.preview import _cloud_panel, _Layout, _ticks_in_view
 
 ROWS, COLS = 30, 192
 ARCHS = ("first_photon", "coincidence", "multi_event", "sst")
@@ -318,6 +318,57 @@ def test_preview_without_points_or_surfaces(tmp_path):
     assert oiio.ImageInput.open(str(path)).spec().width > 0
     with pytest.raises(ValueError, match="shape"):
         write_preview(path, sky, {"sst": (sky[:2], sky[:2], sky[:2])}, {})
+
+
+def _agg(width_in: float = 4.0, height_in: float = 3.0, dpi: float = 100.0):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_in, height_in), dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def test_cloud_panel_puts_points_where_the_linear_map_says_and_clips_the_rest():
+    # the Axes-free panel must show what an Axes with these limits shows: a point at
+    # (u, v) lands at rect_x + (u - u0) / (u1 - u0) * rect_w (figure fractions), v alike
+    fig = _agg()
+    rect, ulim, vlim = (0.2, 0.3, 0.5, 0.4), (-1.0, 3.0), (10.0, 12.0)
+    pts = np.array([[0.0, 11.0], [2.5, 10.5], [5.0, 11.0]])  # the last one is outside
+    art = _cloud_panel(fig, rect, ulim, vlim, (pts[:, 0], pts[:, 1], np.array([1.0, 2.0, 3.0])))
+    assert art is not None
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
+    h, w = rgb.shape[:2]
+    background = np.array([26, 26, 26])  # facecolor "0.1"
+
+    def window(fx: float, fy: float) -> np.ndarray:  # 5 x 5 pixels around a point
+        r, c = int(round((1.0 - fy) * h)), int(round(fx * w))
+        return rgb[r - 2 : r + 3, c - 2 : c + 3].reshape(-1, 3)
+
+    for u, v in pts[:2]:
+        fx = rect[0] + (u - ulim[0]) / (ulim[1] - ulim[0]) * rect[2]
+        fy = rect[1] + (v - vlim[0]) / (vlim[1] - vlim[0]) * rect[3]
+        assert np.abs(window(fx, fy) - background).max() > 40, (u, v)
+    assert np.abs(window(0.25, 0.65) - background).max() == 0  # inside, no point
+    # u = 5 maps to fx = 0.2 + 1.5 * 0.5 = 0.95, beyond the panel's right edge at 0.7:
+    # clipped, white there
+    assert (window(0.95, 0.5) == 255).all()
+    assert _cloud_panel(fig, rect, ulim, vlim, None) is None
+
+
+@pytest.mark.parametrize("inverted", [False, True])
+def test_ticks_in_view_are_the_default_locators_inside_the_view(inverted):
+    fig = _agg(7.0, 1.2)
+    ax = fig.add_axes((0.1, 0.2, 0.8, 0.7))
+    extent = (-48.0, 48.0, 7.5, -7.5) if inverted else (-48.0, 48.0, -7.5, 7.5)
+    ax.imshow(np.zeros((30, 192)), extent=extent, aspect="auto")
+    for axis in (ax.xaxis, ax.yaxis):
+        default = np.asarray(axis.get_major_locator()())
+        lo, hi = sorted(axis.get_view_interval())
+        kept = _ticks_in_view(axis)
+        assert set(kept) == {t for t in default if lo <= t <= hi}
+        assert len(kept) < len(default)  # the locator also returns positions outside
 
 
 # -- histogram cube ---------------------------------------------------------------------
