@@ -208,7 +208,7 @@ def _view_limits(views: list[tuple[np.ndarray, np.ndarray]]) -> tuple[tuple, tup
     return (u0 - du, u1 + du), (w0 - dw, w1 + dw)
 
 
-def _ticks_in_view(axis: Axis) -> np.ndarray:
+def _ticks_in_view(axis: Axis) -> list[float]:
     """The major tick positions matplotlib's default locator picks, inside the view only.
 
     Set on each depth strip as a fixed locator: the same ticks are drawn, but
@@ -217,7 +217,7 @@ def _ticks_in_view(axis: Axis) -> np.ndarray:
     """
     lo, hi = sorted(axis.get_view_interval())
     locs = np.asarray(axis.get_majorticklocs(), dtype=np.float64)
-    return locs[(locs >= lo) & (locs <= hi)]
+    return locs[(locs >= lo) & (locs <= hi)].tolist()
 
 
 def _cloud_panel(
@@ -347,7 +347,7 @@ def write_preview(
     FigureCanvasAgg(fig)
     depth_norm = Normalize(0.0, float(max_range_m))
     depth_image = cloud_art = None
-    ticks: tuple[np.ndarray, np.ndarray] | None = None
+    ticks: tuple[list[float], list[float]] | None = None
     for k, (name, shown, fraction) in enumerate(rows):
         ax = fig.add_axes(layout.depth_rect(k))
         depth_image = ax.imshow(
@@ -367,7 +367,7 @@ def write_preview(
         ax.set_title(label, fontsize=9, loc="left", pad=3, y=_TITLE_Y)
         ax.tick_params(labelsize=7, labelbottom=k == len(rows) - 1)
         if ticks is None:  # every strip has the same size and limits: the same ticks
-            ticks = tuple(_ticks_in_view(a) for a in (ax.xaxis, ax.yaxis))
+            ticks = (_ticks_in_view(ax.xaxis), _ticks_in_view(ax.yaxis))
         ax.xaxis.set_major_locator(FixedLocator(ticks[0]))
         ax.yaxis.set_major_locator(FixedLocator(ticks[1]))
         if fov_deg is not None:
@@ -376,11 +376,11 @@ def write_preview(
                 ax.set_xlabel("azimuth [deg]", fontsize=8)
         cloud = _cloud_panel(fig, layout.cloud_rect(k), ulim, vlim, views.get(name))
         cloud_art = cloud if cloud is not None else cloud_art
-        x0, y0, w, h = layout.cloud_rect(k)
+        x0, y0, width, height = layout.cloud_rect(k)
         n_points = f"{views[name][0].size} points" if name in views else "no points"
         fig.text(
-            x0 + w / 2,
-            y0 + h + 3.0 / 72.0 / layout.height_in,  # pad=3 pt, as an Axes title's
+            x0 + width / 2,
+            y0 + height + 3.0 / 72.0 / layout.height_in,  # pad=3 pt, as an Axes title's
             f"{name}: {n_points}",
             fontsize=8,
             ha="center",
@@ -395,7 +395,7 @@ def write_preview(
         icbar.set_label("intensity (2-98 % per row)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10, y=1 - 0.1 / layout.height_in, va="top")
-    # Unhinted glyphs: the same text, a few grey levels apart at the glyph edges, ~40 %
+    # Unhinted glyphs: the same text, its outlines and advances moved by sub-pixel amounts, ~40 %
     # less CPU per text (FreeType's auto-hinter; ~50 texts here, 0.03 s). zlib level 3
     # instead of PIL's 6: the same pixels, ~20 % more bytes, half the encoding CPU.
     with atomic_path(path) as tmp, rc_context({"text.hinting": "no_hinting"}):
