@@ -1,4 +1,4 @@
-"""Scenes: trimesh meshes with a BRDF per mesh or per face, traced with Embree.
+"""Scenes: triangle meshes with a BRDF per mesh or per face, traced with Embree.
 
 ``Scene`` is a cached facade: the Embree scene is built on first use and dropped
 when pickled. Hit points are recomputed in float64 from the hit face's plane,
@@ -10,30 +10,63 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Generic, NamedTuple, Protocol
 
 import numpy as np
+from typing_extensions import TypeVar
 
 from raycast.brdf import Brdf
 
 if TYPE_CHECKING:
-    import trimesh
-
     from raycast._embree import EmbreeScene
 
-__all__ = ["SceneObject", "Scene", "Hits"]
+__all__ = ["SceneObject", "Scene", "Hits", "TriangleMesh"]
+
+
+class TriangleMesh(Protocol):
+    """What a :class:`Scene` reads of a mesh: a ``trimesh.Trimesh`` has it, and so has
+    the built-in scenes' cached ``spadscan.scenes._cache.MeshArrays``.
+
+    Attributes
+    ----------
+    vertices : (n, 3) float array [m]
+    faces : (m, 3) int array
+        Vertex indices of each triangle.
+    face_normals : (m, 3) float array
+        Unit normal of each face.
+    triangles : (m, 3, 3) float array [m]
+        The corners of each face, ``vertices[faces]``.
+    """
+
+    @property
+    def vertices(self) -> np.ndarray: ...
+
+    @property
+    def faces(self) -> np.ndarray: ...
+
+    @property
+    def face_normals(self) -> np.ndarray: ...
+
+    @property
+    def triangles(self) -> np.ndarray: ...
+
+
+# the mesh's type: ``SceneObject[trimesh.Trimesh]`` where a caller needs trimesh's methods
+# (a mesh file, a Virtual KITTI frame); a bare ``SceneObject`` promises a TriangleMesh only
+M = TypeVar("M", bound=TriangleMesh, default=TriangleMesh, covariant=True)
 
 
 @dataclass(frozen=True, eq=False)
-class SceneObject:
+class SceneObject(Generic[M]):
     """One mesh of a scene.
 
     Attributes
     ----------
     name : str
         Object name (also the material's name in reports unless ``material`` is set).
-    mesh : trimesh.Trimesh
-        Geometry in the world frame [m].
+    mesh : TriangleMesh
+        Geometry in the world frame [m]: a ``trimesh.Trimesh``, or the arrays of one
+        (:class:`TriangleMesh`).
     brdf : Brdf or sequence of Brdf
         One BRDF for the whole mesh, or one per face.
     material : str or sequence of str
@@ -41,7 +74,7 @@ class SceneObject:
     """
 
     name: str
-    mesh: trimesh.Trimesh
+    mesh: M
     brdf: Brdf | tuple[Brdf, ...]
     material: str | tuple[str, ...] = ""
 

@@ -35,7 +35,7 @@ def plane_target(
     size_m: float = 20.0,
     name: str = "target",
     material: str = "",
-) -> SceneObject:
+) -> SceneObject[trimesh.Trimesh]:
     """A square plane facing the instrument.
 
     Its centre lies at ``origin + distance_m * direction + offset_m * e1``; it is
@@ -78,7 +78,7 @@ def corner_cube(
     offset_m: float = 0.0,
     size_m: float = 0.05,
     name: str = "corner_cube",
-) -> SceneObject:
+) -> SceneObject[trimesh.Trimesh]:
     """A hollow corner-cube retroreflector of three perfect mirrors.
 
     Its apex sits at ``origin + distance_m * direction + offset_m * e1`` with its
@@ -107,7 +107,9 @@ def corner_cube(
     return SceneObject(name, mesh, Brdf(specular=reflectance), "mirror")
 
 
-def load_mesh(path: str | Path, brdf: Brdf, *, name: str | None = None) -> SceneObject:
+def load_mesh(
+    path: str | Path, brdf: Brdf, *, name: str | None = None
+) -> SceneObject[trimesh.Trimesh]:
     """Load a mesh file trimesh understands (glTF, OBJ, PLY, STL...) as one object.
 
     Raises

@@ -13,6 +13,7 @@ object's BRDF comes from :func:`brdf_of`. Details in ``docs/scenes.md``.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 from raycast.scene import SceneObject
@@ -24,13 +25,13 @@ __all__ = ["SceneBundle", "SCENES", "brdf_of", "load_scene", "load_vkitti"]
 SCENES: tuple[str, ...] = ("street", "lab")
 
 
-def _build_street() -> list[SceneObject]:
+def _build_street() -> Sequence[SceneObject]:
     from spadscan.scenes.street import build_street
 
     return build_street()
 
 
-def _build_lab() -> list[SceneObject]:
+def _build_lab() -> Sequence[SceneObject]:
     from spadscan.scenes.lab import build_lab
 
     return build_lab()

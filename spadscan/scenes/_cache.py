@@ -21,8 +21,18 @@ trimesh (its ``__init__.py``'s path, size and modification time: finding them
 imports nothing). It lives in ``NUMBA_CACHE_DIR`` when that is set (where the
 user keeps what is compiled; an empty one is a first run for both) or else in
 ``spadscan/scenes/__pycache__``. It is written under a temporary name and
-renamed; a folder that cannot be written means no cache, a file that cannot be
+renamed (two runs that build at once each rename a whole file: the last one
+stays); a folder that cannot be written means no cache, a file that cannot be
 read is built again.
+
+Writing a scene's file also deletes that scene's other entries (its older keys,
+~1.6 MB each for ``street``, and temporaries a killed run left), only those whose
+names are of that scene's pattern (:func:`_stale_entries`) and that nobody wrote
+or read in the last hour: a read refreshes its file's modification time, so two
+installs sharing one ``NUMBA_CACHE_DIR`` (another checkout, another numpy) do not
+delete each other's entry while both are in use, nor one a concurrent run just
+wrote. A process still reading a deleted file reads it whole (POSIX unlink); one
+that finds it gone builds the scene.
 """
 
 from __future__ import annotations
@@ -31,13 +41,15 @@ import hashlib
 import importlib.util
 import json
 import os
+import re
 import secrets
+import stat
+import time
 import zipfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -45,17 +57,18 @@ from raycast.brdf import Brdf
 from raycast.scene import SceneObject
 from spadscan.scenes._common import brdf_of
 
-if TYPE_CHECKING:
-    import trimesh
-
 __all__ = ["MeshArrays", "cached_objects", "cache_path"]
 
 _HERE = Path(__file__).resolve().parent
 
+# an entry written or read this recently is another run's (another key's) in use: kept
+STALE_AFTER_S = 3600.0
+
 
 @dataclass(frozen=True, eq=False)
 class MeshArrays:
-    """What a :class:`raycast.scene.Scene` reads of a ``trimesh.Trimesh``.
+    """What a :class:`raycast.scene.Scene` reads of a ``trimesh.Trimesh``: a
+    :class:`raycast.scene.TriangleMesh`.
 
     Attributes
     ----------
@@ -95,7 +108,7 @@ def cache_path(name: str) -> Path:
     return Path(folder) / f"scene_{name}.{h.hexdigest()[:20]}.npz"
 
 
-def _read(path: Path) -> list[SceneObject] | None:
+def _read(path: Path) -> list[SceneObject[MeshArrays]] | None:
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
@@ -108,9 +121,13 @@ def _read(path: Path) -> list[SceneObject] | None:
                 else:
                     material = tuple(material)
                     brdf = tuple(brdf_of(m) for m in material)
-                objects.append(SceneObject(name, cast("trimesh.Trimesh", mesh), brdf, material))
+                objects.append(SceneObject(name, mesh, brdf, material))
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
         return None
+    try:  # in use: not stale to another key's writer (a read-only folder: nobody writes)
+        os.utime(path)
+    except OSError:
+        pass
     return objects
 
 
@@ -146,19 +163,50 @@ def _write(path: Path, objects: Sequence[SceneObject]) -> None:
             tmp.unlink(missing_ok=True)
             raise
     except OSError:  # a read-only install: no cache, every run builds
-        pass
+        return
+    for stale in _stale_entries(path):
+        try:
+            stale.unlink()
+        except OSError:  # gone already (another writer's sweep), or open on Windows
+            pass
 
 
-def _as_arrays(o: SceneObject) -> SceneObject:
+def _stale_entries(path: Path, now: float | None = None) -> Iterator[Path]:
+    """The files beside cache file ``path`` that are its scene's other entries, untouched
+    for :data:`STALE_AFTER_S`: ``scene_<name>.<20 hex>.npz`` of another key, or a
+    temporary ``.scene_<name>.<20 hex>.npz.<pid>.<8 hex>``. Nothing else (no other
+    scene's, no folder or link, not ``path``).
+    """
+    name = re.escape(path.name.split(".", 1)[0])  # scene_<name>
+    pattern = re.compile(
+        rf"{name}\.[0-9a-f]{{20}}\.npz|\.{name}\.[0-9a-f]{{20}}\.npz\.\d+\.[0-9a-f]{{8}}"
+    )
+    limit = (time.time() if now is None else now) - STALE_AFTER_S
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:
+        return
+    for entry in entries:
+        if entry.name == path.name or not pattern.fullmatch(entry.name):
+            continue
+        try:
+            st = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if stat.S_ISREG(st.st_mode) and st.st_mtime < limit:
+            yield Path(entry.path)
+
+
+def _as_arrays(o: SceneObject) -> SceneObject[MeshArrays]:
     mesh = MeshArrays(
         np.array(o.mesh.vertices, dtype=np.float64),
         np.array(o.mesh.faces, dtype=np.int64),
         np.array(o.mesh.face_normals, dtype=np.float64),
     )
-    return SceneObject(o.name, cast("trimesh.Trimesh", mesh), o.brdf, o.material)
+    return SceneObject(o.name, mesh, o.brdf, o.material)
 
 
-def cached_objects(name: str, build: Callable[[], Sequence[SceneObject]]) -> list[SceneObject]:
+def cached_objects(name: str, build: Callable[[], Sequence[SceneObject]]) -> Sequence[SceneObject]:
     """The objects of built-in scene ``name``: from the cache, else ``build()`` (then saved).
 
     ``build`` runs with Ctrl-C held back while it imports trimesh

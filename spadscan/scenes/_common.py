@@ -71,7 +71,9 @@ def brdf_of(material: str) -> Brdf:
     return _brdf(material)
 
 
-def make_object(name: str, parts: Sequence[tuple[trimesh.Trimesh, str]]) -> SceneObject:
+def make_object(
+    name: str, parts: Sequence[tuple[trimesh.Trimesh, str]]
+) -> SceneObject[trimesh.Trimesh]:
     """One scene object from ``(mesh, material)`` parts: one BRDF per face if they differ."""
     meshes = [m for m, _ in parts]
     if len(meshes) == 1:

@@ -188,7 +188,7 @@ def load_mesh_objects(
     default: str | None,
     transform: Transform,
     mapping_file: Path | None,
-) -> list[SceneObject]:
+) -> list[SceneObject[trimesh.Trimesh]]:
     """One :class:`SceneObject` per part of a mesh file trimesh loads.
 
     Parameters
@@ -248,7 +248,7 @@ def load_mesh_objects(
     if not parts:
         raise SceneError(f"mesh file {mesh_path} holds no triangles")
     stem = mesh_path.stem if len(parts) == 1 else None
-    objects: list[SceneObject] = []
+    objects: list[SceneObject[trimesh.Trimesh]] = []
     used: set[str] = set()
     for node, geometry, mesh, matrix in parts:
         names = _part_names(node, geometry, mesh, stem)

@@ -63,7 +63,7 @@ def _stand(x: float, z: float, y_top: float) -> trimesh.Trimesh:
     )
 
 
-def build_lab() -> list[SceneObject]:
+def build_lab() -> list[SceneObject[trimesh.Trimesh]]:
     """Back wall, floor and the four targets of the ``lab`` scene."""
     objects = []
     for name, material, distance, az, el in LAB_TARGETS:

@@ -164,7 +164,7 @@ def _markings() -> list[tuple[float, float, float, float]]:
     return rects
 
 
-def _road_objects() -> list[SceneObject]:
+def _road_objects() -> list[SceneObject[trimesh.Trimesh]]:
     """Asphalt and markings tiling the plane y = 1.6 without overlap (no z-fighting)."""
     marks = _markings()
     xs = sorted({*_ROAD_X, *(m[0] for m in marks), *(m[1] for m in marks)})
@@ -190,7 +190,7 @@ def _road_objects() -> list[SceneObject]:
     ]
 
 
-def _roadside_objects() -> list[SceneObject]:
+def _roadside_objects() -> list[SceneObject[trimesh.Trimesh]]:
     g, s, z1 = ROAD_Y_M, SIDEWALK_Y_M, STREET_END_Z_M
     return [
         make_object("sidewalk_right", [(_box(_ROAD_X[1], 14.0, s, g, _Z0, z1), "concrete")]),
@@ -249,7 +249,7 @@ def _windows(facade_x: float, side: float, z0: float, z1: float, top_y: float) -
     return _panes(rects, 0, facade_x - side * 0.03)
 
 
-def _building_objects() -> list[SceneObject]:
+def _building_objects() -> list[SceneObject[trimesh.Trimesh]]:
     objects = []
     for side, blocks, facade, far in (
         (+1, _RIGHT_BLOCKS, _RIGHT_FACADE_X, 30.0),
@@ -307,7 +307,9 @@ def _cabin(x: float, z: float, ground: float) -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices=np.array(v, dtype=np.float64), faces=faces, process=False)
 
 
-def _car(name: str, paint: str, x: float, z: float, ground: float = ROAD_Y_M) -> SceneObject:
+def _car(
+    name: str, paint: str, x: float, z: float, ground: float = ROAD_Y_M
+) -> SceneObject[trimesh.Trimesh]:
     """A 4.5 m x 1.8 m x 1.45 m car centred on (x, z): body, cabin (glass sides), tyres."""
     body = _box(x - 0.9, x + 0.9, ground - 0.95, ground - 0.30, z - 2.25, z + 2.25)
     cabin = _cabin(x, z, ground)
@@ -326,7 +328,7 @@ def _car(name: str, paint: str, x: float, z: float, ground: float = ROAD_Y_M) ->
     )
 
 
-def _truck(name: str, x: float, z_rear: float) -> SceneObject:
+def _truck(name: str, x: float, z_rear: float) -> SceneObject[trimesh.Trimesh]:
     """A 10 m box truck, 2.5 m wide: white cargo box (3.8 m high), red cab in front."""
     g = ROAD_Y_M
     cargo = _box(x - 1.25, x + 1.25, g - 3.8, g - 0.9, z_rear, z_rear + 7.2)
@@ -371,7 +373,7 @@ _CARS = (
 )
 
 
-def _vehicle_objects() -> list[SceneObject]:
+def _vehicle_objects() -> list[SceneObject[trimesh.Trimesh]]:
     objects = []
     for colour, x, z, parked in _CARS:
         state = "parked" if parked else "moving"
@@ -383,7 +385,9 @@ def _vehicle_objects() -> list[SceneObject]:
 # ----------------------------------------------------------------------- people
 
 
-def _pedestrian(name: str, x: float, z: float, ground: float = SIDEWALK_Y_M) -> SceneObject:
+def _pedestrian(
+    name: str, x: float, z: float, ground: float = SIDEWALK_Y_M
+) -> SceneObject[trimesh.Trimesh]:
     """A 1.75 m person facing -z: denim legs, cotton torso, skin arms and head."""
     g = ground
     legs = [_box(x + dx - 0.08, x + dx + 0.08, g - 0.85, g, z - 0.1, z + 0.1) for dx in (-0.1, 0.1)]
@@ -412,21 +416,23 @@ _PEDESTRIANS = (
 )  # the last one is on the zebra crossing
 
 
-def _people_objects() -> list[SceneObject]:
+def _people_objects() -> list[SceneObject[trimesh.Trimesh]]:
     return [_pedestrian(f"pedestrian_{z:.0f}m", x, z, g) for x, z, g in _PEDESTRIANS]
 
 
 # --------------------------------------------------------------- trees, poles, signs
 
 
-def _tree(name: str, x: float, z: float, crown_m: float) -> SceneObject:
+def _tree(name: str, x: float, z: float, crown_m: float) -> SceneObject[trimesh.Trimesh]:
     # No bark row in the materials table: the trunk uses vegetation (bark is ~0.3-0.5 at 840 nm)
     trunk = _vertical_cylinder(x, z, SIDEWALK_Y_M, 3.2, 0.15)
     crown = _sphere(x, SIDEWALK_Y_M - 3.0 - crown_m * 0.8, z, crown_m)
     return make_object(name, [(trunk, "vegetation"), (crown, "vegetation")])
 
 
-def _street_light(name: str, x: float, z: float, towards_road: float) -> SceneObject:
+def _street_light(
+    name: str, x: float, z: float, towards_road: float
+) -> SceneObject[trimesh.Trimesh]:
     pole = _vertical_cylinder(x, z, SIDEWALK_Y_M, 8.0, 0.09)
     y = SIDEWALK_Y_M - 8.0
     x_end = x + towards_road * 1.6
@@ -436,7 +442,7 @@ def _street_light(name: str, x: float, z: float, towards_road: float) -> SceneOb
     return make_object(name, [(pole, "steel"), (arm, "steel"), (head, "aluminium")])
 
 
-def _sign(name: str, x: float, z: float) -> SceneObject:
+def _sign(name: str, x: float, z: float) -> SceneObject[trimesh.Trimesh]:
     """A 0.8 m square retroreflective sign facing the sensor (-z), 2.0-2.8 m high."""
     g = SIDEWALK_Y_M
     pole = _vertical_cylinder(x, z + 0.03, g, 2.8, 0.04, sections=8)
@@ -449,7 +455,7 @@ def _sign(name: str, x: float, z: float) -> SceneObject:
     )
 
 
-def _furniture_objects() -> list[SceneObject]:
+def _furniture_objects() -> list[SceneObject[trimesh.Trimesh]]:
     objects = []
     for k, z in enumerate((12.0, 27.0, 42.0, 57.0, 72.0, 87.0, 102.0, 117.0, 132.0)):
         objects.append(_tree(f"tree_left_{z:.0f}m", -8.1, z, 2.0 + 0.2 * (k % 3)))
@@ -469,7 +475,7 @@ def _furniture_objects() -> list[SceneObject]:
     return objects
 
 
-def build_street() -> list[SceneObject]:
+def build_street() -> list[SceneObject[trimesh.Trimesh]]:
     """All objects of the ``street`` scene (deterministic: no randomness)."""
     return (
         _road_objects()

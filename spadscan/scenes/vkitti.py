@@ -411,7 +411,7 @@ def depth_mesh_objects(
     stride: int = 1,
     min_plane_distance_m: float = 0.5,
     edge_depth_ratio: float = 0.05,
-) -> list[SceneObject]:
+) -> list[SceneObject[trimesh.Trimesh]]:
     """One object per segment of a depth image, triangulated by the rule of the module docstring.
 
     Parameters
@@ -490,7 +490,7 @@ def load_vkitti_objects(
     default: str | None = None,
     transform: np.ndarray | None = None,
     mapping_file: Path | None = None,
-) -> tuple[list[SceneObject], FrameFiles]:
+) -> tuple[list[SceneObject[trimesh.Trimesh]], FrameFiles]:
     """The scene objects of one Virtual KITTI frame and the files they came from.
 
     Parameters
