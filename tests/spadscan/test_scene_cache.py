@@ -15,6 +15,7 @@ import sys
 import textwrap
 import threading
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from spadscan.scenes import _cache as cache
 from spadscan.scenes import load_scene
 
 
-def _built(name: str) -> list[SceneObject]:
+def _built(name: str) -> Sequence[SceneObject]:
     if name == "street":
         from spadscan.scenes.street import build_street
 
@@ -38,7 +39,7 @@ def _built(name: str) -> list[SceneObject]:
     return build_lab()
 
 
-def _assert_same(objects: tuple[SceneObject, ...], reference: list[SceneObject]) -> None:
+def _assert_same(objects: Sequence[SceneObject], reference: Sequence[SceneObject]) -> None:
     assert len(objects) == len(reference)
     for o, r in zip(objects, reference, strict=True):
         assert (o.name, o.material, o.brdf) == (r.name, r.material, r.brdf)
@@ -201,7 +202,7 @@ def test_runs_that_build_at_once_get_the_scene_and_leave_one_file(
     n = 4
     barrier = threading.Barrier(n, timeout=60)
 
-    def build() -> list[SceneObject]:
+    def build() -> Sequence[SceneObject]:
         barrier.wait()  # every thread has missed the cache before any writes
         return _built("lab")
 
@@ -216,13 +217,13 @@ def test_runs_that_build_at_once_get_the_scene_and_leave_one_file(
         results = list(pool.map(run, range(n)))
     for got in results:
         for objects in got:
-            _assert_same(tuple(objects), reference)
+            _assert_same(objects, reference)
     path = cache.cache_path("lab")
     assert list(tmp_path.iterdir()) == [path]  # no temporary left, the stale entry gone
-    _assert_same(tuple(cache._read(path) or ()), reference)
+    _assert_same(cache._read(path) or (), reference)
 
 
-def _built_lab() -> list[SceneObject]:
+def _built_lab() -> Sequence[SceneObject]:
     return _built("lab")
 
 
@@ -250,7 +251,7 @@ print(h.hexdigest())
 """
 
 
-def _digest(objects: list[SceneObject]) -> str:
+def _digest(objects: Sequence[SceneObject]) -> str:
     h = hashlib.sha256()
     for o in objects:
         h.update(repr((o.name, o.material, o.brdf)).encode())

@@ -238,7 +238,8 @@ def test_glb_with_toml_maps_node_names_and_applies_the_transform(tmp_path: Path)
     mats = {n: o.material for n, o in zip(b.object_names, b.scene.objects, strict=True)}
     assert mats == {"Body": "concrete", "Windows": "glass"}
     win = b.scene.objects[b.object_names.index("Windows")].mesh
-    assert win.bounds[:, 0] == pytest.approx([-3.5, -2.5])
+    x = np.asarray(win.vertices)[:, 0]  # what a scene's mesh has: TriangleMesh
+    assert [x.min(), x.max()] == pytest.approx([-3.5, -2.5])
 
 
 def test_obj_parts_map_by_material_name_and_bare_meshes(tmp_path: Path) -> None:
