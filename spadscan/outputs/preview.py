@@ -27,9 +27,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from matplotlib import rc_context
+from matplotlib.axis import Axis
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PathCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
+from matplotlib.markers import MarkerStyle
+from matplotlib.patches import Rectangle
+from matplotlib.ticker import FixedLocator
+from matplotlib.transforms import Bbox, BboxTransform, IdentityTransform, TransformedBbox
 
 from spadscan.outputs._atomic import atomic_path
 from spadscan.outputs.metrics import architecture_metrics, shown_range_m, surface_mask
@@ -201,6 +208,65 @@ def _view_limits(views: list[tuple[np.ndarray, np.ndarray]]) -> tuple[tuple, tup
     return (u0 - du, u1 + du), (w0 - dw, w1 + dw)
 
 
+def _ticks_in_view(axis: Axis) -> list[float]:
+    """The major tick positions matplotlib's default locator picks, inside the view only.
+
+    Set on each depth strip as a fixed locator: the same ticks are drawn, but
+    matplotlib neither re-runs the locator per strip nor makes (and styles) Tick
+    objects for the positions outside the view that it would then hide.
+    """
+    lo, hi = sorted(axis.get_view_interval())
+    locs = np.asarray(axis.get_majorticklocs(), dtype=np.float64)
+    return locs[(locs >= lo) & (locs <= hi)].tolist()
+
+
+def _cloud_panel(
+    fig: Figure,
+    rect: tuple[float, float, float, float],
+    ulim: tuple[float, float],
+    vlim: tuple[float, float],
+    view: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+) -> PathCollection | None:
+    """One point-cloud panel drawn on the figure itself, without an Axes.
+
+    A dark rectangle at ``rect`` (figure fractions) and, for a ``view`` (u, v,
+    intensity), 1.5 pt^2 squares at the image-plane points mapped linearly from
+    ``ulim`` x ``vlim`` onto it, clipped to it: what an Axes with those limits and
+    no ticks shows, without the Axes' axis, tick and spine objects (each Axes costs
+    ~20 ms of CPU to make and draw; the five cloud panels were ~40 % of the preview).
+    """
+    box = TransformedBbox(Bbox.from_bounds(*rect), fig.transFigure)
+    fig.add_artist(
+        Rectangle(
+            rect[:2],
+            rect[2],
+            rect[3],
+            transform=fig.transFigure,
+            facecolor="0.1",
+            edgecolor="black",
+            linewidth=0.8,
+        )
+    )
+    if view is None:
+        return None
+    u, w, colour = view
+    data_to_panel = BboxTransform(Bbox([[ulim[0], vlim[0]], [ulim[1], vlim[1]]]), box)
+    art = PathCollection(
+        (MarkerStyle("s").get_path().transformed(MarkerStyle("s").get_transform()),),
+        sizes=[1.5],
+        offsets=np.column_stack([u, w]),
+        offset_transform=data_to_panel,
+        linewidths=0,
+        cmap=INTENSITY_CMAP,
+        norm=_robust_norm(colour),
+    )
+    art.set_array(colour)
+    art.set_transform(IdentityTransform())
+    art.set_clip_box(box)
+    fig.add_artist(art)
+    return art
+
+
 def write_preview(
     path: str | os.PathLike[str],
     truth_range_m: np.ndarray,
@@ -281,6 +347,7 @@ def write_preview(
     FigureCanvasAgg(fig)
     depth_norm = Normalize(0.0, float(max_range_m))
     depth_image = cloud_art = None
+    ticks: tuple[list[float], list[float]] | None = None
     for k, (name, shown, fraction) in enumerate(rows):
         ax = fig.add_axes(layout.depth_rect(k))
         depth_image = ax.imshow(
@@ -299,32 +366,26 @@ def write_preview(
         )
         ax.set_title(label, fontsize=9, loc="left", pad=3, y=_TITLE_Y)
         ax.tick_params(labelsize=7, labelbottom=k == len(rows) - 1)
+        if ticks is None:  # every strip has the same size and limits: the same ticks
+            ticks = (_ticks_in_view(ax.xaxis), _ticks_in_view(ax.yaxis))
+        ax.xaxis.set_major_locator(FixedLocator(ticks[0]))
+        ax.yaxis.set_major_locator(FixedLocator(ticks[1]))
         if fov_deg is not None:
             ax.set_ylabel("elev. [deg]", fontsize=7)
             if k == len(rows) - 1:
                 ax.set_xlabel("azimuth [deg]", fontsize=8)
-        cax = fig.add_axes(layout.cloud_rect(k))
-        cax.set_xticks([])
-        cax.set_yticks([])
-        cax.set_xlim(*ulim)
-        cax.set_ylim(*vlim)
-        cax.set_facecolor("0.1")
-        if name in views:
-            u, w, colour = views[name]
-            cloud_art = cax.scatter(
-                u,
-                w,
-                c=colour,
-                s=1.5,
-                marker="s",
-                linewidths=0,
-                cmap=INTENSITY_CMAP,
-                norm=_robust_norm(colour),
-                rasterized=True,
-            )
-            cax.set_title(f"{name}: {u.size} points", fontsize=8, pad=3, y=_TITLE_Y)
-        else:
-            cax.set_title(f"{name}: no points", fontsize=8, pad=3, y=_TITLE_Y)
+        cloud = _cloud_panel(fig, layout.cloud_rect(k), ulim, vlim, views.get(name))
+        cloud_art = cloud if cloud is not None else cloud_art
+        x0, y0, width, height = layout.cloud_rect(k)
+        n_points = f"{views[name][0].size} points" if name in views else "no points"
+        fig.text(
+            x0 + width / 2,
+            y0 + height + 3.0 / 72.0 / layout.height_in,  # pad=3 pt, as an Axes title's
+            f"{name}: {n_points}",
+            fontsize=8,
+            ha="center",
+            va="baseline",
+        )
     assert depth_image is not None  # rows is never empty
     cbar = fig.colorbar(depth_image, cax=fig.add_axes(layout.depth_bar_rect()))
     cbar.set_label("range [m]", fontsize=8)
@@ -334,8 +395,11 @@ def write_preview(
         icbar.set_label("intensity (2-98 % per row)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10, y=1 - 0.1 / layout.height_in, va="top")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
+    # Unhinted glyphs: the same text, its outlines and advances moved by sub-pixel amounts, ~40 %
+    # less CPU per text (FreeType's auto-hinter; ~50 texts here, 0.03 s). zlib level 3
+    # instead of PIL's 6: the same pixels, ~20 % more bytes, half the encoding CPU.
+    with atomic_path(path) as tmp, rc_context({"text.hinting": "no_hinting"}):
+        fig.savefig(tmp, format="png", dpi=dpi, pil_kwargs={"compress_level": 3})
 
 
 def write_intensity_images(
