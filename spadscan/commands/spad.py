@@ -239,8 +239,11 @@ def run(args: argparse.Namespace) -> int:
     # compiles the kernels (first run) or loads them from its cache (0.2-0.5 s, more
     # than the Monte-Carlo of a small array), the helper thread starts, the block
     # buffers are made and paged in (a first run of 16 SPADs x 1000 cycles took
-    # 4.6-5.2 ms of CPU, a second 2.3 ms). Then WARM_UP_RUNS runs of up to ~1e5
-    # expected carriers each, from generators of their own, so the run below draws
+    # 4.6-5.2 ms of CPU, a second 2.3 ms). Then WARM_UP_RUNS runs of up to ~1e6
+    # expected carriers each (so a run of up to that many warms up at its own length: the
+    # block schedule, hence the pooled arrays, follow the run's length; warm-ups of 17
+    # cycles before a timed run of 100 on the automotive column left it 35 % slower per
+    # CPU-s than bench_detector.py, s22), from generators of their own, so the run below draws
     # exactly what it would without them: a used block array comes back from the
     # pool only behind _POOL_DEPTH = 4 others of its size (detector._streams), so
     # the first ~5 runs of a block schedule still allocate and page in new arrays
@@ -248,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
     # the later ones: load 10, issue 15). The steady state is what
     # bench_detector.py's median measures.
     per_cycle = float(np.sum(flux.background_rate_cps * spad.detection_efficiency + dcr))
-    warm_cycles = max(1, min(args.cycles, int(1e5 / max(per_cycle * period_s, 1e-300))))
+    warm_cycles = max(1, min(args.cycles, int(1e6 / max(per_cycle * period_s, 1e-300))))
     t_load = time.perf_counter()
     try:
         for k in range(WARM_UP_RUNS):
