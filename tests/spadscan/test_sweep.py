@@ -396,7 +396,12 @@ def test_a_frame_sweep_reports_run_scan_metrics(tmp_path, cluster) -> None:
 def test_a_killed_worker_loses_nothing_and_counts_nothing_twice(
     tmp_path, cluster, reference
 ) -> None:
-    """After the first stored point, a worker busy with another point is SIGKILLed."""
+    """After the first stored point, a worker busy with another point is SIGKILLed.
+
+    The one that stored it, when it has already taken the next point: it has just
+    begun that one, where the other worker began its point with the first and may be
+    reporting it now (killed after its result left, it counts as not killed mid-point).
+    """
     killed: list[str] = []
     pids: list[int] = []
     stored_after: list[int] = []
@@ -405,7 +410,9 @@ def test_a_killed_worker_loses_nothing_and_counts_nothing_twice(
         if killed:
             stored_after.append(record["worker"]["pid"])
             return
-        busy = [w for w, keys in client.processing().items() if keys]
+        processing = client.processing()
+        own = record["worker"]["address"]
+        busy = [own] if processing.get(own) else [w for w, keys in processing.items() if keys]
         if busy:
             killed.append(busy[0])
             pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
