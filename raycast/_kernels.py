@@ -391,16 +391,34 @@ def _spot_or_line(brdf, cos_i, z, r, r2, to0, to1, to2, beam_axes, beam_par):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _shade_one(
-    f, o0, o1, o2, d0, d1, d2, f_normal, f_p0, f_parts, beam_o, beam_b, beam_axes, beam_par
-):
-    """Ray (o, d) hits face ``f``: see :func:`shade_hits` (one hit, as a tuple)."""
+def _mirror_share(f_parts, f):
+    """Face ``f``'s perfect-mirror reflectance: its specular part when that part has
+    an infinite Phong exponent (a mirror), else 0."""
+    rs = f_parts[f, 1]
+    return rs if (rs > 0.0 and not math.isfinite(f_parts[f, 2])) else 0.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _face_hit(f, o0, o1, o2, d0, d1, d2, f_normal, f_p0):
+    """Ray (o, d) meets face ``f``'s plane: the distance t, the point (recomputed in
+    float64 on the plane), the normal turned to face the ray and the mirrored direction."""
     n0, n1, n2 = f_normal[f, 0], f_normal[f, 1], f_normal[f, 2]
     denom = d0 * n0 + d1 * n1 + d2 * n2
     t = ((f_p0[f, 0] - o0) * n0 + (f_p0[f, 1] - o1) * n1 + (f_p0[f, 2] - o2) * n2) / denom
     if denom > 0.0:  # the normal faces the ray
         n0, n1, n2 = -n0, -n1, -n2
     x0, x1, x2 = o0 + t * d0, o1 + t * d1, o2 + t * d2
+    dn = d0 * n0 + d1 * n1 + d2 * n2
+    m0, m1, m2 = d0 - 2.0 * dn * n0, d1 - 2.0 * dn * n1, d2 - 2.0 * dn * n2
+    return t, x0, x1, x2, n0, n1, n2, m0, m1, m2
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _shade_one(
+    f, o0, o1, o2, d0, d1, d2, f_normal, f_p0, f_parts, beam_o, beam_b, beam_axes, beam_par
+):
+    """Ray (o, d) hits face ``f``: see :func:`shade_hits` (one hit, as a tuple)."""
+    t, x0, x1, x2, n0, n1, n2, m0, m1, m2 = _face_hit(f, o0, o1, o2, d0, d1, d2, f_normal, f_p0)
     to0, to1, to2 = beam_o[0] - x0, beam_o[1] - x1, beam_o[2] - x2
     r = math.sqrt(to0 * to0 + to1 * to1 + to2 * to2)
     inv_r = 1.0 / r
@@ -408,9 +426,7 @@ def _shade_one(
     cos_i = n0 * w0 + n1 * w1 + n2 * w2
     cos_o = -(n0 * d0) - n1 * d1 - n2 * d2
     rd, rs, gl, rr = f_parts[f, 0], f_parts[f, 1], f_parts[f, 2], f_parts[f, 3]
-    mirror = rs if (rs > 0.0 and not math.isfinite(gl)) else 0.0
-    dn = d0 * n0 + d1 * n1 + d2 * n2
-    m0, m1, m2 = d0 - 2.0 * dn * n0, d1 - 2.0 * dn * n1, d2 - 2.0 * dn * n2
+    mirror = _mirror_share(f_parts, f)
     value = 0.0
     if cos_i > 0.0 and cos_o > 0.0:
         cos_s = (
@@ -572,7 +588,7 @@ def backward_bounce(
         if geom[j] >= 0:
             m += 1
             f = face_offset[geom[j]] + prim[j]
-            if f_parts[f, 1] > 0.0 and not math.isfinite(f_parts[f, 2]):
+            if _mirror_share(f_parts, f) > 0.0:
                 m_chain += 1
     sh_o32 = np.empty((m, 3), np.float32)
     sh_d32 = np.empty((m, 3), np.float32)
@@ -743,7 +759,7 @@ def background_bounce(geom, prim, o, d, ray, weight, out, face_offset, f_normal,
     for j in range(geom.shape[0]):
         if geom[j] >= 0:
             f = face_offset[geom[j]] + prim[j]
-            if f_parts[f, 1] > 0.0 and not math.isfinite(f_parts[f, 2]):
+            if _mirror_share(f_parts, f) > 0.0:
                 m += 1
     c_ray = np.empty(m, np.int64)
     c_o = np.empty((m, 3))
@@ -758,17 +774,11 @@ def background_bounce(geom, prim, o, d, ray, weight, out, face_offset, f_normal,
         r = ray[j]
         w = weight[r]
         out[r] += w * f_parts[f, 0] * _INV_PI
-        rs, gl = f_parts[f, 1], f_parts[f, 2]
-        if rs > 0.0 and not math.isfinite(gl):
-            o0, o1, o2, d0, d1, d2 = o[j, 0], o[j, 1], o[j, 2], d[j, 0], d[j, 1], d[j, 2]
-            n0, n1, n2 = f_normal[f, 0], f_normal[f, 1], f_normal[f, 2]
-            denom = d0 * n0 + d1 * n1 + d2 * n2
-            t = ((f_p0[f, 0] - o0) * n0 + (f_p0[f, 1] - o1) * n1 + (f_p0[f, 2] - o2) * n2) / denom
-            if denom > 0.0:  # the normal faces the ray
-                n0, n1, n2 = -n0, -n1, -n2
-            x0, x1, x2 = o0 + t * d0, o1 + t * d1, o2 + t * d2
-            dn = d0 * n0 + d1 * n1 + d2 * n2
-            m0, m1, m2 = d0 - 2.0 * dn * n0, d1 - 2.0 * dn * n1, d2 - 2.0 * dn * n2
+        rs = _mirror_share(f_parts, f)
+        if rs > 0.0:
+            _, x0, x1, x2, n0, n1, n2, m0, m1, m2 = _face_hit(
+                f, o[j, 0], o[j, 1], o[j, 2], d[j, 0], d[j, 1], d[j, 2], f_normal, f_p0
+            )
             s0, s1, s2 = x0 + offset_m * n0, x1 + offset_m * n1, x2 + offset_m * n2
             weight[r] = w * rs
             c_ray[nc] = r
