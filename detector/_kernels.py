@@ -1,9 +1,9 @@
 """numba kernels of the SPAD Monte-Carlo (private; see ``detector.monte_carlo``).
 
-Every kernel takes arrays and scalars only and is ``@njit(cache=True)``; the
-three that run per block (:func:`background_batch`, :func:`jitter_block`,
-:func:`advance`) also release the GIL (``nogil=True``) so that the driver can
-make the next blocks on a helper thread while :func:`advance` runs.
+Every kernel takes arrays and scalars only and is ``@njit(**spadbase.jit.KERNEL)``
+(cached, releasing the GIL, numpy's error model: one set of options for every
+kernel); the driver makes the next blocks (:func:`background_batch`,
+:func:`jitter_block`) on a helper thread while :func:`advance` runs.
 
 Randomness. The kernels never touch numba's internal generator. Every random
 number comes from arrays that the Python driver fills from ``numpy.random``
@@ -57,6 +57,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from spadbase.jit import KERNEL
 
 __all__ = [
     "BATCH_DTYPE",
@@ -213,7 +215,7 @@ _U_DARK = np.uint64(_DARK)
 _U_BACKGROUND = np.uint64(_BACKGROUND)
 
 
-@njit(cache=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _unit(u):  # pragma: no cover - numba
     # GH-less clamp: a rescaled variate may round to exactly 0 or 1, where the
     # inverse CDFs below diverge (probability ~2^-53 per use).
@@ -287,7 +289,7 @@ _AS241_F = (  # far-tail denominator
 )
 
 
-@njit(cache=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _horner(r, c):  # pragma: no cover - numba
     """``c[0] r^(n-1) + ... + c[n-1]`` by Horner's rule, in AS 241's order of operations."""
     v = c[0]
@@ -296,7 +298,7 @@ def _horner(r, c):  # pragma: no cover - numba
     return v
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def ndtri(p):  # pragma: no cover - numba
     """Inverse of the standard normal CDF (Wichura's algorithm AS 241, PPND16).
 
@@ -319,7 +321,7 @@ def ndtri(p):  # pragma: no cover - numba
     return -val if q < 0.0 else val
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def build_alias(weights):  # pragma: no cover - numba
     """Walker/Vose alias table of a discrete distribution.
 
@@ -361,7 +363,7 @@ def build_alias(weights):  # pragma: no cover - numba
     return q, alias
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _spad_pieces(
     signal, lo_row, hi_row, row_t0, dt, period, eta, pa, pb, pr, off
 ):  # pragma: no cover - numba
@@ -410,7 +412,7 @@ def _spad_pieces(
     return npc - off, ok
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def stable_order(keys):  # pragma: no cover - numba
     """``np.argsort(keys, kind="stable")`` for finite keys: a natural merge sort.
 
@@ -476,7 +478,7 @@ def stable_order(keys):  # pragma: no cover - numba
     return a
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def fold_signal(signal, row_spad, row_t0, dt, period, eta, n_spad):  # pragma: no cover - numba
     """Fold the per-SPAD signal rate of fine time grids into one laser cycle.
 
@@ -586,7 +588,7 @@ def fold_signal(signal, row_spad, row_t0, dt, period, eta, n_spad):  # pragma: n
     return ptr, start[:pos], rate[:pos], cum[:pos], lam
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _signal_time(s, lam, sig_ptr, sig_start, sig_rate, sig_cum):  # pragma: no cover - numba
     # Inverse of the integrated signal rate of SPAD s at lam (piecewise linear).
     lo = sig_ptr[s]
@@ -597,7 +599,7 @@ def _signal_time(s, lam, sig_ptr, sig_start, sig_rate, sig_cum):  # pragma: no c
     return sig_start[j] + (lam - sig_cum[j]) / sig_rate[j]
 
 
-@njit(cache=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _next_lambda(k, lam, e, lam_cycle):  # pragma: no cover - numba
     # Step a unit-rate Poisson process in integrated-rate space by e; a cycle
     # holds lam_cycle. Returns (laser-cycle index, position within the cycle).
@@ -617,7 +619,7 @@ def _next_lambda(k, lam, e, lam_cycle):  # pragma: no cover - numba
     return k + mi, x
 
 
-@njit(cache=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _quantile(u, jit_zd, jit_tail):  # pragma: no cover - numba
     # standard normal quantile of u: the tables (flat, see JIT_*), AS 241 beyond
     # (float -> int64 -> uint64: x86 converts to unsigned integers slowly)
@@ -637,7 +639,7 @@ def _quantile(u, jit_zd, jit_tail):  # pragma: no cover - numba
     return -z if u >= 0.5 else z
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def quantiles(u, jit_zd, jit_tail):  # pragma: no cover - numba
     """The kernels' standard normal quantile of every ``u`` (for the tests)."""
     out = np.empty_like(u)
@@ -646,7 +648,7 @@ def quantiles(u, jit_zd, jit_tail):  # pragma: no cover - numba
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _jitter(u, e, sigma, tail_f, inv_tail_f, inv_tail_g, tail_tau, jit_zd, jit_tail):
     # pragma: no cover - numba
     # jitter offset G + B E from one uniform u (B, then the Gaussian quantile)
@@ -661,13 +663,13 @@ def _jitter(u, e, sigma, tail_f, inv_tail_f, inv_tail_g, tail_tau, jit_zd, jit_t
     return sigma * _quantile(u, jit_zd, jit_tail) + d
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _inv(x):  # pragma: no cover - numba
     # 1 / x where x > 0, else 0 (the kernels never use those entries)
     return 1.0 / x if x > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def source_table(background_cps, eta, dcr_cps, stage):  # pragma: no cover - numba
     """The table of :func:`background_batch` for one array (layout ``SRC_*``).
 
@@ -702,7 +704,7 @@ def source_table(background_cps, eta, dcr_cps, stage):  # pragma: no cover - num
     return src, alias.astype(np.uint32), total
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def background_batch(  # pragma: no cover - numba
     ua,
     ea,
@@ -790,7 +792,7 @@ def background_batch(  # pragma: no cover - numba
     return t
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def jitter_block(uj, ej, sigma, tail_f, tail_tau, jit_zd, jit_tail, out):  # pragma: no cover
     """Jitter offsets G + B E [s] into ``out``, from the uniforms ``uj`` (and
     the exponentials ``ej``, read only if ``tail_f > 0``)."""
@@ -802,7 +804,7 @@ def jitter_block(uj, ej, sigma, tail_f, tail_tau, jit_zd, jit_tail, out):  # pra
                          jit_tail)  # fmt: skip
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _heap_put(heap, i, t, s, c, g):  # pragma: no cover - numba
     """Write a carrier (time, SPAD, cause, generation) into slot ``i`` of the heap."""
     h = heap[np.uint64(i)]
@@ -812,7 +814,7 @@ def _heap_put(heap, i, t, s, c, g):  # pragma: no cover - numba
     h["g"] = g
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _heap_push(heap, hn, tt, s, c, g):  # pragma: no cover - numba
     """Sift one carrier (time ``tt``, SPAD, cause, generation) into the binary min-heap
     of size ``hn`` (by time); the new size. Inlined: no call in the hot loop."""
@@ -827,7 +829,7 @@ def _heap_push(heap, hn, tt, s, c, g):  # pragma: no cover - numba
     return hn + 1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _push_pending(heap, hn, npend, pend_t, pend_s, pend_c, pend_g):  # pragma: no cover - numba
     """Sift the ``npend`` pending carriers into the binary min-heap (by time); new size."""
     for m in range(npend):
@@ -835,7 +837,7 @@ def _push_pending(heap, hn, npend, pend_t, pend_s, pend_c, pend_g):  # pragma: n
     return hn
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _first_yes(stage, s, xv):  # pragma: no cover - numba
     """The first afterpulse / crosstalk stage of SPAD ``s`` that the uniform ``xv``
     says "yes" to (the count of the prefix products pre[1..9] above it: no loop to
@@ -847,7 +849,7 @@ def _first_yes(stage, s, xv):  # pragma: no cover - numba
     return -1 if j0 == N_STAGES else j0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def advance(  # noqa: C901 - one hot loop, kept in one piece for speed
     stop_cycle,
     par,

@@ -31,6 +31,8 @@ import numpy as np
 from numba import njit
 from numba.np.random._constants import fe_double, ke_double, we_double, ziggurat_exp_r
 
+from spadbase.jit import KERNEL
+
 __all__ = ["fill", "state_of"]
 
 _KE = np.ascontiguousarray(ke_double, dtype=np.uint64)
@@ -55,7 +57,7 @@ def state_of(bit_generator: np.random.SFC64) -> np.ndarray:
     return np.array(st["state"]["state"], dtype=np.uint64)
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def fill(state, uniforms, exponentials):  # pragma: no cover - numba
     """``uniforms`` with standard uniforms, then ``exponentials`` with standard exponentials.
 

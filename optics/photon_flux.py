@@ -54,6 +54,7 @@ from optics.instrument import InstrumentParams
 from optics.laser import LaserParams
 from optics.pulse import pulse_fractions, pulse_support_s
 from spadbase.errors import ConfigError, ParameterError, check_range
+from spadbase.jit import KERNEL
 
 if TYPE_CHECKING:
     from raycast.response import OpticalResponse
@@ -213,7 +214,7 @@ def _sample_order(spad: np.ndarray, node: np.ndarray, macro_of_spad: np.ndarray)
     return np.argsort(key, kind="stable").astype(np.int64, copy=False)
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _rows(spad, node, macro_of_spad, order, gap, max_span):  # pragma: no cover - numba
     """Clusters and rows of the samples.
 
@@ -264,7 +265,7 @@ def _rows(spad, node, macro_of_spad, order, gap, max_span):  # pragma: no cover 
             row_spad[:n_rows].copy(), row_cluster[:n_rows].copy())  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _deposit_convolve(row, off, a, weight, row_nodes, kernel, n_t):  # pragma: no cover - numba
     """Rows of ``sum_k w_k [(1 - a_k) K(i - m_k) + a_k K(i - m_k - 1)]``: each sample split
     linearly between its two grid nodes, then every node convolved with the kernel.

@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
+from spadbase.jit import KERNEL
+
 __all__ = [
     "FLAT",
     "LENS",
@@ -53,7 +55,7 @@ _INV_PI = 1.0 / math.pi
 # that store: the step cost 44 ns per ray against ~15 ns now.
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _flat(p, g, o0, o1, o2, d0, d1, d2):
     n0, n1, n2 = p[g, 3], p[g, 4], p[g, 5]
     denom = d0 * n0 + d1 * n1 + d2 * n2
@@ -68,7 +70,7 @@ def _flat(p, g, o0, o1, o2, d0, d1, d2):
     return INTERACT, x0, x1, x2, d0 - s * n0, d1 - s * n1, d2 - s * n2
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _lens(p, g, o0, o1, o2, d0, d1, d2):
     c0, c1, c2 = p[g, 0], p[g, 1], p[g, 2]
     denom = d0 * p[g, 3] + d1 * p[g, 4] + d2 * p[g, 5]
@@ -83,7 +85,7 @@ def _lens(p, g, o0, o1, o2, d0, d1, d2):
     return INTERACT, x0, x1, x2, e0 * inv, e1 * inv, e2 * inv
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _oap(p, g, o0, o1, o2, d0, d1, d2, t_hint):
     # local coordinates: entries 3..11 of the row are the local x, y, z axes
     fp = p[g, 12]
@@ -133,7 +135,7 @@ def _oap(p, g, o0, o1, o2, d0, d1, d2, t_hint):
     )
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _interact(etype, p, g, o0, o1, o2, d0, d1, d2, t_hint):
     """Ray meets element ``g``: (status, exact point x3, new direction x3)."""
     if etype == FLAT:
@@ -143,7 +145,7 @@ def _interact(etype, p, g, o0, o1, o2, d0, d1, d2, t_hint):
     return _oap(p, g, o0, o1, o2, d0, d1, d2, t_hint)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def interact_rays(etype, params, o, d, t_hint):
     """Vectorised :func:`_interact` of one element (for tests and the reference check)."""
     n = o.shape[0]
@@ -161,7 +163,7 @@ def interact_rays(etype, params, o, d, t_hint):
     return status, point, direction
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def trace_init(origins, directions, shift):
     """Result and state arrays of ``Instrument.trace`` for rays (origins, directions).
 
@@ -199,7 +201,7 @@ def trace_init(origins, directions, shift):
     )
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _sensor_spad(sensor, o0, o1, o2, d0, d1, d2):
     """SPAD index where the ray meets the sensor plane (-1 outside the array or behind).
 
@@ -223,7 +225,7 @@ def _sensor_spad(sensor, o0, o1, o2, d0, d1, d2):
     return -1
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def trace_step(
     m,
     geom,
@@ -318,7 +320,7 @@ def trace_step(
     return w
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def pupil_rays(u, centre, radius, e1, e2, b, uv0, inv, half, approach_m):
     """Receiver rays from four uniforms each (see ``estimator._sample_pupil_rays``).
 
@@ -361,14 +363,14 @@ def pupil_rays(u, centre, radius, e1, e2, b, uv0, inv, half, approach_m):
     return q, start, d, measure
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _phong(cos_a, exponent):
     if not math.isfinite(exponent) or cos_a <= 0.0:
         return 0.0
     return (exponent + 2.0) / (2.0 * math.pi) * cos_a**exponent
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _spot_or_line(brdf, cos_i, z, r, r2, to0, to1, to2, beam_axes, beam_par):
     """Next-event value of a Gaussian spot or a line laser at axial distance ``z`` > 0."""
     value = 0.0
@@ -390,7 +392,7 @@ def _spot_or_line(brdf, cos_i, z, r, r2, to0, to1, to2, beam_axes, beam_par):
     return value
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _mirror_share(f_parts, f):
     """Face ``f``'s perfect-mirror reflectance: its specular part when that part has
     an infinite Phong exponent (a mirror), else 0."""
@@ -398,7 +400,7 @@ def _mirror_share(f_parts, f):
     return rs if (rs > 0.0 and not math.isfinite(f_parts[f, 2])) else 0.0
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _face_hit(f, o0, o1, o2, d0, d1, d2, f_normal, f_p0):
     """Ray (o, d) meets face ``f``'s plane: the distance t, the point (recomputed in
     float64 on the plane), the normal turned to face the ray and the mirrored direction."""
@@ -413,7 +415,7 @@ def _face_hit(f, o0, o1, o2, d0, d1, d2, f_normal, f_p0):
     return t, x0, x1, x2, n0, n1, n2, m0, m1, m2
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _shade_one(
     f, o0, o1, o2, d0, d1, d2, f_normal, f_p0, f_parts, beam_o, beam_b, beam_axes, beam_par
 ):
@@ -456,7 +458,7 @@ def _shade_one(
     return (t, x0, x1, x2, n0, n1, n2, value, w0, w1, w2, r, rd, mirror, m0, m1, m2)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def shade_hits(
     geom,
     prim,
@@ -548,7 +550,7 @@ def shade_hits(
     return pos, seg, x, nrm, value, sh_o, w_in, dist, diffuse, mirror, new_d
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def backward_bounce(
     geom,
     prim,
@@ -666,7 +668,7 @@ def backward_bounce(
     )
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def add_visible(blocked, lit_ray, lit_value, lit_len, spad, per_ray_signal, c_m_s):
     """Add the unblocked next-event values to their rays; their (SPAD, delay, value)."""
     n = 0
@@ -687,7 +689,7 @@ def add_visible(blocked, lit_ray, lit_value, lit_len, spad, per_ray_signal, c_m_
     return out_spad, out_delay, out_value
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def start_paths(spad, measure, throughput, filter_transmission, n, q, d, shift):
     """Rays that reach a SPAD: their weight W_0 T / n (0 elsewhere), indices, origins, directions.
 
@@ -719,7 +721,7 @@ def start_paths(spad, measure, throughput, filter_transmission, n, q, d, shift):
     return weight, ray, o, dd, o32, d32
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def landed_sums(spad, signal, background, scale, macro_of_spad, n_macro, n_spad):
     """Sums over the rays that landed (``spad >= 0``) of ``scale`` times their terms.
 
@@ -743,7 +745,7 @@ def landed_sums(spad, signal, background, scale, macro_of_spad, n_macro, n_spad)
     return s1, s2, bg
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def background_bounce(geom, prim, o, d, ray, weight, out, face_offset, f_normal, f_p0, f_parts,
                       offset_m, shift):  # fmt: skip
     """One scene vertex of ``estimator._radiance_factor``'s rays: :func:`backward_bounce`
@@ -790,7 +792,7 @@ def background_bounce(geom, prim, o, d, ray, weight, out, face_offset, f_normal,
     return c_ray, c_o, c_d, c_o32, c_d32
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def tree_level(
     level,
     ia,
@@ -889,7 +891,7 @@ def tree_level(
     return out_split
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def probe_cells(uv, factor, half_m, fine_m, step, level, own_ray):
     """Finest-grid cells of ``estimator.adaptive_background``'s probes (sensor ``uv`` [m]).
 

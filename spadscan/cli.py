@@ -23,7 +23,7 @@ from spadbase.errors import SpadscanError
 from spadscan import __version__
 from spadscan.held import signals_held
 
-__all__ = ["main", "entry", "exit_now", "run_as_main", "COMMANDS"]
+__all__ = ["main", "entry", "exit_now", "run_as_main", "collect_less", "COMMANDS", "GC_THRESHOLD"]
 
 # Subcommand name -> module in spadscan.commands with add_arguments(parser) and run(args) -> int.
 COMMANDS: dict[str, str] = {
@@ -254,9 +254,32 @@ def _run(args: argparse.Namespace) -> int:
         return 2
 
 
+# Python's cyclic garbage collector: a first collection after this many net allocations
+# (CPython's default: 700), the older generations after 10 of the younger as by default.
+GC_THRESHOLD: tuple[int, int, int] = (30_000, 10, 10)
+
+
+def collect_less() -> None:
+    """Make the process's cyclic garbage collections rarer (:data:`GC_THRESHOLD`).
+
+    numba's compiler allocates millions of short-lived objects (its IR, types,
+    llvmlite's instructions): at CPython's default threshold a cold column of the
+    default scan ran ~2700 young and 20 full collections, the full ones walking the
+    whole heap of numba, numpy and the scene, 3.4 of its ~35 CPU-s; at 30 000 the
+    collector takes ~1.1 CPU-s, the peak memory grows by ~25 MB (415 -> 440 MB),
+    nothing else changes (issue 15: the first run). Forked workers and compile
+    helpers inherit it. Set by the program's entry points, not by :func:`main`
+    (a caller's own interpreter keeps its settings).
+    """
+    import gc
+
+    gc.set_threshold(*GC_THRESHOLD)
+
+
 def entry() -> None:
-    """The ``spadscan`` program (pyproject's console script): :func:`main`, then
-    :func:`exit_now` with its code."""
+    """The ``spadscan`` program (pyproject's console script): :func:`collect_less`,
+    :func:`main`, then :func:`exit_now` with its code."""
+    collect_less()
     exit_now(main())
 
 
@@ -291,7 +314,7 @@ def exit_now(code: int) -> None:
 
 
 def run_as_main() -> None:
-    """``python -m spadscan.cli``: :func:`main`, then :func:`exit_now` with its code.
+    """``python -m spadscan.cli``: :func:`collect_less`, :func:`main`, then :func:`exit_now`.
 
     CPython (3.8 to at least 3.11, ``Python/pythonrun.c``, ``run_eval_code_obj``) sets
     its "unhandled Ctrl-C" flag whenever a ``KeyboardInterrupt`` leaves an ``exec`` of a
@@ -304,6 +327,7 @@ def run_as_main() -> None:
     ``os._exit`` never reaches that check, its normal-exit fallback does). The console
     script ``spadscan`` runs as a file, whose exit path does not look at the flag.
     """
+    collect_less()
     try:
         code = main()
     finally:

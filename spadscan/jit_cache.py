@@ -331,3 +331,42 @@ def compile_detector_ahead(spad: Any, layout: Any, period_s: float) -> Any:
     )
     proc.start()
     return proc
+
+
+def compile_scan_ahead(config: Any, architectures: tuple[str, ...]) -> list[Any]:
+    """Start both helpers of a scan's cold first run, from its config alone.
+
+    :func:`compile_detector_ahead` and :func:`compile_tdc_ahead` need the chain's
+    parameters, the SPAD array's layout and the laser period, not the traced
+    instrument: a scan starts them before it loads its scene and builds its
+    instrument (which compile the tracer's kernels in this process), so the other
+    core compiles from the command's first second on (issue 15). The layout is the
+    receiver's SPAD grid as ``raycast.instrument.build_instrument`` makes it; the
+    kernels' argument types do not depend on its sizes. Returns the started
+    processes (none where forking is not available).
+    """
+    from raycast.sensor import SensorLayout
+    from spadscan.chain import ChainParams
+
+    receiver = config.receiver
+    layout = SensorLayout(
+        n_rows=receiver.sensor_rows,
+        n_cols=receiver.sensor_cols,
+        pitch_m=config.spad.pitch_m,
+        macro_size=receiver.macro_size,
+    )
+    params = ChainParams.from_config(config)
+    period_s = 1.0 / config.laser.rep_rate_hz
+    helpers = [
+        compile_detector_ahead(params.spad, layout, period_s),
+        compile_tdc_ahead(params, architectures, layout, period_s),
+    ]
+    return [h for h in helpers if h is not None]
+
+
+def stop_helpers(helpers: list[Any]) -> None:
+    """End the helpers of :func:`compile_scan_ahead` (done by now, or their work is moot)."""
+    while helpers:
+        helper = helpers.pop()
+        helper.terminate()
+        helper.join()

@@ -182,20 +182,35 @@ def run_scan(
     """
     t_start = time.perf_counter()
     plan, names = check_scan(config)
-    if isinstance(scene, str | os.PathLike):
-        from spadscan.scenes import load_scene
+    from spadscan.jit_cache import SCAN_KERNELS, cold_kernels, note_compiling, stop_helpers
 
-        bundle = load_scene(scene, threads=1)
-    else:
-        bundle = scene
-    out = check_out_dir(out_dir) if out_dir is not None else None
+    # a first run compiles the kernels: say so now, once in this process (not per worker),
+    # and start the helpers that compile the SPAD and TDC kernels on the other core while
+    # this process loads the scene, builds the instrument and traces (issue 15)
+    cold = note_compiling(SCAN_KERNELS) if progress else bool(cold_kernels(SCAN_KERNELS))
+    helpers: list[Any] = []
+    if cold and plan.pattern == "line":  # a scan with an instrument (ScanContext.build)
+        from spadscan.jit_cache import compile_scan_ahead
+
+        helpers = compile_scan_ahead(config.replace("numerics", threads=1), names)
     lock = None
-    if out is not None:
-        from spadscan.outputs.folder import FolderLock
+    try:
+        if isinstance(scene, str | os.PathLike):
+            from spadscan.scenes import load_scene
 
-        # one run per folder (a second is refused, naming this process); the previous
-        # frame's files stay untouched until this one's are complete (commit_files)
-        lock = FolderLock(out).acquire()
+            bundle = load_scene(scene, threads=1)
+        else:
+            bundle = scene
+        out = check_out_dir(out_dir) if out_dir is not None else None
+        if out is not None:
+            from spadscan.outputs.folder import FolderLock
+
+            # one run per folder (a second is refused, naming this process); the previous
+            # frame's files stay untouched until this one's are complete (commit_files)
+            lock = FolderLock(out).acquire()
+    except BaseException:
+        stop_helpers(helpers)
+        raise
     try:
         if out is not None:
             _check_not_foreign(out, names)
@@ -247,8 +262,11 @@ def run_scan(
             intensity_images=intensity_images,
             backend=backend,
             t_start=t_start,
+            cold=cold,
+            helpers=helpers,
         )
     finally:
+        stop_helpers(helpers)
         if lock is not None:
             lock.release()
 
@@ -326,18 +344,21 @@ def _scan_columns(
     intensity_images: bool,
     backend: str,
     t_start: float,
+    cold: bool,
+    helpers: list[Any],
 ) -> ScanResult:
-    """The columns still to do, then the frame's files (``run_scan`` holds the folder's lock)."""
+    """The columns still to do, then the frame's files (``run_scan`` holds the folder's lock).
+
+    ``cold``: the look ahead found kernels to compile (``run_scan`` said so); ``helpers``:
+    the processes compiling the SPAD and TDC kernels meanwhile (``jit_cache``)."""
     from spadscan.progress import progress_bar
 
     resumed = len(columns)
     todo = [j for j in range(plan.n_cols) if j not in columns]
 
-    from spadscan.jit_cache import SCAN_KERNELS, CompileWatch, cold_kernels, note_compiling
+    from spadscan.jit_cache import CompileWatch, stop_helpers
 
-    # a first run compiles the kernels: say so, and once in this process, not per worker
-    cold = note_compiling(SCAN_KERNELS) if progress else bool(cold_kernels(SCAN_KERNELS))
-    # and say it when numba does compile what the look ahead took for cached (a kernel
+    # say it when numba does compile what the look ahead took for cached (a kernel
     # cached for other argument types), in whichever process compiles first
     watch = CompileWatch(say=progress, said=cold and progress).start()
 
@@ -366,27 +387,14 @@ def _scan_columns(
         if todo and (cold or forking):
             # the first column runs here, before the workers fork: they inherit the kernels
             # it compiled or loaded instead of each doing it, and the bar's time left starts
-            # after it; cold, helpers on the other core meanwhile compile the SPAD and TDC
-            # kernels into the cache
-            helpers = []
-            if cold and ctx.instrument is not None:
-                from spadscan.jit_cache import compile_detector_ahead, compile_tdc_ahead
-
-                period_s = 1.0 / config.laser.rep_rate_hz
-                layout = ctx.instrument.layout
-                helpers = [
-                    compile_detector_ahead(ctx.chain_params.spad, layout, period_s),
-                    compile_tdc_ahead(ctx.chain_params, ctx.architectures, layout, period_s),
-                ]
-            ctx.compile_helpers = [h for h in helpers if h is not None]
+            # after it; cold, the helpers started by run_scan compile the SPAD and TDC
+            # kernels into the cache meanwhile (the column waits for them before its chain)
+            ctx.compile_helpers = list(helpers)
             try:
                 run_columns(ctx, todo[:1], seeds, workers=1, on_done=on_done, in_worker=in_worker)
             finally:
                 ctx.compile_helpers = []
-                for helper in helpers:
-                    if helper is not None:
-                        helper.terminate()  # done by now, or its work was just done here
-                        helper.join()
+                stop_helpers(helpers)  # done by now, or their work was just done here
             todo = todo[1:]
         # a bar on a terminal, else a line every few seconds (a log of an overnight run)
         bar = progress_bar(

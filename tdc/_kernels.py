@@ -20,6 +20,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from spadbase.jit import KERNEL
+
 __all__ = [
     "coincidence_hist",
     "convert_bin",
@@ -43,7 +45,7 @@ __all__ = [
 _U1 = np.uint64(1)  # unsigned index arithmetic (see group_edges)
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def spad_output_edges(spad, t_abs, width, n_spad):  # pragma: no cover - numba
     """Rising edges of each SPAD's output and the end of the pulse each edge starts.
 
@@ -74,7 +76,7 @@ def spad_output_edges(spad, t_abs, width, n_spad):  # pragma: no cover - numba
     return is_edge, end
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def group_edges(
     cycle, spad, ts_in, width, first_cycle, period, macro_of_spad, n_macro, rows
 ):  # pragma: no cover - numba
@@ -226,7 +228,7 @@ def group_edges(
     return 0, starts, o_cyc[:nk], o_ts[:nk], t_abs[:nk], o_end[:nk]
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def or_rising_edges(starts, t_abs, or_width, high_until):  # pragma: no cover - numba
     """Which edges make a rising edge at the output of an OR tree.
 
@@ -254,7 +256,7 @@ _TIE_BINS = 1e-5  # |y - k| margin [DNL periods] of _periods' product path (its 
 _BIG_BINS = 2.0**31  # |y| below this: the product is within 7.3e-7 of the quotient
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _inverse(plen):  # pragma: no cover - numba
     """``1 / plen`` for :func:`_periods`, NaN (its exact path always) outside [1e-300, 1e300]
     (a subnormal inverse, or one that overflows, would break the product's error bound)."""
@@ -263,7 +265,7 @@ def _inverse(plen):  # pragma: no cover - numba
     return np.nan
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _periods(ts, plen, inv_plen):  # pragma: no cover - numba
     """``floor(ts / plen)`` (the quotient correctly rounded, then floored), from a product.
 
@@ -284,7 +286,7 @@ def _periods(ts, plen, inv_plen):  # pragma: no cover - numba
     return np.floor(ts / plen)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _code(ts, edges, plen, inv_plen):  # pragma: no cover - numba
     """:func:`convert_bin` with ``plen = edges[-1]`` and ``inv_plen = _inverse(plen)``
     taken once by the caller, outside its loop."""
@@ -302,7 +304,7 @@ def _code(ts, edges, plen, inv_plen):  # pragma: no cover - numba
     return np.int64(q) * p + j
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def convert_bin(ts, edges):  # pragma: no cover - numba
     """TDC code of a time within the cycle, for bin edges repeating with period ``edges[-1]``.
 
@@ -320,7 +322,7 @@ def convert_bin(ts, edges):  # pragma: no cover - numba
     return _code(ts, edges, plen, _inverse(plen))
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def first_photon_hist(
     starts, cyc, ts, mask, window, n_cycles, edges, n_bins, counts
 ):  # pragma: no cover - numba
@@ -349,7 +351,7 @@ def first_photon_hist(
     return counts
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def coincidence_hist(
     starts, cyc, ts, t_abs, k, tau, conversions, window, n_cycles, edges, n_bins, prev, counts
 ):  # pragma: no cover - numba
@@ -406,7 +408,7 @@ def coincidence_hist(
     return counts
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def multi_event_hist(
     starts, cyc, ts, t_abs, mask, dead_time, window, n_cycles, edges, n_bins, free_at_in, counts
 ):  # pragma: no cover - numba
@@ -435,7 +437,7 @@ def multi_event_hist(
     return counts
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def samples_before(ts, offsets, plen, n_bins):  # pragma: no cover - numba
     """Number of SST samples of one cycle strictly before ``ts``, at most ``n_bins``.
 
@@ -458,7 +460,7 @@ _EPS_BIN = 1e-6
 edge, :func:`sst_sample_runs` asks :func:`samples_before` (rounding errors are ~1e-12 bin)."""
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _pulse_ends(t, dur, period, inv_b):  # pragma: no cover - numba
     """Pulse ``[t, t + dur)`` in bins: ``(t / b, te / b, te, wrapped)``, its end ``te``
     taken into its own cycle (``wrapped``: it ends in the next one). Shared by
@@ -469,13 +471,13 @@ def _pulse_ends(t, dur, period, inv_b):  # pragma: no cover - numba
     return t * inv_b, te * inv_b, te, sh
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _tie_margin(f0, d0, f1, d1):  # pragma: no cover - numba
     """How close (in bins) start or end come to a bin edge (``f``) or their sample (``d``)."""
     return min(min(min(f0, 1.0 - f0), abs(d0)), min(min(f1, 1.0 - f1), abs(d1)))
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _runs_uniform(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: no cover - numba
     """Fast sample counts when every phase sits at the same fraction ``thr`` of its bin.
 
@@ -503,7 +505,7 @@ def _runs_uniform(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: 
     return n_bad
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: no cover - numba
     """:func:`_runs_uniform` with one fraction ``thr[p]`` per clock phase (skew)."""
     p = thr.shape[0]
@@ -531,7 +533,7 @@ def _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: n
     return n_bad
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover - numba
     """The samples each SPAD pulse covers, relative to its own cycle.
 
@@ -580,7 +582,7 @@ def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover
     return k0, k1
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _add_range(diff, g0, g1, v, n_bins, n_cycles):  # pragma: no cover - numba
     """Add ``v`` to global samples [g0, g1) of ``diff`` (n_bins + 1,), folded onto each cycle."""
     if g0 < 0:
@@ -599,14 +601,14 @@ def _add_range(diff, g0, g1, v, n_bins, n_cycles):  # pragma: no cover - numba
         c += 1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _global_run(cyc, k0, k1, n_bins):  # pragma: no cover - numba
     """A pulse's cycle start and samples ``[g0, g1)`` in the chunk's global sample index."""
     base = cyc * n_bins
     return base, base + k0, base + k1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _earliest(active, n_act):  # pragma: no cover - numba
     """Index of the open run that ends first among ``active[:n_act]`` (a few SPADs: a scan)."""
     j_min = 0
@@ -616,7 +618,7 @@ def _earliest(active, n_act):  # pragma: no cover - numba
     return j_min
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _level_unsaturated(
     lo, hi, cyc, k0, k1, n_cycles, n_bins, lim, carry_m, diff, ring, carry_out
 ):  # pragma: no cover - numba
@@ -671,7 +673,7 @@ def _level_unsaturated(
     return True, n_out
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _level_swept(
     lo, hi, cyc, k0, k1, n_cycles, n_bins, max_level, carry_m, diff, active
 ):  # pragma: no cover - numba
@@ -729,7 +731,7 @@ def _level_swept(
         active[j_min] = active[n_act]
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def sst_level_hist(
     starts, cyc, ts, dur, period, n_cycles, offsets, plen, n_bins, max_level, carry, counts
 ):  # pragma: no cover - numba
@@ -760,7 +762,7 @@ _NO_BINS = np.empty(0, np.int64)
 """``slot_bin`` of :func:`_level_rows` when slot ``k`` is bin ``k`` (samples in order)."""
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _level_rows(
     starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin
 ):  # pragma: no cover - numba
@@ -808,7 +810,7 @@ def _level_rows(
     return counts
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def sst_slot_runs(ts, dur, period, slots):  # pragma: no cover - numba
     """The slots each SPAD pulse covers: :func:`sst_sample_runs` on sample instants in any order.
 
@@ -830,7 +832,7 @@ def sst_slot_runs(ts, dur, period, slots):  # pragma: no cover - numba
     return k0, k1
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def sst_level_hist_slots(
     starts, cyc, ts, dur, period, n_cycles, slots, slot_bin, max_level, carry, counts
 ):  # pragma: no cover - numba
@@ -848,7 +850,7 @@ def sst_level_hist_slots(
     )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(**KERNEL, inline="always")
 def _edge_run(g, g_max, prev, run, n_carry):  # pragma: no cover - numba
     """One edge of an SST edge-mode count at global sample ``g`` (cycle x samples + slot).
 
@@ -867,7 +869,7 @@ def _edge_run(g, g_max, prev, run, n_carry):  # pragma: no cover - numba
     return True, g, 1, n_carry
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def sst_edge_hist_slots(
     starts, cyc, ts, n_cycles, slots, slot_bin, max_level, carry, counts
 ):  # pragma: no cover - numba
@@ -900,7 +902,7 @@ def sst_edge_hist_slots(
     return counts
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def sst_edge_hist(
     starts, cyc, ts, n_cycles, offsets, plen, n_bins, max_level, wrap, carry, counts
 ):  # pragma: no cover - numba
@@ -935,7 +937,7 @@ def sst_edge_hist(
     return counts
 
 
-@njit("float64(float64[::1], int64, int64)", cache=True, nogil=True)  # typed: it recurses
+@njit("float64(float64[::1], int64, int64)", **KERNEL)  # typed: it recurses
 def pairwise_sum(a, lo, n):  # pragma: no cover - numba
     """``a[lo:lo + n].sum()`` with numpy's pairwise summation, bit for bit.
 
@@ -974,7 +976,7 @@ def pairwise_sum(a, lo, n):  # pragma: no cover - numba
     return pairwise_sum(a, lo, n2) + pairwise_sum(a, lo + n2, n - n2)
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _window_peak_int(row, n_w):  # pragma: no cover - numba
     """First start of the largest sum of ``n_w`` consecutive integer counts (np.argmax of
     the window sums; integers are exact, so running sums give the same comparisons)."""
@@ -998,7 +1000,7 @@ def _window_peak_int(row, n_w):  # pragma: no cover - numba
     return np.int64(j0)
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _window_peak_float(row, n_w, cs, sums):  # pragma: no cover - numba
     """The same for float counts from sequential prefix sums ``cs`` (as np.cumsum)."""
     # unsigned indices (no wrap-around checks); 1 <= n_w <= n
@@ -1021,7 +1023,7 @@ def _window_peak_float(row, n_w, cs, sums):  # pragma: no cover - numba
     return j0
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _run_sum(a, lo, hi, acc):  # pragma: no cover - numba
     """``acc + a[lo] + ... + a[hi - 1]``, added in order (0 <= lo)."""
     for k in range(np.uint64(lo), np.uint64(max(hi, lo))):  # unsigned: no wrap-around checks
@@ -1029,7 +1031,7 @@ def _run_sum(a, lo, hi, acc):  # pragma: no cover - numba
     return acc
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def _run_sum_div(a, lo, hi, acc, div):  # pragma: no cover - numba
     """``acc + a[lo] / div + ... + a[hi - 1] / div``, added in order (0 <= lo)."""
     for k in range(np.uint64(lo), np.uint64(max(hi, lo))):  # unsigned: no wrap-around checks
@@ -1037,7 +1039,7 @@ def _run_sum_div(a, lo, hi, acc, div):  # pragma: no cover - numba
     return acc
 
 
-@njit(cache=True, nogil=True)
+@njit(**KERNEL)
 def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover - numba
     """Peak search, flank background and iterated CMM of every macro-pixel row.
 

@@ -234,3 +234,47 @@ def test_spad_says_whether_it_compiled(tmp_path):
         doc = json.loads(out.stdout)
         said.append((doc["timing"]["kernels_compiled"], doc["elapsed_includes_compile"]))
     assert said == [(True, False), (False, False)]
+
+
+def test_every_scan_kernel_compiles_with_the_shared_options():
+    """numba keys the numpy functions and builtins it compiles for a kernel on the
+    kernel's flags (spadbase.jit): one kernel with other options compiles them again."""
+    import detector._kernels
+    import detector._sfc64
+    import optics.photon_flux
+    import raycast._kernels
+    import tdc._kernels
+    from spadbase.jit import KERNEL
+
+    modules = (detector._kernels, detector._sfc64, optics.photon_flux, raycast._kernels)
+    # cache=True is the dispatcher's on-disk cache, not a target option
+    want = {**{k: v for k, v in KERNEL.items() if k != "cache"}, "nopython": True}
+    want["boundscheck"] = None
+    seen = 0
+    for module in (*modules, tdc._kernels):
+        for name, d in vars(module).items():
+            if not hasattr(d, "py_func") or d.py_func.__module__ != module.__name__:
+                continue
+            options = {k: v for k, v in d.targetoptions.items() if k != "inline"}
+            assert options == want, (module.__name__, name, d.targetoptions)
+            assert type(d._cache).__name__ != "NullCache", (module.__name__, name)
+            seen += 1
+    assert seen >= 60
+
+
+def test_the_program_collects_garbage_less_often():
+    """The console script raises the collector's threshold (spadscan.cli.collect_less)
+    before any command runs; main, as a caller's interpreter runs it, leaves it alone."""
+    code = (
+        "import gc, json, spadscan.cli as c\n"
+        "before = gc.get_threshold()\n"
+        "c.main = lambda: print(json.dumps([before, gc.get_threshold()])) or 0\n"
+        "c.entry()\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    before, during = json.loads(out)
+    from spadscan.cli import GC_THRESHOLD
+
+    assert before == [700, 10, 10] and during == list(GC_THRESHOLD)
