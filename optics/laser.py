@@ -11,9 +11,8 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Literal
 
-import scipy.constants as const
-
 from optics.pulse import PULSE_SHAPES, get_pulse_shape
+from spadbase.constants import C_M_S, H_J_S
 from spadbase.errors import ConfigError, check_range
 
 __all__ = ["LaserParams", "PULSE_SHAPES"]
@@ -117,7 +116,7 @@ class LaserParams:
     @cached_property
     def photon_energy_j(self) -> float:
         """Photon energy h c / lambda [J]."""
-        return const.h * const.c / self.wavelength_m
+        return H_J_S * C_M_S / self.wavelength_m
 
     @cached_property
     def photons_per_pulse(self) -> float:

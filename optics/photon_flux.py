@@ -44,7 +44,6 @@ import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.constants as const
 from numba import njit
 
 from optics.ambient import AmbientParams
@@ -53,6 +52,7 @@ from optics.flux import PhotonFlux
 from optics.instrument import InstrumentParams
 from optics.laser import LaserParams
 from optics.pulse import pulse_fractions, pulse_support_s
+from spadbase.constants import C_M_S, H_J_S
 from spadbase.errors import ConfigError, ParameterError, check_range
 from spadbase.jit import KERNEL
 
@@ -159,7 +159,7 @@ def background_rate_cps(
     irradiance is in-band by definition (:mod:`optics.ambient`), so no
     bandwidth factor appears.
     """
-    photon_energy_j = const.h * const.c / band_filter.center_m
+    photon_energy_j = H_J_S * C_M_S / band_filter.center_m
     return np.asarray(coupling_m2, dtype=np.float64) * (ambient.irradiance_w_m2 / photon_energy_j)
 
 

@@ -56,7 +56,6 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.constants as const
 
 from raycast import _kernels
 from raycast._embree import counting_rays, current_tally, executor, serial_queries
@@ -67,6 +66,7 @@ from raycast.instrument import Instrument
 from raycast.response import OpticalResponse, Truth
 from raycast.scene import Scene
 from raycast.sensor import SensorLayout
+from spadbase.constants import C_M_S
 
 __all__ = [
     "trace_position",
@@ -264,7 +264,7 @@ def _backward(
             blocked = embree.occluded_local(sh_o32, sh_d32, sh_t32)
             tally.add(
                 *_kernels.add_visible(
-                    blocked, lit_ray, lit_value, lit_len, spad, per_ray_signal, const.c
+                    blocked, lit_ray, lit_value, lit_len, spad, per_ray_signal, C_M_S
                 )
             )
     return spad, per_ray_signal, per_ray_bg, geometric, uv
@@ -795,7 +795,7 @@ def _forward(
                 e = weight[j] * res.throughput[got] * instrument.filter_transmission
                 back = path[j] - _pupil_start(oi[home][got], di[home][got], instrument)
                 spad_hit[j], energy[j] = spad[got], e
-                tally.add(spad[got], back / const.c, e)
+                tally.add(spad[got], back / C_M_S, e)
             keep = ~home & hits.hit
         else:
             keep = hits.hit

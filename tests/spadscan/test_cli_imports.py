@@ -113,6 +113,17 @@ def test_check_measurement_loads_a_scene_library(tmp_path: Path) -> None:
 
 # what trimesh imports (~0.3 CPU-s with it) and nothing of a scan needs
 TRIMESH_SCIPY = ("scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.ndimage")
+# nor what the scan's packages once imported for two constants
+NOT_IN_A_SCAN = ("scipy.constants",)
+
+
+def test_the_constants_are_scipys() -> None:
+    """spadbase's exact SI constants are scipy.constants' (CODATA 2018) to the last bit."""
+    import scipy.constants
+
+    from spadbase.constants import C_M_S, H_J_S
+
+    assert (H_J_S, C_M_S) == (scipy.constants.h, scipy.constants.c)
 
 
 @pytest.mark.parametrize("preview", [False, True])
@@ -127,6 +138,8 @@ def test_a_scan_imports_matplotlib_only_for_its_preview(tmp_path: Path, preview:
     # the built-in scene comes from its cache: no trimesh, nor the scipy it imports
     assert "trimesh" not in got["loaded"]
     assert not [m for m in got["modules"] if m.startswith(TRIMESH_SCIPY)]
+    # h and c come from spadbase.constants (issue 15: a scan imports what it uses)
+    assert not [m for m in got["modules"] if m.startswith(NOT_IN_A_SCAN)]
     assert ("matplotlib" in got["loaded"]) is preview
     assert (tmp_path / "o" / "preview.png").is_file() is preview
     assert (tmp_path / "o" / "frame.exr").is_file()
