@@ -12,16 +12,27 @@ their outputs must agree exactly. Prints each kernel's thread CPU
 two separate frame runs, the pairing keeps the machine's load out of the
 comparison.
 
+The other checkout's file is imported from a copy in a temporary folder, under
+a module name of its own: loaded from its own path by ``spec_from_file_location``,
+numba wrote cache entries beside it, in the other checkout's ``__pycache__``,
+whose environment names a module that does not exist there, and that
+checkout's next ordinary run then failed loading them (``ModuleNotFoundError:
+No module named '<dynamic>'``, session 23). The copy compiles afresh each run
+(~10-20 s before the frame starts).
+
     python benchmarks/bench_tdc_paired.py --against /path/to/other/checkout
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import inspect
 import json
 import os
+import shutil
+import sys
+import tempfile
 import time
 from typing import Any
 
@@ -43,11 +54,19 @@ def main() -> None:
     path = os.path.join(args.against, "tdc", "_kernels.py")
     if not os.path.isfile(path):
         raise SystemExit(f"bench_tdc_paired: no {path}")
-    spec = importlib.util.spec_from_file_location("other_tdc_kernels", path)
-    assert spec is not None and spec.loader is not None
-    other = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(other)
+    with tempfile.TemporaryDirectory(prefix="bench_tdc_paired.") as tmp:
+        # a copy under a name of its own: its numba cache stays in tmp (module notes)
+        shutil.copyfile(path, os.path.join(tmp, "other_tdc_kernels.py"))
+        sys.path.insert(0, tmp)
+        try:
+            other = importlib.import_module("other_tdc_kernels")
+            _run(args, other)
+        finally:
+            sys.path.remove(tmp)
 
+
+def _run(args: argparse.Namespace, other: Any) -> None:
+    """The paired frame (module docstring), this tree's kernels against ``other``'s."""
     import tdc._kernels as mine
     from spadscan import scan as S
     from spadscan.config import load_config, resolve_config
