@@ -16,7 +16,10 @@ run's own ru_maxrss) and prints one JSON document:
   (``threads=1``): CPU seconds (``time.process_time``) of the whole, of each stage
   (the stage timer run on the CPU clock), per numba entry kernel and of the Embree
   queries; ``stage_split`` sets each stage's CPU against that of its kernels (the
-  rest is the Python and numpy around them); the least CPU of ``--repeat`` runs.
+  rest is the Python and numpy around them); ``detector_tdc_split`` the same for
+  the SPAD Monte-Carlo and the four TDCs inside ``detector_tdc`` (the TDCs: the
+  CPU of ``tdc.HistogramAccumulator``'s calls, the detector: the rest of the
+  stage), with each one's CPU per avalanche; the least CPU of ``--repeat`` runs.
 
 Every run records the load average before and after it (the machine may be
 shared: compare CPU seconds, not walls, under load) and the CPU seconds of
@@ -165,6 +168,18 @@ for n in ("backward_bounce", "pupil_rays", "trace_init", "trace_step", "shade_hi
 wrap(RE.EmbreeScene, "_run", "raycast.embree queries")
 for n in ("_rows", "_deposit_convolve"):
     wrap(OF, n, "optics." + n)
+# the TDCs inside the detector_tdc stage (the accumulator the detector streams into):
+# their Python beside their kernels, and the detector's as the rest of the stage
+import tdc.architectures as TA
+tdc_cpu = [0.0]
+for n in ("__call__", "histograms"):
+    def timed_method(*a, _f=getattr(TA.HistogramAccumulator, n), **k):
+        t = time.process_time()
+        try:
+            return _f(*a, **k)
+        finally:
+            tdc_cpu[0] += time.process_time() - t
+    setattr(TA.HistogramAccumulator, n, timed_method)
 # the stages timed in CPU seconds of this process (the timer's clock swapped), so that
 # the split below does not depend on the machine's load
 import types, spadscan.chain as CH
@@ -175,7 +190,7 @@ _ = bundle.scene.embree
 ctx = S.ScanContext.build(config, bundle)
 seeds = S.column_seeds(0, ctx.plan.n_cols)
 S.simulate_column(ctx, 0, seeds[0])  # numba's kernels loaded, buffers made
-acc.clear(); calls.clear()
+acc.clear(); calls.clear(); tdc_cpu[0] = 0.0
 stage = collections.defaultdict(float)
 load0 = os.getloadavg()[0]
 c0, w0 = time.process_time(), time.perf_counter()
@@ -196,6 +211,17 @@ for label, v in acc.items():
     split[key]["kernels_cpu_s"] += v
 for v in split.values():
     v["rest_s"] = v["cpu_s"] - v["kernels_cpu_s"]
+# detector_tdc into the SPAD Monte-Carlo and the four TDCs, per avalanche too
+tdc_k = sum(v for k, v in acc.items() if k.startswith("tdc.") and k != "tdc.peak_rows")
+det_k = sum(v for k, v in acc.items() if k.startswith("detector."))
+det = stage["detector_tdc"] - tdc_cpu[0]
+per = 1e9 / max(avalanches, 1)
+detector_tdc = {
+    "detector": {"cpu_s": det, "kernels_cpu_s": det_k, "rest_s": det - det_k,
+                 "ns_per_avalanche": det * per},
+    "tdc": {"cpu_s": tdc_cpu[0], "kernels_cpu_s": tdc_k, "rest_s": tdc_cpu[0] - tdc_k,
+            "ns_per_avalanche": tdc_cpu[0] * per},
+}
 print(json.dumps({
     "columns": ctx.plan.n_cols, "cpu_s": cpu, "wall_s": time.perf_counter() - w0,
     "load_average": [load0, os.getloadavg()[0]], "avalanches": avalanches,
@@ -203,6 +229,7 @@ print(json.dumps({
     "kernel_cpu_s": dict(sorted(acc.items(), key=lambda kv: -kv[1])),
     "kernel_calls": dict(calls),
     "stage_split": split,
+    "detector_tdc_split": detector_tdc,
 }))
 """
 
