@@ -25,7 +25,11 @@ Prints one JSON document (issue 15). Every figure is named for what it is:
 - ``compile_one_column`` (with ``--compile-profile``): one column of the default
   scan in one process on another empty cache: CPU seconds of numba's
   compilation per entry kernel (``numba.core.event``'s compile events; the
-  helpers a kernel calls are inside its figure) and of the column in all.
+  helpers a kernel calls are inside its figure) and of the column in all; and
+  where they go: each compiled (function, signature) by its own seconds (the
+  compilations it started taken out; ``numba.*`` are numba's implementations of
+  numpy functions and builtins), numba's passes and LLVM net of what nests in
+  them, and the garbage collector's seconds.
 - ``cli_rates``: the rates ``spadscan spad`` (5e7 cps on 4 x 4 SPADs) and
   ``spadscan power-ratio`` print, warm, beside the kernel benchmarks
   (``bench_detector.py``, ``bench_raytrace.py``) with ``--kernel-benchmarks``.
@@ -105,11 +109,18 @@ print(json.dumps(t))
 
 # One column of the default scan in one process on an empty cache: the CPU seconds of
 # numba's compilation of each entry kernel (its helpers included), from numba's
-# "numba:compile" events (numba.core.event), and the column's CPU seconds in all.
+# "numba:compile" events (numba.core.event), and the column's CPU seconds in all; then
+# where they go: each compiled (function, signature) by its own time (its callees'
+# compilations taken out), numba's passes and LLVM (the "numba:run_pass" and
+# "numba:llvm_lock" events, each net of what nests in it), and the garbage collector
+# (gc.callbacks), at the program's threshold (spadscan.cli.collect_less).
 _COMPILE = r"""
-import json, os, sys, time
+import gc, json, os, sys, time
 import numba.core.event as ev
+from spadscan.cli import collect_less
+collect_less()
 rec, stack = {}, []
+own, kind, nest = {}, {}, []  # own time per (function, signature); per pass / LLVM
 class Timer(ev.Listener):
     def on_start(self, event):
         stack.append(time.process_time())
@@ -119,7 +130,42 @@ class Timer(ev.Listener):
             d = event.data["dispatcher"].py_func
             name = f"{d.__module__}.{d.__name__}"
             rec[name] = rec.get(name, 0.0) + time.process_time() - c0
+class Net(ev.Listener):  # every event net of the events nested in it
+    def __init__(self, what):
+        self.what = what
+    def on_start(self, event):
+        if self.what == "compile":
+            f = event.data["dispatcher"].py_func
+            key = f"{f.__module__}.{f.__qualname__}{tuple(map(str, event.data['args']))}"
+        elif self.what == "pass":
+            key = event.data["name"].split(" [")[0]
+        else:
+            key = "LLVM (llvmlite calls)"
+        nest.append([self.what, key, time.process_time(), 0.0])
+    def on_end(self, event):
+        what, key, c0, inner = nest.pop()
+        dt = time.process_time() - c0
+        net = dt - inner
+        if what == "compile":
+            fn = key
+        else:  # a pass or LLVM: its net time, and the function compiling now owns it
+            kind[key] = kind.get(key, 0.0) + net
+            fn = next((n[1] for n in reversed(nest) if n[0] == "compile"), None)
+        if fn is not None:
+            own[fn] = own.get(fn, 0.0) + net
+        if nest:
+            nest[-1][3] += dt
+gc_cpu, gc0 = [0.0], [0.0]
+def _gc(phase, info):
+    if phase == "start":
+        gc0[0] = time.process_time()
+    else:
+        gc_cpu[0] += time.process_time() - gc0[0]
+gc.callbacks.append(_gc)
 ev.register("numba:compile", Timer())
+for what, event in (("compile", "numba:compile"), ("pass", "numba:run_pass"),
+                    ("llvm", "numba:llvm_lock")):
+    ev.register(event, Net(what))
 c0, w0, load0 = time.process_time(), time.perf_counter(), os.getloadavg()[0]
 from spadscan.config import load_config, resolve_config
 from spadscan.scenes import load_scene
@@ -129,11 +175,18 @@ ctx = S.ScanContext.build(config, load_scene("street", threads=1))
 c1 = time.process_time()
 S.simulate_column(ctx, 96, S.column_seeds(0, ctx.plan.n_cols)[96])
 c2 = time.process_time()
+top = lambda d, n: {k: round(v, 3) for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:n]}
+numba_own = sum(v for k, v in own.items() if k.startswith("numba."))
 print(json.dumps({
     "imports_setup_cpu_s": c1 - c0, "column_cpu_s": c2 - c1, "total_cpu_s": c2 - c0,
     "total_wall_s": time.perf_counter() - w0, "load_average": [load0, os.getloadavg()[0]],
     "compile_cpu_s_sum": sum(rec.values()),
     "compile_cpu_s": {k: round(v, 3) for k, v in sorted(rec.items(), key=lambda kv: -kv[1])},
+    "compiled_signatures": len(own),
+    "numba_own_implementations_cpu_s": numba_own,
+    "gc_cpu_s": gc_cpu[0],
+    "by_pass_net_cpu_s": top(kind, 8),
+    "by_signature_own_cpu_s": top(own, 25),
 }))
 """
 
