@@ -25,8 +25,14 @@ constant incident rate F on every SPAD of an R x C array): ``--rows 4 --cols 4
 --cycles 1000 --flux-cps 5e7`` is ``spadscan spad --flux-cps 5e7``'s, whose
 printed rate (wall and per CPU-s) is held to this one's (issue 15).
 
+``--arrival-split`` adds ``arrival_split``: the CPU of each step a background
+arrival takes before ``advance`` sees it, per arrival, on blocks of 16384 arrivals
+of the same column's tables (the kernels called as ``detector.monte_carlo`` calls
+them, their caches warm): the uniform and the exponential of ``_sfc64.fill`` and
+``_kernels.background_batch`` (issue 15: where a background arrival's time goes).
+
 Run: ``python benchmarks/bench_detector.py [--repeat N] [--cycles N] [--rows R --cols C
---flux-cps F]``.
+--flux-cps F] [--arrival-split]``.
 """
 
 from __future__ import annotations
@@ -68,6 +74,60 @@ def background_per_spad_cps(cfg, reflectivity: float, lux: float) -> dict[str, f
     }
 
 
+def arrival_split(flux, spad, layout, seed: int, size: int = 16384, calls: int = 300) -> dict:
+    """CPU ns per background arrival of the variates and of ``background_batch``.
+
+    The tables are the ones ``detector.monte_carlo`` builds for ``flux`` (stage
+    table, jitter quantiles, source table with its alias); each figure is the
+    least of five rounds of ``calls`` calls on one block of ``size`` arrivals
+    (``time.process_time``).
+    """
+    from detector import _kernels as K
+    from detector import _sfc64
+    from detector import monte_carlo as mc
+
+    nb, stage = mc._stage_tables(
+        layout.n_rows, layout.n_cols, spad.crosstalk_h, spad.crosstalk_v,
+        spad.crosstalk_d, spad.afterpulse_prob,
+    )  # fmt: skip
+    jit_zd, jit_tail = mc._jitter_tables()
+    bg = np.ascontiguousarray(flux.background_rate_cps, np.float64)
+    src, alias, total = K.source_table(
+        bg, spad.detection_efficiency, spad.dcr_per_spad(layout.n_spad), stage
+    )
+    state = _sfc64.state_of(np.random.SFC64(seed))
+    ua, ea, rem, empty = np.empty(size), np.empty(size), np.empty(size), np.empty(0)
+    batch = np.empty(size, K.BATCH_DTYPE)
+    sigma, tail_f, tail_tau = (
+        spad.jitter_sigma_s, spad.jitter_tail_fraction, spad.jitter_tail_tau_s
+    )  # fmt: skip
+    et = np.empty(size) if tail_f > 0.0 else empty
+
+    def batch_call() -> None:
+        K.background_batch(ua, ea, et, 1.0 / total, sigma, tail_f, tail_tau, src, alias,
+                           stage, jit_zd, jit_tail, rem, batch)  # fmt: skip
+
+    def ns(f) -> float:
+        f()
+        best = math.inf
+        for _ in range(5):
+            c0 = time.process_time()
+            for _ in range(calls):
+                f()
+            best = min(best, (time.process_time() - c0) / (calls * size) * 1e9)
+        return best
+
+    _sfc64.fill(state, ua, ea)
+    return {
+        "block_arrivals": size,
+        "uniform_ns": ns(lambda: _sfc64.fill(state, ua, empty)),
+        "exponential_ns": ns(lambda: _sfc64.fill(state, empty, ea)),
+        "background_batch_ns": ns(batch_call),
+        "tail_exponential_drawn": tail_f > 0.0,
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=15, help="timed runs (median) [15]")
@@ -81,6 +141,11 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="incident photons/s per SPAD instead of the 10 klux background "
         "(with --rows 4 --cols 4 --cycles 1000 --flux-cps 5e7: spadscan spad's workload)",
+    )
+    ap.add_argument(
+        "--arrival-split",
+        action="store_true",
+        help="also time the variates and background_batch per background arrival",
     )
     args = ap.parse_args(argv)
 
@@ -163,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
             "met": bool(n_ev / wall >= 3e7 and wall / floor <= 4.0),
         },
     }
+    if args.arrival_split:
+        out["arrival_split"] = arrival_split(flux, spad, layout, args.seed)
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0
