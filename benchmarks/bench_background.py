@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-MODES = ("rays", "ratio", "adaptive")
+MODES = ("rays", "ratio", "adaptive", "coverage")
 # the sweep's reference: full_background at 1024 rays per SPAD, two independent scrambles
 REFERENCE_SEEDS = (7, 8)
 

@@ -975,13 +975,15 @@ def trace_position(
         Placement of the instrument in the scene (a scanning head turned
         towards its column) [default: the identity]. Delays do not change:
         the pose is rigid.
-    background : {"rays", "ratio", "adaptive"}
+    background : {"rays", "ratio", "adaptive", "coverage"}
         The background coupling per SPAD: the plain estimator over the rays
         that land on it (``rays``), its ratio to their geometric weight
         times the receiver's per-SPAD geometry (``ratio``,
-        :func:`background_ratio`), or the adaptive quadrature of each SPAD's
-        image with its own rays (``adaptive``, :func:`adaptive_background`;
-        what a line column with a few receiver rays per SPAD uses).
+        :func:`background_ratio`), the adaptive quadrature of each SPAD's
+        image with its own rays (``adaptive``, :func:`adaptive_background`),
+        or the visible faces' exact areas in each SPAD's image (``coverage``,
+        :func:`raycast.coverage.coverage_background`; what a line column with a
+        few receiver rays per SPAD uses).
     background_levels : int
         The adaptive quadrature's depth (:func:`background_quadrature`): cells of
         ``pitch / 2**background_levels`` at the finest [4]; the scan passes
@@ -1006,8 +1008,14 @@ def trace_position(
     beam_args = beam.kernel_params()
     if background == "adaptive":
         background_quadrature(instrument, background_levels)
+    elif background == "coverage":
+        from raycast.coverage import prepare_coverage
+
+        prepare_coverage(scene, instrument)
     elif background not in ("rays", "ratio"):
-        raise ValueError(f"background = {background!r}: expected 'rays', 'ratio' or 'adaptive'")
+        raise ValueError(
+            f"background = {background!r}: expected 'rays', 'ratio', 'adaptive' or 'coverage'"
+        )
     # counted per call (and its worker threads), so that concurrent traces on shared
     # scenes each report their own rays
     with counting_rays() as counted:
@@ -1042,6 +1050,10 @@ def trace_position(
                 probes,
                 _BACKGROUND_REL_ERROR,
             )
+        elif background == "coverage":
+            from raycast.coverage import coverage_background
+
+            bg_coupling = coverage_background(scene, instrument, pose=pose, max_bounces=max_bounces)
     if background == "ratio":
         geometry = background_geometry(instrument)  # before the count: the instrument's
         bg_coupling = background_ratio(bg_coupling, bg_weight, geometry, layout)

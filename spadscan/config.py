@@ -54,7 +54,7 @@ __all__ = [
 
 
 SCAN_PATTERNS: tuple[str, ...] = ("line", "raster")
-LINE_BACKGROUNDS: tuple[str, ...] = ("adaptive", "ratio")
+LINE_BACKGROUNDS: tuple[str, ...] = ("adaptive", "ratio", "coverage")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -264,6 +264,10 @@ class ScanContext:
 
                 # the per-SPAD background's rays, once
                 background_quadrature(ctx.instrument, single.numerics.background_levels)
+            elif single.numerics.line_background == "coverage":
+                from raycast.coverage import prepare_coverage
+
+                prepare_coverage(bundle.scene, ctx.instrument)  # once, before the fork
         return ctx
 
     @functools.cached_property

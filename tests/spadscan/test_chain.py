@@ -92,7 +92,7 @@ def test_a_lab_point_is_the_chain_cut_into_measurements(lab_flux) -> None:
     assert np.isfinite(result.range_m).any()
 
 
-@pytest.mark.parametrize("line_background", ["adaptive", "ratio"])
+@pytest.mark.parametrize("line_background", ["adaptive", "ratio", "coverage"])
 def test_a_scan_column_is_the_chain_on_its_flux(line_background: str) -> None:
     from raycast.brdf import lambertian
     from raycast.estimator import trace_position
