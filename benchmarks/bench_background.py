@@ -1,11 +1,13 @@
-"""Each SPAD's background coupling on line-scan columns: plain, ratio and adaptive estimators.
+"""Each SPAD's background coupling on line-scan columns: plain, ratio, adaptive and coverage.
 
 Issue 15 ("accuracy at speed"): at the automotive preset's 2500 receiver rays
 per column ~5 rays land on each SPAD. For a few columns of the ``street``
-frame this traces the column with the frame's 2500 rays three times: the
+frame this traces the column with the frame's 2500 rays (each mode three times): the
 plain per-SPAD estimate (``background="rays"``), the ratio estimator
-(``"ratio"``: ``raycast.estimator.background_ratio``) and the adaptive
-quadrature the scan uses (``"adaptive"``: ``raycast.estimator.adaptive_background``),
+(``"ratio"``: ``raycast.estimator.background_ratio``), the adaptive
+quadrature the scan uses (``"adaptive"``: ``raycast.estimator.adaptive_background``)
+and the exact coverage of each SPAD's image by the faces it sees (``"coverage"``:
+``raycast.coverage.coverage_background``, ``numerics.line_background = "coverage"``),
 against ``--reference-rays`` plain rays (default 4e6, ~8300 per SPAD) traced
 as two independent halves, whose difference gives the reference's own
 per-SPAD error (``reference_rel_rms``). Per column and estimator it prints
@@ -19,7 +21,7 @@ the array mean, the rays traced and the CPU time of the whole trace (min of 3).
 ``--levels N`` sets ``numerics.background_levels`` (the adaptive quadrature's
 depth, the preset's 3 by default; 4 is the finer point of the trade, docs/scan.md).
 
-``--sweep`` adds every SPAD of every column of the frame against
+``--sweep`` adds every SPAD of every column of the frame (ratio, adaptive and coverage) against
 ``full_background`` at 1024 rays per SPAD, every ray traced (``levels=5``, a
 scramble of its own seed; compared with the plain reference on the columns
 above, and its own per-SPAD error from a second independent scramble on every

@@ -169,7 +169,9 @@ class NumericsParams:
         quadrature of the SPADs' image refined at edges (every SPAD within ~2 % rms on
         the street, ~+0.5 CPU-s a default frame), or ``ratio``, the column's ~5 rays
         per SPAD scaled by a traced geometry (faster, 11-20 % rms at textures and
-        edges; ``benchmarks/bench_background.py``, docs/scan.md) [adaptive].
+        edges; ``benchmarks/bench_background.py``, docs/scan.md), or ``coverage``, the
+        exact areas of the faces each SPAD sees (fewer SPADs beyond 5 % on the street,
+        849 against 1203 of 91 038, but a heavier tail and ~+3 ms a column) [adaptive].
     background_levels : int
         The adaptive quadrature's depth: its finest cells are ``pitch / 2**levels``.
         3 costs a default frame about what the coarser quadrature of before did (SPADs
