@@ -36,8 +36,11 @@ versions took the tree with ``tolerance=-1`` at 256 rays per SPAD as the
 reference, which did not split cells whose nine rays all saw zero (sky,
 windows that mirror it): SPADs partly lit there were zero in it.
 
+``--paired-cpu N`` only times the trace of every N-th column, the modes
+alternated column by column (min of 3 each), for a CPU comparison at one load.
+
     python benchmarks/bench_background.py [--columns 10 96 150] [--reference-rays 4000000]
-        [--sweep [--reference-error-every 4]]
+        [--sweep [--reference-error-every 4]] [--paired-cpu N]
 """
 
 from __future__ import annotations
@@ -142,6 +145,25 @@ def _sweep(ctx, trace, full_quadrature, rays: int, error_every: int) -> dict:
     return doc
 
 
+def _paired_cpu(trace, n_col: int, every: int, rays: int) -> dict:
+    """CPU of the whole column trace per mode, the modes alternated per column (min of 3)."""
+    modes = MODES[1:]
+    best = {m: 0.0 for m in modes}
+    columns = range(0, n_col, every)
+    for j in columns:
+        runs: dict[str, list[float]] = {m: [] for m in modes}
+        for _ in range(3):
+            for m in modes:
+                runs[m].append(trace(j, rays, m, 1 + j)[1])
+        for m in modes:
+            best[m] += min(runs[m])
+    return {
+        "columns_timed": len(columns),
+        "trace_cpu_ms_per_column_min_of_3": {m: 1e3 * best[m] / len(columns) for m in modes},
+        "times": "CPU seconds (time.process_time), one process, threads=1, modes alternated",
+    }
+
+
 def _errors(est: np.ndarray, ref: np.ndarray, ref_half_diff: np.ndarray) -> dict:
     """Per-SPAD errors of ``est`` against ``ref`` (whose two halves differ by ``ref_half_diff``)."""
     lit = ref > 0
@@ -172,6 +194,13 @@ def main() -> None:
     ap.add_argument("--reference-error-every", type=int, default=4)
     ap.add_argument(
         "--levels", type=int, default=None, help="numerics.background_levels [the preset's]"
+    )
+    ap.add_argument(
+        "--paired-cpu",
+        type=int,
+        default=0,
+        metavar="N",
+        help="only time the trace of every N-th column, the modes alternated (min of 3 each)",
     )
     args = ap.parse_args()
 
@@ -232,6 +261,14 @@ def main() -> None:
             levels=5,
             seed=seed,
         )
+
+    if args.paired_cpu:
+        doc_cpu = _paired_cpu(trace, len(ctx.plan.azimuth_rad), args.paired_cpu, args.rays)
+        doc_cpu["background_levels"] = config.numerics.background_levels
+        doc_cpu["load_average_before"] = load_before
+        doc_cpu["load_average_after"] = list(os.getloadavg())
+        print(json.dumps(doc_cpu, indent=2))
+        return
 
     columns = []
     half = args.reference_rays // 2

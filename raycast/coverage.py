@@ -74,9 +74,10 @@ def scene_faces(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     Examples
     --------
     >>> import trimesh
-    >>> from raycast.brdf import Brdf
+    >>> from raycast.brdf import lambertian
     >>> from raycast.scene import Scene, SceneObject
-    >>> tri, adj = scene_faces(Scene((SceneObject("b", trimesh.creation.box(), Brdf(0.5)),)))
+    >>> box = SceneObject("b", trimesh.creation.box(), lambertian(0.5))
+    >>> tri, adj = scene_faces(Scene((box,)))
     >>> tri.shape, bool((adj >= 0).all())  # a closed box: every edge has two faces
     ((12, 3, 3), True)
     """
