@@ -171,7 +171,8 @@ class NumericsParams:
         per SPAD scaled by a traced geometry (faster, 11-20 % rms at textures and
         edges; ``benchmarks/bench_background.py``, docs/scan.md), or ``coverage``, the
         exact areas of the faces each SPAD sees (fewer SPADs beyond 5 % on the street,
-        849 against 1203 of 91 038, but a heavier tail and ~+3 ms a column) [adaptive].
+        849 against 1203 of 91 038, but a heavier tail and ~+3 ms a column; levels 4
+        is better for less: docs/scan.md) [adaptive].
     background_levels : int
         The adaptive quadrature's depth: its finest cells are ``pitch / 2**levels``.
         3 costs a default frame about what the coarser quadrature of before did (SPADs
