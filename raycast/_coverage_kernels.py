@@ -677,24 +677,28 @@ def coverage_column(
 ):  # pragma: no cover - numba
     r"""Each SPAD's mean radiance factor over its image (``raycast.coverage``).
 
-    ``face`` and ``factor`` (nx, ny) are the first face (-1: none) and the
-    radiance factor of the grid rays, ``n_g`` per pitch across, over the array
-    and a margin of one pitch; ``ex_ptr`` (n_spad + 1) indexes each SPAD's
-    extra rays (``ex_face``, ``ex_factor``: traced into its uncovered pieces).
-    For SPAD (row, col) in ``todo``: if every ray of its 3 x 3 pitches and its
-    extra rays see one factor, that is its mean (``UNIFORM``). Otherwise the
-    candidates are the rays' first faces and the faces that share an edge with
-    them (``adj``), and the mean is
-    :math:`\sum_k a_k f_k / A` over their visible areas :math:`a_k`
+    ``face``, ``face2``, ``factor`` and ``hit_z`` (nx, ny) are the first and
+    second face (-1: none; -2: no mirror first), the radiance factor and the
+    first hit's distance along ``b`` of the grid rays, ``n_g`` per pitch across,
+    over the array and a margin of one pitch; ``ex_ptr`` (n_spad + 1) indexes
+    each SPAD's extra rays (``ex_*``: traced into its uncovered pieces). For
+    SPAD (row, col) in ``todo`` the candidates are the first faces of the rays
+    of its 3 x 3 pitches and its extra rays, and the faces of its row
+    (``row_*``: :func:`column_faces`) whose box on the sensor meets it and
+    that come nearer than the farthest of those hits. If every ray sees one
+    factor and no other candidate of another factor overlaps the SPAD's
+    image, that is its mean (``UNIFORM``). Otherwise the mean is
+    :math:`\sum_k a_k f_k / A` over the candidates' visible areas :math:`a_k`
     (:func:`visible_areas`) in its image ``corners`` (n_spad, 4, 2) of area
-    :math:`A`, with :math:`f_k = \rho_{d,k}/\pi` (Lambertian) or, for a
-    mirror, the mean factor of the rays that met it first (its own rays, else
-    the 3 x 3 pitches'; a mirror no ray met takes the mean reflection of the
-    mirrors that were met). Uncovered pieces larger than ``gap_fraction`` A are
-    reported in ``gaps`` (n_spad, _MAXU, 3: area, t) unless ``final``
-    (``GAPS``); else the uncovered area is sky (factor 0) if a ray around the
-    SPAD escaped (``SKY``), or takes the mean of the covered area (``EXACT``).
-    Writes ``out`` (the mean factor) and ``status``.
+    :math:`A`, with :math:`f_k = \rho_{d,k}/\pi`, plus for a mirror its
+    reflectance times what it reflects over its pieces (:func:`_reflected`).
+    Uncovered pieces (of the image or of a reflection) larger than
+    ``gap_fraction`` A are reported in ``gaps`` (n_spad, _MAXU, 3: area, t)
+    unless ``final`` (``GAPS``); else the image's uncovered area is sky (factor
+    0) if a ray around the SPAD escaped (``SKY``), or takes the mean of the
+    covered area (``EXACT``). A SPAD with more than _MAXC candidates or pieces
+    is ``FAILED`` (the caller takes a grid of rays). Writes ``out`` (the mean
+    factor) and ``status``.
     """
     n_spad = n_rows * n_cols
     qx = np.empty((_MAXC, _MAXV))

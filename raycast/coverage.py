@@ -19,22 +19,27 @@ equation: vignetting, :math:`\cos^4`, the image Jacobian;
 image's area in the tangent plane of the pupil's centre and :math:`a_{ik}` the
 visible area of face :math:`k` in it (:func:`raycast._coverage_kernels.visible_areas`:
 the faces projected from the pupil's centre, a central projection that keeps
-edges straight, cut by polygon clipping). :math:`f_k = \rho_{d,k}/\pi`, or for
-a perfect mirror the mean factor of the rays that met it (what it reflects is
-sampled, its outline is exact). Rays only find which faces are there: a grid of
-``grid`` x ``grid`` per pitch over the array and a margin of one pitch, each
-SPAD taking the first faces of the rays in its 3 x 3 pitches and the faces that
-share an edge with them; where these leave part of the image uncovered, a ray
-is traced into each such piece (``passes`` times), and what is still
-uncovered is sky (a ray near it escaped) or takes the covered part's mean.
+edges straight, cut by polygon clipping). :math:`f_k = \rho_{d,k}/\pi`, plus for a perfect
+mirror its reflectance times what it reflects, solved the same way over its
+pieces (the scene mirrored in its plane). Rays only find which faces are
+there: a grid of ``grid`` x ``grid`` per pitch over the array and a margin of
+one pitch, each SPAD taking the first faces of the rays in its 3 x 3 pitches
+and every face whose image meets it and comes nearer than those rays' farthest
+hit (:func:`raycast._coverage_kernels.column_faces`); a reflection takes the
+second faces of the rays through its mirror and the faces that share an edge
+with them. Where these leave part of an image uncovered, a ray is traced into
+each such piece (``passes`` times), and what is still uncovered is sky (a ray
+near it escaped) or takes the covered part's mean.
 
-Two approximations, both measured (``benchmarks/bench_background.py``):
-the faces are seen from the pupil's centre (the 4.9 mm pupil's parallax: at
-the same directions, 0.3 % rms per SPAD against every pupil point on the
-street), and :math:`G_i / A_i` is constant over the SPAD's image (the sensor's
-landing is sharp: every ray of a pitch cell lands on its SPAD). A face that no
-ray meets, that shares no edge with one met, and that leaves no gap (a thin
-object in front of a wall between the rays) is missed, as by any sampling.
+Two approximations, both measured on the street (docs/scan.md, "Exact
+coverage"): the faces are seen from the pupil's centre (the 4.9 mm pupil's
+parallax: at the same directions, 0.01-0.43 % rms per SPAD against every pupil
+point, 1 of 2274 SPADs beyond 5 %), and :math:`G_i / A_i` is constant over the
+SPAD's image (the sensor's landing is sharp: every ray of a pitch cell lands on
+its SPAD). A face that no ray meets, that is not in the index, and that leaves
+no gap is missed (in a reflection, a thin object between the rays); a mirror
+seen in a mirror takes the mean of its rays; of two coplanar faces that
+overlap, the later one is seen.
 """
 
 from __future__ import annotations
