@@ -36,6 +36,7 @@ Two modes on measurement files (issue 12, the calibration's SST p-value taken ap
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -65,6 +66,7 @@ CASES = {
     ),  # fmt: skip
     # a bright passive return with Table II crosstalk (the lab's white 99 % at 2 m): most
     # SPADs re-trigger while high, so avalanches and rising edges differ (issue 12)
+    "passive_dark_40": ("passive", 0.0, 40.0, {"afterpulse_prob": 0.002}),
     "passive_dark_40_tableII_xt": (
         "passive",
         0.0,
@@ -86,6 +88,14 @@ def main() -> None:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--replicas-of", default=None, metavar="FILE.h5")
     ap.add_argument("--fit-files", nargs="+", default=None, metavar="FILE.h5")
+    ap.add_argument(
+        "--variants",
+        default="",
+        help="SST covariance variants, comma-separated: no_jitter (term 1 without its jitter "
+        "shift, the model of the un-jittered outputs), xt_none (no crosstalk pairs), "
+        "half_step (mean and covariance on a chain of half the bin) []",
+    )
+    ap.add_argument("--sst-only", action="store_true", help="the SST statistics only")
     args = ap.parse_args()
     if args.replicas_of:
         replicas_of(args.replicas_of, args.seeds)
@@ -145,31 +155,59 @@ def main() -> None:
                                                               "crosstalk_d"))  # fmt: skip
         cov_aval = (sst_difference_covariance(sol, tdc, grid, n, crosstalk="avalanche")
                     if has_xt else None)  # fmt: skip
-        others = {"multi_event": expected_multi_event(sol, tdc, grid),
-                  "coincidence": expected_coincidence(sol, tdc, grid)}  # fmt: skip
-        res: dict[str, list] = {"first_photon": [], "sst_chain": [], "sst_pulses": [],
-                                "multi_event": [], "coincidence": []}  # fmt: skip
+        others = {} if args.sst_only else {
+            "multi_event": expected_multi_event(sol, tdc, grid),
+            "coincidence": expected_coincidence(sol, tdc, grid),
+        }  # fmt: skip
+        res: dict[str, list] = {"sst_chain": [], "sst_pulses": [], **{k: [] for k in others}}
+        if not args.sst_only:
+            res["first_photon"] = []
         if cov_aval is not None:
             res["sst_chain_xt_avalanche"] = []
+        variants: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # name: (mean D, covariance)
+        for v in filter(None, args.variants.split(",")):
+            if v == "no_jitter":
+                flat = dataclasses.replace(spad, jitter_fwhm_s=0.0)
+                variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n, spad=flat))
+            elif v == "xt_none":
+                variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n,
+                                                                crosstalk="none"))  # fmt: skip
+            elif v == "half_step":
+                sol2 = solve_macro_pixel(flux, spad, max_step_s=grid.bin_s / 2)
+                variants[v] = (sst_difference(n * expected_sst(sol2, tdc, grid)),
+                               sst_difference_covariance(sol2, tdc, grid, n))  # fmt: skip
+            else:
+                raise SystemExit(f"null_pvalues: --variants {v!r} is unknown")
+            res[f"sst_chain_{v}"] = []
         for child in np.random.SeedSequence(99).spawn(args.seeds):
             ev = detector.simulate(flux, spad, n_cycles=n, rng=np.random.default_rng(child),
                                    threads=1)  # fmt: skip
-            h = tdc_mod.run_architectures(ev, tdc, ["first_photon", "sst", *others])
-            res["first_photon"].append(chi2_test(h["first_photon"].counts[0], n * fp, fp_cov))
+            archs = ["sst", *others] if args.sst_only else ["first_photon", "sst", *others]
+            h = tdc_mod.run_architectures(ev, tdc, archs)
+            if not args.sst_only:
+                res["first_photon"].append(chi2_test(h["first_photon"].counts[0], n * fp, fp_cov))
             d = sst_difference(h["sst"].counts[0])
             res["sst_chain"].append(chi2_test(d, sst_d, cov_chain))
             res["sst_pulses"].append(chi2_test(d, sst_d, cov_pulses))
             if cov_aval is not None:
                 res["sst_chain_xt_avalanche"].append(chi2_test(d, sst_d, cov_aval))
+            for v, (mean_v, cov_v) in variants.items():
+                res[f"sst_chain_{v}"].append(chi2_test(d, mean_v, cov_v))
             for name, mu_o in others.items():  # architecture_gof's own noise model
                 res[name].append(architecture_gof(name, h[name].counts[0], mu_o, n, sol, tdc,
                                                   grid))  # fmt: skip
         for name, rs in res.items():
             p = [r.p_value for r in rs]
+            chi = np.array([r.chi2 / r.dof for r in rs])
+            below = float(np.mean(np.asarray(p) < 0.05))
             out = {
                 "case": label, "statistic": name, "dof": rs[0].dof,
-                "mean_chi2_dof": round(float(np.mean([r.chi2 / r.dof for r in rs])), 4),
+                "mean_chi2_dof": round(float(chi.mean()), 4),
+                "se_chi2_dof": round(float(chi.std(ddof=1) / np.sqrt(chi.size)), 4),
                 "ks_p": float(f"{stats.kstest(p, 'uniform').pvalue:.3g}"), "seeds": args.seeds,
+                # a calibrated p-value: 0.05 +- sqrt(0.05 x 0.95 / seeds) below 0.05
+                "frac_p_below_0.05": round(below, 4),
+                "binomial_se": round(float(np.sqrt(0.05 * 0.95 / len(p))), 4),
             }  # fmt: skip
             if name == "sst_chain":
                 out["cov_cpu_s"] = round(cpu_cov, 2)

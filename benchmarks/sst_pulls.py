@@ -11,6 +11,9 @@ on data whose truth is known (``--modes``, comma-separated):
   from the run's recorded seed, at the truth: nuisances 1, 1, 0) fitted on the
   calibration's trace: the bias from the two traces alone, without noise; ``asimov-own``
   the same on the calibration's own trace (the fit's own bias: 0 if it converges);
+  ``asimov-fine`` the expected histograms on the calibration's trace with the chain at
+  ``1 / --fine-div`` of its step (default 4): the bias of the chain's discretisation
+  (``t_off``: the SST timing, docs/calibration.md, SST timing);
 - ``replicas``: ``--replicas`` Monte-Carlo histograms of every run on the
   calibration's own trace at the truth (no trace error), each fitted (joint from the
   truth, then ``refine_sst``): the scatter of the fitted values against their errors,
@@ -67,6 +70,8 @@ def _report(effect: str, f: Any, idx: int) -> dict[str, Any]:
 
     v, e = cal._report_params(effect, f, idx)
     out = {k: {"value": a, "error": b} for k, (a, b) in _quantities(effect, v, e).items()}
+    # the shared time offset (truth 0): its bias is the SST model's timing against the data
+    out["t_off"] = {"value": float(f.nuisance["t_off"]), "error": float(f.errors.get("t_off", 0))}
     if effect == "tdc_phase_skew":
         out["offsets_s"] = {"value": v["offsets_s"], "error": e["offsets_s"]}
     return out
@@ -286,9 +291,9 @@ def _on_data_trace(models: list[Any]) -> None:
 def summarise(rows: list[dict[str, Any]], truth: dict[str, float]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for kind in ("path_plain", "path_refined", "truth_plain", "truth_refined"):
-        for k, t in truth.items():
-            vals = [r[kind][k]["value"] for r in rows if kind in r]
-            errs = [r[kind][k]["error"] for r in rows if kind in r]
+        for k, t in {**truth, "t_off": 0.0}.items():
+            vals = [r[kind][k]["value"] for r in rows if kind in r and k in r[kind]]
+            errs = [r[kind][k]["error"] for r in rows if kind in r and k in r[kind]]
             if not vals:
                 continue
             d = np.asarray(vals) - t
@@ -325,6 +330,7 @@ def main() -> int:
     ap.add_argument("--modes", default="file,asimov,replicas")
     ap.add_argument("--replicas", type=int, default=8)
     ap.add_argument("--fits", type=int, default=0, help="linear mode: also fit this many")
+    ap.add_argument("--fine-div", type=float, default=4.0, help="asimov-fine: chain step / [4]")
     ap.add_argument("--no-path", action="store_true", help="file mode: only the fit from truth")
     ap.add_argument("--file", default=None, help="write / reuse the synthetic file here")
     ap.add_argument("--synth-seed", type=int, default=None, help="[100 + seed]")
@@ -379,6 +385,28 @@ def main() -> int:
             row = fits(models, effect, params, path=False)
             print(json.dumps({"mode": mode, **row}), flush=True)
             results[mode] = [row]
+        if "asimov-fine" in modes:  # the chain at a finer step: its discretisation's bias
+            import expected.macro_pixel as mp
+
+            solve = mp.solve_macro_pixel
+
+            def finer(*a: Any, max_step_s: float = 250e-12, **k: Any) -> Any:
+                return solve(*a, max_step_s=max_step_s / args.fine_div, **k)
+
+            mp.solve_macro_pixel = finer
+            try:
+                mus = [
+                    dataclasses.replace(m, config=_truth_overrides(effect, params, m.config),
+                                        cache={}).expected(dict(cal._NUISANCE_START), ())
+                    for m in models
+                ]  # fmt: skip
+            finally:
+                mp.solve_macro_pixel = solve
+            for m, mu in zip(models, mus, strict=True):
+                m.run = dataclasses.replace(m.run, histogram=mu)
+            row = fits(models, effect, params, path=False)
+            print(json.dumps({"mode": "asimov-fine", "fine_div": args.fine_div, **row}), flush=True)
+            results["asimov-fine"] = [row]
         for mode in ("replicas", "replicas-data"):
             if mode not in modes:
                 continue

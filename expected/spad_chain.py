@@ -116,7 +116,8 @@ class ChainTables:
         Step-averaged relative trigger probability of light and dark carriers [-].
     ea, ef, hf : (n_cells,) float
         Probability that no trap release triggers in the step, rising-edge share
-        of the cell's avalanches, output-high share at an instant [-].
+        of the cell's avalanches, weight of the cell in the output level at an instant
+        (:func:`high_weights`) [-].
     ap_rate, ap_rho, ap_cin : (n_traps,) float
         Tail: release probability per step per unit mean exp(-a/tau_c), its decay
         per step, its value for mass entering the tail [-].
@@ -193,6 +194,50 @@ def fixed_width(spad: SpadParams) -> bool:
     return spad.pulse_width_s > 0.0 and spad.dead_time_model != "nonparalyzable"
 
 
+def high_weights(h_s: float, dt_s: float, n_cells: int) -> np.ndarray:
+    r"""(n_cells,) the chain's read-out of the output level: at a step's start
+    :math:`P(\text{high}) = \sum_j \mathrm{hf}_j\, m_j`, :math:`m_j` the mass of cell
+    :math:`j` (ages :math:`[j\Delta, (j+1)\Delta)`), high while the age is below ``h_s``.
+
+    The cells below :math:`J = \lfloor h/\Delta \rfloor` count whole; of cell :math:`J`
+    the ages :math:`[J\Delta, h)`, a share :math:`f = h/\Delta - J` of its width. With
+    the ages uniform within the cell that is :math:`f\,m_J`; but a cell holds one step's
+    avalanches, which follow the light's slope within the step. With the age density
+    linear across the cell, slope :math:`\sigma` per cell, the share is
+
+    .. math:: f\,m_J - \tfrac{f(1-f)}{2}\,\sigma, \qquad
+              \sigma = \tfrac52 m_{J-1} - 4 m_{J-2} + \tfrac32 m_{J-3}
+
+    (the midpoint rule's second-order term; :math:`\sigma` the derivative at cell
+    :math:`J`'s centre of the quadratic through the three cells below, whose ages all
+    count: the hazard of a non-paralyzable SPAD starts inside cell :math:`J` when
+    :math:`h = t_d`, so cell :math:`J + 1` is no neighbour to difference with, and a
+    stationary density, flat below :math:`t_d`, gets no term). Without it the level's
+    end at ``h`` after a return came early or late by up to :math:`f(1-f)\Delta/2`
+    times the return's relative slope per step: on the lab's white 2 m target at 250 ps
+    steps an SST timing offset of -1.3 ps, a third of its error (docs/calibration.md,
+    SST timing). For a fixed output pulse the same weights act on the edges
+    (:func:`fixed_pulse_high`). Without a cut cell (:math:`f = 0`) or for :math:`J < 3`
+    the plain shares :math:`\min(\max((h - j\Delta)/\Delta, 0), 1)`.
+
+    >>> high_weights(3.0, 1.0, 5).tolist()
+    [1.0, 1.0, 1.0, 0.0, 0.0]
+    >>> w = high_weights(3.5, 1.0, 6)  # f = 1/2: exact for a linear density a + x
+    >>> w.tolist(), float(w @ (2.0 + np.arange(6) + 0.5)), 2.0 * 3.5 + 3.5**2 / 2
+    ([0.8125, 1.5, 0.6875, 0.5, 0.0, 0.0], 13.125, 13.125)
+    """
+    hf = np.clip((h_s - np.arange(n_cells) * dt_s) / dt_s, 0.0, 1.0)
+    part = np.flatnonzero((hf > 0.0) & (hf < 1.0))
+    if part.size and part[0] >= 3:
+        big_j = int(part[0])
+        f = float(hf[big_j])
+        w = 0.5 * f * (1.0 - f)
+        hf[big_j - 1] -= 2.5 * w
+        hf[big_j - 2] += 4.0 * w
+        hf[big_j - 3] -= 1.5 * w
+    return hf
+
+
 def fixed_pulse_high(edge: np.ndarray, tables: ChainTables) -> np.ndarray:
     r"""(..., n_steps): probability that a fixed-width output is high at each step instant,
     from the rising-edge probability per step ``edge`` (..., n_steps), periodic.
@@ -200,13 +245,14 @@ def fixed_pulse_high(edge: np.ndarray, tables: ChainTables) -> np.ndarray:
     With ``pulse_width_s = w`` no longer than the dead time, a SPAD's rising edges are at
     least :math:`t_d \ge w` apart (an edge needs the age :math:`\ge t_d` since the last
     avalanche or restart, every edge is one), so at most one pulse covers an instant and
-    :math:`P(	ext{high at } t) = \int_{t-w}^{t} \epsilon(u)\,du`, the expected edges in
+    :math:`P(\text{high at } t) = \int_{t-w}^{t} \epsilon(u)\,du`, the expected edges in
     the pulse width before :math:`t` (exact). On the step grid, with the edges uniform
     within a step, an edge of step :math:`k-1-j` covers the instant :math:`k` with the
-    share ``hf[j]`` :math:`= \min(\max((w - j\Delta)/\Delta, 0), 1)` of the chain's table.
+    share ``hf[j]`` of the chain's table (:func:`high_weights`: the step that the pulse's
+    end cuts, read to second order with the edges' slope from the three steps after it).
     """
     hf = tables.hf
-    j = np.flatnonzero(hf > 0.0)
+    j = np.flatnonzero(hf != 0.0)
     e = np.ascontiguousarray(edge, dtype=np.float64).reshape(-1, edge.shape[-1])
     out = _kernels.periodic_convolve(e, (j + 1).astype(np.int64), np.ascontiguousarray(hf[j]))
     return out.reshape(edge.shape)
@@ -267,7 +313,7 @@ def _recharge_tables(spad: SpadParams, dt_s: float, tail_k: float) -> _RechargeT
         ef = np.where(gl > 0.0, (g * edge) @ w / gl, 1.0)
     if paralyzable:
         ef = edge @ w  # every carrier "avalanches" (restart or edge)
-    hf = np.clip((h - np.arange(n_c) * dt_s) / dt_s, 0.0, 1.0)
+    hf = high_weights(h, dt_s, n_c)
     return _RechargeTables(h, passive, paralyzable, fixed, n_c, ages, w, g, gl, ef, hf)
 
 
