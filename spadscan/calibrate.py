@@ -73,6 +73,15 @@ SST_MIN_VARIANCE = 25.0
 """Adjacent differenced SST bins are summed until their variance reaches this in the fit,
 as in the goodness of fit (``expected.noise.chi2_test``): the Gaussian limit."""
 
+SST_CROSSTALK_ITERATIONS = 3
+"""Crosstalk cascade generations of an ``sst`` run's chain solution
+(``expected.macro_pixel.solve_macro_pixel``'s ``crosstalk_iterations``; the other
+architectures keep its first order, 1). The SST's level counts resolve the cascades: on
+``--plan sst``'s white 2 m run (Table II crosstalk) the first order moved the fitted time
+offset by -0.51 of its error against the second generation and -0.56 against the third
+(Asimov; the fourth adds ~0.004), and put the Monte-Carlo's at -0.50 +- 0.07
+(docs/calibration.md, SST timing)."""
+
 TRACE_SCALE = "eps_trace."
 """Prefix of the per-geometry trace scales ``eps_trace.{g}`` (:func:`trace_priors`)."""
 
@@ -596,6 +605,9 @@ class RunModel:
                 self.macro,
                 origin_s=grid.t0_s,
                 max_step_s=grid.bin_s,
+                crosstalk_iterations=(
+                    SST_CROSSTALK_ITERATIONS if self.run.architecture == "sst" else 1
+                ),
             )
         sol = self.cache[sk]
         self.cache["last_sol"] = (sol, tdc)
