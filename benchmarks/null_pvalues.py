@@ -93,7 +93,9 @@ def main() -> None:
         default="",
         help="SST covariance variants, comma-separated: no_jitter (term 1 without its jitter "
         "shift, the model of the un-jittered outputs), xt_none (no crosstalk pairs), "
-        "half_step (mean and covariance on a chain of half the bin) []",
+        "half_step (mean and covariance on a chain of half the bin), cascades (mean and "
+        "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations), "
+        "cascades_xt_none (those without the crosstalk pairs) []",
     )
     ap.add_argument("--sst-only", action="store_true", help="the SST statistics only")
     args = ap.parse_args()
@@ -172,6 +174,13 @@ def main() -> None:
             elif v == "xt_none":
                 variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n,
                                                                 crosstalk="none"))  # fmt: skip
+            elif v in ("cascades", "cascades_xt_none"):  # calibrate's SST solution
+                from spadscan.calibrate import SST_CROSSTALK_ITERATIONS as K
+
+                sol3 = solve_macro_pixel(flux, spad, crosstalk_iterations=K)
+                xt = "none" if v == "cascades_xt_none" else "edge"
+                cov3 = sst_difference_covariance(sol3, tdc, grid, n, crosstalk=xt)
+                variants[v] = (sst_difference(n * expected_sst(sol3, tdc, grid)), cov3)
             elif v == "half_step":
                 sol2 = solve_macro_pixel(flux, spad, max_step_s=grid.bin_s / 2)
                 variants[v] = (sst_difference(n * expected_sst(sol2, tdc, grid)),
