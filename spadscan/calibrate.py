@@ -79,8 +79,8 @@ SST_CROSSTALK_ITERATIONS = 3
 architectures keep its first order, 1). The SST's level counts resolve the cascades: on
 ``--plan sst``'s white 2 m run (Table II crosstalk) the first order moved the fitted time
 offset by -0.51 of its error against the second generation and -0.56 against the third
-(Asimov; the fourth adds ~0.004), and put the Monte-Carlo's at -0.50 +- 0.07
-(docs/calibration.md, SST timing)."""
+(Asimov; the fourth adds ~0.004); on 180 Monte-Carlo replicas -0.50 +- 0.07 with the
+first order, +0.06 +- 0.07 with three (docs/calibration.md, SST timing)."""
 
 TRACE_SCALE = "eps_trace."
 """Prefix of the per-geometry trace scales ``eps_trace.{g}`` (:func:`trace_priors`)."""
