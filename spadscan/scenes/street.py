@@ -317,8 +317,10 @@ def _car(
     # with append=True, submesh returns one mesh
     roof_mesh = cast(trimesh.Trimesh, cabin.submesh([np.flatnonzero(roof)], append=True))
     glass_mesh = cast(trimesh.Trimesh, cabin.submesh([np.flatnonzero(~roof)], append=True))
+    # tyres stand 1 cm proud of the body's sides: outer faces in the sides' plane
+    # (x +- 0.9 m) left Embree to choose per ray by float32 rounding (z-fighting)
     wheels = [
-        _wheel(x + sx * 0.79, ground - 0.32, z + sz * 1.4) for sx in (-1, 1) for sz in (-1, 1)
+        _wheel(x + sx * 0.80, ground - 0.32, z + sz * 1.4) for sx in (-1, 1) for sz in (-1, 1)
     ]
     # tyres: carbon-black rubber, ~0.05 at 840 nm like the carbon-black paint
     return make_object(

@@ -104,6 +104,51 @@ def test_street_is_deterministic(street: SceneBundle) -> None:
     assert len(set(street.object_names)) == len(street.object_names)
 
 
+def _coplanar_overlaps(bundle: SceneBundle) -> np.ndarray:
+    """Centroids of faces lying in another face of another material, same plane.
+
+    Two such faces are the same surface to the ray tracer: which one a ray meets
+    is decided by float32 rounding in Embree (z-fighting), ray by ray.
+    """
+    scene = bundle.scene
+    tri = np.concatenate([np.asarray(o.mesh.triangles, np.float64) for o in scene.objects])
+    mat = scene.face_property("material", np.arange(len(tri)))
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    n *= np.sign(n[np.arange(len(n)), np.argmax(np.abs(n), axis=1)])[:, None]
+    plane = np.round(np.c_[n * 1e4, np.einsum("ij,ij->i", n, tri[:, 0]) * 1e3]).astype(np.int64)
+    _, group = np.unique(plane, axis=0, return_inverse=True)
+    group = group.ravel()
+    found = []
+    for g in np.flatnonzero(np.bincount(group) > 1):
+        idx = np.flatnonzero(group == g)
+        if len(set(mat[idx])) < 2:
+            continue
+        drop = np.argmax(np.abs(n[idx[0]]))
+        uv = tri[idx][:, :, [k for k in range(3) if k != drop]]  # (m, 3, 2)
+        c = uv.mean(axis=1)  # (m, 2) centroids
+        a, b = uv[None, :, [0, 1, 2]], uv[None, :, [1, 2, 0]]  # edges of every face
+        p = c[:, None, None, :]
+        side = (b[..., 0] - a[..., 0]) * (p[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
+            p[..., 0] - a[..., 0]
+        )  # (m faces' centroids, m faces, 3 edges)
+        inside = (side > 1e-12).all(axis=2) | (side < -1e-12).all(axis=2)
+        inside &= mat[idx][:, None] != mat[idx][None, :]
+        found.extend(tri[idx[np.flatnonzero(inside.any(axis=1))]].mean(axis=1))
+    return np.array(found).reshape(-1, 3)
+
+
+def test_street_has_no_coplanar_faces_in_view(street: SceneBundle) -> None:
+    # a tyre's outer face in the plane of its car's side was the case (s23): in
+    # view of the sensor, no point of the street may be two materials at once
+    points = _coplanar_overlaps(street)
+    assert len(points)  # resting contacts (a trunk's base on the verge) are there
+    dist = np.linalg.norm(points, axis=1)
+    h = _cast(street, points / dist[:, None])
+    seen = h.hit & (h.t > dist - 1e-4)  # nothing in front of the point
+    assert not seen.any(), points[seen][:5]
+
+
 def test_street_road_hits_at_closed_form_range(street: SceneBundle) -> None:
     az, el = _grid(STREET_FOV_DEG, 0.5)
     below = el < 0
