@@ -1,11 +1,13 @@
-"""Each SPAD's background coupling on line-scan columns: plain, ratio and adaptive estimators.
+"""Each SPAD's background coupling on line-scan columns: plain, ratio, adaptive and coverage.
 
 Issue 15 ("accuracy at speed"): at the automotive preset's 2500 receiver rays
 per column ~5 rays land on each SPAD. For a few columns of the ``street``
-frame this traces the column with the frame's 2500 rays three times: the
+frame this traces the column with the frame's 2500 rays (each mode three times): the
 plain per-SPAD estimate (``background="rays"``), the ratio estimator
-(``"ratio"``: ``raycast.estimator.background_ratio``) and the adaptive
-quadrature the scan uses (``"adaptive"``: ``raycast.estimator.adaptive_background``),
+(``"ratio"``: ``raycast.estimator.background_ratio``), the adaptive
+quadrature the scan uses (``"adaptive"``: ``raycast.estimator.adaptive_background``)
+and the exact coverage of each SPAD's image by the faces it sees (``"coverage"``:
+``raycast.coverage.coverage_background``, ``numerics.line_background = "coverage"``),
 against ``--reference-rays`` plain rays (default 4e6, ~8300 per SPAD) traced
 as two independent halves, whose difference gives the reference's own
 per-SPAD error (``reference_rel_rms``). Per column and estimator it prints
@@ -19,7 +21,7 @@ the array mean, the rays traced and the CPU time of the whole trace (min of 3).
 ``--levels N`` sets ``numerics.background_levels`` (the adaptive quadrature's
 depth, the preset's 3 by default; 4 is the finer point of the trade, docs/scan.md).
 
-``--sweep`` adds every SPAD of every column of the frame against
+``--sweep`` adds every SPAD of every column of the frame (ratio, adaptive and coverage) against
 ``full_background`` at 1024 rays per SPAD, every ray traced (``levels=5``, a
 scramble of its own seed; compared with the plain reference on the columns
 above, and its own per-SPAD error from a second independent scramble on every
@@ -34,8 +36,11 @@ versions took the tree with ``tolerance=-1`` at 256 rays per SPAD as the
 reference, which did not split cells whose nine rays all saw zero (sky,
 windows that mirror it): SPADs partly lit there were zero in it.
 
+``--paired-cpu N`` only times the trace of every N-th column, the modes
+alternated column by column (min of 3 each), for a CPU comparison at one load.
+
     python benchmarks/bench_background.py [--columns 10 96 150] [--reference-rays 4000000]
-        [--sweep [--reference-error-every 4]]
+        [--sweep [--reference-error-every 4]] [--paired-cpu N]
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ import time
 
 import numpy as np
 
-MODES = ("rays", "ratio", "adaptive")
+MODES = ("rays", "ratio", "adaptive", "coverage")
 # the sweep's reference: full_background at 1024 rays per SPAD, two independent scrambles
 REFERENCE_SEEDS = (7, 8)
 
@@ -140,6 +145,25 @@ def _sweep(ctx, trace, full_quadrature, rays: int, error_every: int) -> dict:
     return doc
 
 
+def _paired_cpu(trace, n_col: int, every: int, rays: int) -> dict:
+    """CPU of the whole column trace per mode, the modes alternated per column (min of 3)."""
+    modes = MODES[1:]
+    best = {m: 0.0 for m in modes}
+    columns = range(0, n_col, every)
+    for j in columns:
+        runs: dict[str, list[float]] = {m: [] for m in modes}
+        for _ in range(3):
+            for m in modes:
+                runs[m].append(trace(j, rays, m, 1 + j)[1])
+        for m in modes:
+            best[m] += min(runs[m])
+    return {
+        "columns_timed": len(columns),
+        "trace_cpu_ms_per_column_min_of_3": {m: 1e3 * best[m] / len(columns) for m in modes},
+        "times": "CPU seconds (time.process_time), one process, threads=1, modes alternated",
+    }
+
+
 def _errors(est: np.ndarray, ref: np.ndarray, ref_half_diff: np.ndarray) -> dict:
     """Per-SPAD errors of ``est`` against ``ref`` (whose two halves differ by ``ref_half_diff``)."""
     lit = ref > 0
@@ -170,6 +194,13 @@ def main() -> None:
     ap.add_argument("--reference-error-every", type=int, default=4)
     ap.add_argument(
         "--levels", type=int, default=None, help="numerics.background_levels [the preset's]"
+    )
+    ap.add_argument(
+        "--paired-cpu",
+        type=int,
+        default=0,
+        metavar="N",
+        help="only time the trace of every N-th column, the modes alternated (min of 3 each)",
     )
     args = ap.parse_args()
 
@@ -230,6 +261,14 @@ def main() -> None:
             levels=5,
             seed=seed,
         )
+
+    if args.paired_cpu:
+        doc_cpu = _paired_cpu(trace, len(ctx.plan.azimuth_rad), args.paired_cpu, args.rays)
+        doc_cpu["background_levels"] = config.numerics.background_levels
+        doc_cpu["load_average_before"] = load_before
+        doc_cpu["load_average_after"] = list(os.getloadavg())
+        print(json.dumps(doc_cpu, indent=2))
+        return
 
     columns = []
     half = args.reference_rays // 2
