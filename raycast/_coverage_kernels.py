@@ -21,6 +21,8 @@ import math
 import numpy as np
 from numba import njit
 
+from spadbase.jit import KERNEL
+
 _INV_PI = 1.0 / math.pi
 _MAXV = 40  # vertices of one polygon piece
 _MAXP = 256  # pieces on the stack
@@ -36,7 +38,7 @@ GAPS = 3  # uncovered pieces left: trace rays into them
 FAILED = 4  # too many candidates or pieces: a quadrature instead
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def _clip(px, py, n, ax, ay, bx, by, keep_left, ox, oy):  # pragma: no cover - numba
     """Polygon ``px, py[:n]`` clipped by the line a -> b (Sutherland and Hodgman 1974).
 
@@ -66,7 +68,7 @@ def _clip(px, py, n, ax, ay, bx, by, keep_left, ox, oy):  # pragma: no cover - n
     return m
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def _area(px, py, n):  # pragma: no cover - numba
     """Area and centroid of the polygon ``px, py[:n]`` (shoelace; counter-clockwise > 0)."""
     a = 0.0
@@ -83,7 +85,7 @@ def _area(px, py, n):  # pragma: no cover - numba
     return 0.5 * a, cx / (3.0 * a), cy / (3.0 * a)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def _inside(px, py, n, qx, qy, nq, tx, ty, ux, uy):  # pragma: no cover - numba
     """Polygon ``p`` clipped to the convex counter-clockwise polygon ``q``: its count in
     ``ux, uy`` (``tx, ty`` scratch; -1 beyond the buffers)."""
@@ -100,7 +102,7 @@ def _inside(px, py, n, qx, qy, nq, tx, ty, ux, uy):  # pragma: no cover - numba
     return m
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def project_face(tri, c, b, e1, e2, z_near, clip_n, clip_d, qx, qy, ps):  # pragma: no cover - numba
     """Face ``tri`` (3, 3) seen from ``c``: its part in front of the near plane and on the
     side ``clip_n . P >= clip_d`` of another plane (a mirror's; ``clip_n = 0`` with
@@ -149,7 +151,7 @@ def project_face(tri, c, b, e1, e2, z_near, clip_n, clip_d, qx, qy, ps):  # prag
     return n
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def work_buffers():  # pragma: no cover - numba
     """Scratch for :func:`visible_areas` (stack x, y, counts, 10 polygons) and for
     :func:`project_face` (8 x 8), allocated once per column."""
@@ -162,7 +164,7 @@ def work_buffers():  # pragma: no cover - numba
     return work, np.empty((8, 8))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def inverse_depth(normal, p0, c, b, e1, e2, w):  # pragma: no cover - numba
     r"""The plane (``normal``, ``p0``) as :math:`1/s = w_0 + w_1 t_1 + w_2 t_2`, s the
     parameter of the ray :math:`c + s (b + t_1 e_1 + t_2 e_2)` at which it meets the plane
@@ -176,7 +178,7 @@ def inverse_depth(normal, p0, c, b, e1, e2, w):  # pragma: no cover - numba
     w[2] = (e2[0] * normal[0] + e2[1] * normal[1] + e2[2] * normal[2]) / den
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def visible_areas(
     sx, sy, qx, qy, nq, w, prio, is_mirror, area_out, unc, mirror_pieces, work
 ):  # pragma: no cover - numba
@@ -361,7 +363,7 @@ def visible_areas(
     return uncovered, n_unc, True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def column_faces(
     tri, c, b, e1, e2, z_near, jac, uv0, pitch, n_rows, n_cols, t_box
 ):  # pragma: no cover - numba
@@ -451,7 +453,7 @@ def column_faces(
     return row_ptr, row_face, row_box, row_zmin, poly_x, poly_y, poly_n
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def _add(cand, m, f):  # pragma: no cover - numba
     """Face ``f`` added to the candidates ``cand[:m]`` unless there or negative (m < 0: full)."""
     if m < 0 or f < 0:
@@ -465,14 +467,14 @@ def _add(cand, m, f):  # pragma: no cover - numba
     return m + 1
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def _mirror(parts, f):  # pragma: no cover - numba
     """Face ``f``'s perfect-mirror reflectance (``raycast._kernels._mirror_share``)."""
     rs = parts[f, 1]
     return rs if (rs > 0.0 and not math.isfinite(parts[f, 2])) else 0.0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def _add_gap(gaps, piece):  # pragma: no cover - numba
     """Keep the uncovered ``piece`` (area, t) among the largest in ``gaps`` (_MAXU, 3)."""
     lo = 0
@@ -484,7 +486,7 @@ def _add_gap(gaps, piece):  # pragma: no cover - numba
     return 0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def _reflected(
     px,
     py,
@@ -636,7 +638,7 @@ def _reflected(
     return value, True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL)
 def coverage_column(
     n_rows,
     n_cols,
