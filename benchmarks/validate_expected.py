@@ -12,6 +12,7 @@ sigma (window 10-45 ns) and the relative difference of the totals
 (``expected.validation``).
 
     PYTHONPATH=. python benchmarks/validate_expected.py [--batches 20] [--cycles 3000]
+        [--only LABEL] [--names multi_event,...]
 """
 
 from __future__ import annotations
@@ -32,7 +33,12 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--only", default="", help="run the cases whose label contains this")
+    ap.add_argument("--names", default=",".join(NAMES), help="architectures, comma-separated")
     args = ap.parse_args()
+    names = [n for n in args.names.split(",") if n]
+    unknown = sorted(set(names) - set(NAMES))
+    if unknown:
+        raise SystemExit(f"validate_expected: --names {unknown[0]!r} is unknown; valid: {NAMES}")
     from detector.params import SpadParams
     from expected.histograms import expected_histograms
     from expected.validation import compare, gaussian_flux, monte_carlo_batches
@@ -87,7 +93,7 @@ def main() -> None:
     cases = [c for c in cases if args.only in c[0]]
     print(f"{args.batches} batches x {args.cycles} cycles per case; chi2/dof (null mean 1), "
           "centroid (sigma), total (model/MC - 1)")  # fmt: skip
-    head = "case".ljust(34) + "".join(f"{n:>28s}" for n in NAMES)
+    head = "case".ljust(34) + "".join(f"{n:>28s}" for n in names)
     print(head)
     t0 = time.perf_counter()
     for label, extra, bg, mu, tdc_case in cases:
@@ -95,11 +101,11 @@ def main() -> None:
         spad = SpadParams(**{**base, **extra})
         flux = gaussian_flux(layout, spad, period_s=1 / 12e6, signal_photons=mu, delay_s=20e-9,
                              background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
-        mc = monte_carlo_batches(flux, spad, tdc_case, NAMES, n_cycles=args.cycles,
+        mc = monte_carlo_batches(flux, spad, tdc_case, names, n_cycles=args.cycles,
                                  n_batches=args.batches, seed=args.seed + k)  # fmt: skip
-        ex = expected_histograms(flux, spad, tdc_case, NAMES)
+        ex = expected_histograms(flux, spad, tdc_case, names)
         row = label.ljust(34)
-        for name in NAMES:
+        for name in names:
             c = compare(mc[name], ex[name], args.cycles, tdc.bin_s, window=(10e-9, 45e-9),
                         difference=name == "sst")  # fmt: skip
             row += f"{c.chi2_dof:9.2f} {c.centroid_sigma:+6.1f}s {100 * c.total_rel:+6.2f}%  "

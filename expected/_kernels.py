@@ -319,30 +319,19 @@ def _step_pair_factors(bb, p_one, k, n_lags, x, y):  # pragma: no cover - numba
             y[m, j] = (1.0 - bb[u, j]) * r
 
 
-# a step's triplet terms are left out when (its conversions) x (the earlier conversions
-# they see) is below this, faded in up to twice it: they change D by about that over
-# the SPAD count per lag (below 1e-5 of the conversions: dark and room-light stretches)
-_TRIPLET_NEGLIGIBLE = 1e-5
-
-
 @njit(cache=True, nogil=True, fastmath=True)
-def multi_event_rate(edge, block, span, window_steps, lag_weight, v_steps):  # pragma: no cover
+def multi_event_rate(edge, block, span, window_steps, lag_weight):  # pragma: no cover - numba
     r"""Expected conversions per step of the multi-event converter (periodic): the OR
-    stream's pair correlation, and the converter's freeness conditioned on it.
+    stream's pair correlation, and the converter's freeness conditioned on the edge.
 
     ``edge`` (n, n_steps): rising-edge probability of each SPAD per step; ``block``
     (n, n_steps): expected edges of each SPAD in the OR pulse width ``w`` before the
     step's middle; ``span[m]``: the share of step ``k - m`` inside ``(t - d, t - w)``,
     averaged over the edge's place in step ``k`` (``d`` the converter dead time);
-    only steps ``k < window_steps`` convert; ``lag_weight[m]`` (``2 len(span)``): how
-    far the factors below hold at a lag of ``m`` steps (1 while ``m dt + w`` is within
-    the SPADs' dead time ``t_d``, 0 beyond, linear across one step); ``v_steps`` (odd):
-    the triplet terms' earlier conversions are summed in blocks of that many steps,
-    the factors taken at each block's middle. A step's triplet terms are left out
-    where its conversions times the earlier ones they see are below 1e-5, faded in
-    linearly up to 2e-5 (continuous in the parameters): they change ``D`` there by
-    about that over the SPAD count per lag, 1e-5 of the conversions at most (the
-    dark and room-light stretches of a cycle).
+    only steps ``k < window_steps`` convert; ``lag_weight[m]``: how far the pair
+    factors hold at a lag of ``m`` steps (1 while ``m dt + w`` is within the SPADs'
+    dead time ``t_d``, 0 beyond, linear across one step); it must reach the first lag
+    where it is 0, or its end is taken as that lag.
 
     Exact: an edge of SPAD ``i`` is an OR rising edge when no other SPAD had an edge
     in the OR width before it (at most one each), at rate
@@ -351,12 +340,12 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight, v_steps):  # p
 
     .. math:: c_i(t) = o_i(t)\,[1 - D_i(t)], \qquad
               D_i(t) = \sum_{j} \int_{t-d}^{t-w}
-              \rho_{ij}(u, t)\, c_j(u)\, \phi_{ji}(u, t)\, du,
+              \rho_{ij}(u, t)\, c_j(u)\, \Phi_i(u; t)\, du,
 
     :math:`o_i(t)\rho_{ij}(u,t)` the rate of ``i``'s OR edges at ``t`` given an OR
-    rising edge of ``j`` at ``u``, :math:`\phi_{ji}` how much likelier the converter
-    was free at ``u`` given also the edge at ``t`` than given the edge at ``u`` alone.
-    First order (Knoll ch. 4, the OR stream as Poisson): :math:`\rho = \phi = 1`.
+    rising edge of ``j`` at ``u``, :math:`\Phi_i(u; t)` how much likelier the
+    converter was free for an OR edge at ``u`` given ``i``'s OR edge at ``t``.
+    First order (Knoll ch. 4, the OR stream as Poisson): :math:`\rho = \Phi = 1`.
 
     *Pair factor*, exact for independent SPADs whose edges are at least ``t - u + w``
     apart (each has at most one edge in ``(u - w, t)``): with
@@ -369,29 +358,39 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight, v_steps):  # p
     edges is the other SPADs'), a SPAD silent in one OR width cannot fire in the
     other, and one firing in one is silent in the other.
 
-    *Freeness factor* (Kirkwood's superposition of the pair factors): the busy
-    probability at ``u`` given ``j``'s edge,
-    :math:`E^0_j(u) = \sum_{l} \int_{u-d}^{u-w} c_l(v) \rho_{jl}(v,u)\,dv`, given
-    also ``i``'s edge at ``t`` weighs each earlier conversion with its pair factor to
-    ``t`` as well, :math:`E_{ji} = \sum_{l} \int c_l(v)\rho_{jl}(v,u)\rho_{il}(v,t)\,dv`,
-    and :math:`\phi_{ji} = (1 - E_{ji}) / (1 - E^0_j)` (a ratio, so that it is 1
-    wherever the factors are, whatever the dead fraction): SPAD ``i`` converted
-    nothing in the ``t_d`` before its edge, and SPADs silent in ``(t - w, t)`` more
-    likely fired at ``v``. Needs ``t - v + w <= t_d``, ``t - v`` up to ``2 d``.
+    *Freeness factor*: the converter's own recursion run in the system conditioned on
+    ``i``'s edge at ``t`` (SPAD ``i`` silent before it, the others' rates times their
+    pair factors to it), relative to the unconditioned one, lag by lag back to where
+    the pair factors end:
+
+    .. math:: \Phi_i(s; t) = \frac{1 - \sum_l \int_{s-d}^{s-w}
+              c_l(v)\,\rho_{il}(v,t)\,\Phi_i(v; t)\,dv}
+              {1 - \sum_l \int_{s-d}^{s-w} c_l(v)\,dv},
+
+    a closure (the conditionings on an OR edge at ``s`` and on ``i``'s at ``t`` taken
+    to change the freeness at ``s`` independently). Exact in two limits: a
+    stationary Poisson OR stream (:math:`\Phi_i = F_{-i} / F`, the freeness of the
+    non-paralyzable converter without SPAD ``i`` over that with it, :math:`F = 1 /
+    (1 + R d)`), and a converter free for certain at ``v`` (the first conversion of a
+    pulse: :math:`\Phi_i = 1`, the pair term exact). It replaces s22's triplet
+    closure (the pair factors of three edges, Kirkwood's superposition), which had
+    the converter's freeness at the earlier conversion unconditioned on ``i``, so
+    that ``i``'s exclusion and the pair factors were not carried to the deeper
+    conversions (overstating them by :math:`1 / F` for a Poisson stream: 100 klux
+    totals 0.24 % low, 0.035 % error; an OR width of 0 9.8 % low).
 
     This is the dead-time filter of a superposition of renewal processes (Cox and
-    Smith, Biometrika 41, 91 (1954); Muller, NIM 112, 47 (1973)) taken to its pair
-    and triplet terms. A factor at a lag beyond ``t_d`` falls back to first order
-    (``lag_weight``), so that the model is continuous in ``t_d``. The own step's share
-    ``span[0]`` (``w`` below a step) is solved implicitly with :math:`\rho_{ij} = 1`.
-    Two passes carry the dead time across the cycle's end; the first (pair terms
-    only) gives the window's last steps that the second's first steps see.
+    Smith, Biometrika 41, 91 (1954); Muller, NIM 112, 47 (1973)) with the pair
+    correlation and the freeness taken through the converter's recursion. A factor at
+    a lag beyond ``t_d`` falls back to first order (``lag_weight``), so that the model
+    is continuous in ``t_d``. The own step's share ``span[0]`` (``w`` below a step) is
+    solved implicitly with :math:`\rho_{ij} = 1`. Two passes carry the dead time
+    across the cycle's end; the first (:math:`\Phi = 1`) gives the window's last
+    steps that the second's first steps see.
 
     Memory: the pair factors are computed per step for its lags
-    (:func:`_step_pair_factors`) and the triplet terms' sums are kept for the last
-    ``len(span)`` steps only (a ring), the SPADs the inner index: fresh tables over the
-    whole cycle cost more in page faults than the arithmetic (4.3 -> 1.3 ms at 16 SPADs,
-    334 steps, 19 lags; the same sums in the same order).
+    (:func:`_step_pair_factors`), the SPADs the inner index (fresh tables over the
+    whole cycle cost more in page faults than the arithmetic).
     """
     n, ns = edge.shape
     bb = np.empty((ns, n))
@@ -399,12 +398,18 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight, v_steps):  # p
         for j in range(n):
             bb[k, j] = min(block[j, k], 1.0 - 1e-9)
     n_span = span.shape[0]
-    triplets = False
-    for m in range(2, 2 * n_span):
-        triplets = triplets or lag_weight[m] > 0.0
-    n_lags = 2 * n_span if triplets else n_span
-    x = np.zeros((n_lags, n))
-    y = np.zeros((n_lags, n))
+    m0 = n_span  # the first lag with a share of the dead time
+    for m in range(n_span - 1, 0, -1):
+        if span[m] > 0.0:
+            m0 = m
+    n_w = 1  # lags 1 .. n_w - 1 carry pair factors (lag_weight > 0)
+    for m in range(1, lag_weight.shape[0]):
+        if lag_weight[m] > 0.0:
+            n_w = m + 1
+    n_x = max(n_w, n_span)
+    n_q = n_w + n_span  # lags whose conversions the freeness recursion reads
+    x = np.zeros((n_x, n))
+    y = np.zeros((n_x, n))
     p_one = np.empty(ns)
     o = np.empty((ns, n))
     for k in range(ns):
@@ -415,82 +420,80 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight, v_steps):  # p
         for i in range(n):
             o[k, i] = edge[i, k] * prod / (1.0 - bb[k, i])
     c = np.zeros((ns, n))
-    n_blk = (n_span - 2) // v_steps + 1 if triplets else 1
-    mid = np.zeros(n_blk, np.int64)
-    for q in range(n_blk):
-        mid[q] = min(1 + q * v_steps + v_steps // 2, n_span - 1)
-    # the triplets' sums of the last n_span steps, at (sweep ns + step) % nr (a ring: a
-    # later step reads back fewer than n_span steps; the whole cycle when it is shorter)
-    nr = min(n_span, ns)
-    ca = np.zeros((n_blk, nr, n) if triplets else (1, 1, n))
-    cz = np.zeros((n_blk, nr, n) if triplets else (1, 1, n))
-    cza = np.zeros((n_blk, nr, n) if triplets else (1, 1, n))
-    sa = np.zeros((n_blk, nr) if triplets else (1, 1))
-    sv = np.zeros(nr)
+    pq = np.zeros((n_q, n))  # conversions at lag m given i's edge, over Phi_i(m)
+    qq = np.zeros((n_q, n))  # pq * Phi
+    cs = np.zeros(n_q)
+    acc = np.zeros(n)
     d_i = np.zeros(n)
-    g_i = np.zeros(n)
-    tt = np.zeros(n)
-    z = np.zeros(n)
-    mass = np.zeros(n)
     s0 = span[0]
     for sweep in range(2):
-        third = triplets and sweep == 1
+        full = sweep == 1 and n_w > m0
         for k in range(ns):
-            ab = sweep * ns + k
             if k >= window_steps:
                 c[k, :] = 0.0
-                if triplets:
-                    sa[:, ab % nr] = 0.0
-                    sv[ab % nr] = 0.0
                 continue
+            _step_pair_factors(bb, p_one, k, n_x if full else n_span, x, y)
             d_i[:] = 0.0
-            _step_pair_factors(bb, p_one, k, n_lags if third else n_span, x, y)
-            for m in range(1, n_span):
-                s = span[m]
-                if s == 0.0:
-                    continue
-                u = (k - m) % ns
-                ur = (ab - m) % nr
-                wp = lag_weight[m]
-                tot = 0.0
-                plain = 0.0
-                for j in range(n):
-                    tot += c[u, j] * y[m, j]
-                    plain += c[u, j]
-                if plain == 0.0:
-                    continue
-                for i in range(n):
-                    rho = x[m, i] * (tot - c[u, i] * y[m, i])
-                    d_i[i] += s * (wp * rho + (1.0 - wp) * plain)
-                if not third:
-                    continue
-                w_neg = min(max(plain * sv[ur] / _TRIPLET_NEGLIGIBLE - 1.0, 0.0), 1.0)
-                if w_neg == 0.0:
-                    continue
-                g_i[:] = 0.0
-                for q in range(n_blk):
-                    mv = m + mid[q]
-                    w3 = lag_weight[mv]
-                    if w3 == 0.0 or sa[q, ur] == 0.0:
-                        continue
-                    st = 0.0
-                    zs = 0.0
-                    zt = 0.0
-                    za = 0.0
-                    for el in range(n):
-                        tt[el] = ca[q, ur, el] * y[mv, el]
-                        z[el] = y[m, el] * cz[q, ur, el]
-                        st += tt[el]
-                        zs += z[el]
-                        zt += z[el] * tt[el]
-                        za += y[m, el] * cza[q, ur, el]
-                    sav = sa[q, ur]
+            if full:
+                seen = 0.0
+                for m in range(1, n_q):
+                    u = (k - m) % ns
+                    cc = 0.0
+                    for j in range(n):
+                        cc += c[u, j]
+                    cs[m] = cc
+                    seen += cc
+                    if m < n_w:
+                        wp = lag_weight[m]
+                        tot = 0.0
+                        for j in range(n):
+                            tot += c[u, j] * y[m, j]
+                        for i in range(n):
+                            rho = x[m, i] * (tot - c[u, i] * y[m, i])
+                            pq[m, i] = wp * rho + (1.0 - wp) * cc
+                    else:
+                        for i in range(n):
+                            pq[m, i] = cc
                     for i in range(n):
-                        zi = zs - z[i]
-                        g = x[mv, i] * ((st - tt[i]) * zi - (zt - z[i] * tt[i]))
-                        g_i[i] += w3 * (g + za - y[m, i] * cza[q, ur, i] - sav * zi)
-                for i in range(n):
-                    d_i[i] -= s * wp * w_neg * x[m, i] * g_i[i]
+                        qq[m, i] = pq[m, i]  # Phi = 1 where the factors do not hold
+                if seen > 0.0:
+                    # Phi_i(m) from the deepest lag with pair factors to the shallowest
+                    for m in range(n_w - 1, m0 - 1, -1):
+                        g = 1.0
+                        for a in range(n_span):
+                            if m + a < n_q:
+                                g -= span[a] * cs[m + a]
+                        acc[:] = 1.0
+                        for a in range(1, n_span):
+                            s = span[a]
+                            if s == 0.0 or m + a >= n_q:
+                                continue
+                            for i in range(n):
+                                acc[i] -= s * qq[m + a, i]
+                        for i in range(n):
+                            phi = acc[i] / max(g + s0 * pq[m, i], 1e-12)
+                            qq[m, i] = pq[m, i] * phi
+                for m in range(m0, n_span):
+                    s = span[m]
+                    for i in range(n):
+                        d_i[i] += s * qq[m, i]
+            else:
+                for m in range(1, n_span):
+                    s = span[m]
+                    if s == 0.0:
+                        continue
+                    u = (k - m) % ns
+                    wp = lag_weight[m] if m < lag_weight.shape[0] else 0.0
+                    tot = 0.0
+                    plain = 0.0
+                    for j in range(n):
+                        tot += c[u, j] * y[m, j]
+                        plain += c[u, j]
+                    if plain == 0.0:
+                        continue
+                    for i in range(n):
+                        rho = x[m, i] * (tot - c[u, i] * y[m, i])
+                        d_i[i] += s * (wp * rho + (1.0 - wp) * plain)
             num = 0.0
             den = 1.0
             for i in range(n):
@@ -500,28 +503,6 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight, v_steps):  # p
             big_c = num / den
             for i in range(n):
                 c[k, i] = o[k, i] * max(1.0 - d_i[i] - s0 * big_c, 0.0) / (1.0 - s0 * o[k, i])
-            # the first sweep's sums are read only by the second's first steps
-            if triplets and (sweep == 1 or k > ns - n_span):
-                sk = 0.0
-                kr = ab % nr
-                for q in range(n_blk):
-                    mass[:] = 0.0
-                    for m2 in range(1 + q * v_steps, min(1 + (q + 1) * v_steps, n_span)):
-                        sm = span[m2]
-                        u2 = (k - m2) % ns
-                        for el in range(n):
-                            mass[el] += sm * c[u2, el] * y[m2, el]
-                    mq = mid[q]
-                    acc = 0.0
-                    for el in range(n):
-                        ca[q, kr, el] = mass[el]
-                        f = c[k, el] / max(1.0 - d_i[el], 1e-12) * x[mq, el]
-                        cz[q, kr, el] = f
-                        cza[q, kr, el] = f * mass[el]
-                        acc += mass[el]
-                    sa[q, kr] = acc
-                    sk += acc
-                sv[kr] = sk
     out = np.zeros(ns)
     for k in range(ns):
         t = 0.0

@@ -283,9 +283,6 @@ def _edges_before_mid(
     return _kernels.window_sums(np.ascontiguousarray(edge), width_s / sol.dt_s)
 
 
-_TRIPLET_BLOCK_S = 0.75e-9
-
-
 def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarray:
     r"""(n, n_steps) SPAD edges the multi-event OR sees.
 
@@ -322,14 +319,13 @@ def expected_multi_event(
     # a writable copy: numba types a read-only array apart (a second compile)
     span = dead_span(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s).copy()
     ws, _ = _window_steps(sol, grid.window_s)
-    lag = np.arange(2 * span.shape[0]) * sol.dt_s
+    # the pair factors' reach: to the first lag where they no longer hold (the freeness
+    # recursion runs back to there), at least the dead time's
+    n_lag = max(int(math.ceil((t_d - p.or_width_s) / sol.dt_s + 0.5)) + 1, span.shape[0])
+    lag = np.arange(n_lag + 1) * sol.dt_s
     lag_weight = np.clip((t_d - p.or_width_s - lag) / sol.dt_s + 0.5, 0.0, 1.0)
-    # the triplet terms' earlier conversions in blocks of ~0.75 ns (an odd number of
-    # steps), the factors at each block's middle: within 4e-5 of the peak of the
-    # step-by-step sum at 250 ps (three lab cases), at 55-65 % of its cost
-    v_steps = 2 * int(_TRIPLET_BLOCK_S / (2.0 * sol.dt_s)) + 1
     conv = _kernels.multi_event_rate(
-        np.ascontiguousarray(edge), np.ascontiguousarray(block), span, ws, lag_weight, v_steps
+        np.ascontiguousarray(edge), np.ascontiguousarray(block), span, ws, lag_weight
     )
     edges = _tdc_bin_edges(grid, tuple(p.dnl_lsb))
     return np.diff(_plain_cumulative(conv, sol.dt_s, edges, ws))

@@ -280,9 +280,12 @@ def _multi_event_rate_by_definition(
     edge: np.ndarray, block: np.ndarray, span: np.ndarray, ws: int, lag_weight: np.ndarray
 ) -> np.ndarray:
     """``_kernels.multi_event_rate`` written out from its docstring's definitions, one
-    SPAD pair and one earlier conversion at a time (slow; no shared sums)."""
+    SPAD pair and one lag at a time, the freeness recursion by memoised calls (slow;
+    no shared sums)."""
     n, ns = edge.shape
     bb = np.minimum(block, 1.0 - 1e-9)
+    n_span = span.size
+    n_w = 1 + max((m for m in range(1, lag_weight.size) if lag_weight[m] > 0.0), default=0)
 
     def rho(i: int, j: int, a: int, t: int) -> float:  # OR edge of i at t given j's at a
         if i == j:
@@ -294,56 +297,57 @@ def _multi_event_rate_by_definition(
     o = np.array([[edge[i, k] * np.prod([1 - bb[j, k] for j in range(n) if j != i])
                    for k in range(ns)] for i in range(n)])  # fmt: skip
     c = np.zeros((n, ns))
-    busy = np.zeros((n, ns))  # D_j(u) = E0_j(u)
     s0 = span[0]
     for sweep in range(2):
         for k in range(ns):
             if k >= ws:
                 c[:, k] = 0.0
                 continue
-            d = np.zeros(n)
-            for m in range(1, span.size):
-                u, wp = (k - m) % ns, lag_weight[m]
-                for i in range(n):
-                    pair = sum(rho(i, j, u, k) * c[j, u] for j in range(n))
-                    d[i] += span[m] * (wp * pair + (1 - wp) * c[:, u].sum())
-                    if sweep == 0:
-                        continue
-                    for j in range(n):  # phi_ji = 1 - (E_ji - E0_j) / (1 - E0_j)
-                        if j == i:
-                            continue
-                        e_diff = 0.0
-                        for m2 in range(1, span.size):
-                            v = (u - m2) % ns
-                            w3 = span[m2] * lag_weight[m + m2]
-                            for el in range(n):
-                                if el != j:
-                                    f = rho(j, el, v, u) * (rho(i, el, v, k) - 1)
-                                    e_diff += w3 * c[el, v] * f
-                        d[i] -= (span[m] * wp * rho(i, j, u, k) * c[j, u]
-                                 / max(1 - busy[j, u], 1e-12) * e_diff)  # fmt: skip
+
+            def conv_given(i: int, m: int, k: int = k) -> float:
+                # conversions at lag m given i's OR edge at k, over Phi_i(m)
+                u = (k - m) % ns
+                wp = lag_weight[m] if m < lag_weight.size else 0.0
+                return sum((wp * rho(i, j, u, k) + 1 - wp) * c[j, u] for j in range(n))
+
+            memo: dict[tuple[int, int], float] = {}
+
+            def phi(i: int, m: int, k: int = k, sweep: int = sweep) -> float:
+                if sweep == 0 or m >= n_w:
+                    return 1.0
+                if (i, m) not in memo:
+                    num = 1 - sum(span[a] * conv_given(i, m + a) * phi(i, m + a)
+                                  for a in range(1, n_span))  # fmt: skip
+                    free = 1 - sum(span[a] * c[:, (k - m - a) % ns].sum() for a in range(n_span))
+                    memo[(i, m)] = num / max(free + s0 * conv_given(i, m), 1e-12)
+                return memo[(i, m)]
+
+            d = np.array([sum(span[m] * conv_given(i, m) * phi(i, m) for m in range(1, n_span))
+                          for i in range(n)])  # fmt: skip
             r = o[:, k] / (1 - s0 * o[:, k])
             big_c = (r * np.maximum(1 - d, 0)).sum() / (1 + s0 * r.sum())
             c[:, k] = o[:, k] * np.maximum(1 - d - s0 * big_c, 0) / (1 - s0 * o[:, k])
-            busy[:, k] = d
     return c.sum(axis=0)
 
 
-@pytest.mark.parametrize(("seed", "ns", "ws"), [(0, 30, 26), (1, 30, 26), (2, 30, 30)])
-def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int) -> None:
+@pytest.mark.parametrize(
+    ("seed", "ns", "ws", "reach"), [(0, 30, 26, 9.5), (1, 30, 26, 9.5), (2, 30, 30, 9.5),
+                                    (3, 30, 26, 3.3)]
+)  # fmt: skip
+def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int, reach: float) -> None:
     """The kernel's shared sums (the pair factors split into per-SPAD parts, the
-    triplet terms' sums over SPADs taken once per earlier conversion, kept for the last
-    dead time only) against the equations written out term by term, on random edges:
-    4 SPADs, 30 steps, a dead time of 5 steps, lag weights falling to 0 within the
-    triplets' reach; and with the whole cycle converting (the first sweep's last steps
-    seen by the second's first)."""
+    freeness recursion over lags with the sums over SPADs taken once per lag) against
+    the equations written out term by term, on random edges: 4 SPADs, 30 steps, a
+    dead time of 5 steps, lag weights falling to 0 beyond the dead time (and, the last
+    case, inside it); and with the whole cycle converting (the first sweep's last
+    steps seen by the second's first)."""
     rng = np.random.default_rng(seed)
     n = 4
     edge = rng.uniform(0.0, 0.25, (n, ns))
     block = rng.uniform(0.0, 0.3, (n, ns))
     span = np.array([0.2, 1.0, 1.0, 1.0, 0.7, 0.1])
-    lag_weight = np.clip(9.5 - np.arange(2 * span.size), 0.0, 1.0)
-    got = _kernels.multi_event_rate(edge, block, span, ws, lag_weight, 1)
+    lag_weight = np.clip(reach - np.arange(12), 0.0, 1.0)
+    got = _kernels.multi_event_rate(edge, block, span, ws, lag_weight)
     ref = _multi_event_rate_by_definition(edge, block, span, ws, lag_weight)
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-14)
     assert np.all(got[ws:] == 0.0) and got[:ws].min() > 0.0
