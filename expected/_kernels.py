@@ -320,7 +320,7 @@ def _step_pair_factors(bb, p_one, k, n_lags, x, y):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def multi_event_rate(edge, block, span, window_steps, lag_weight):  # pragma: no cover - numba
+def multi_event_rate(edge, block, moments, window_steps, lag_weight):  # pragma: no cover - numba
     r"""Expected conversions per step of the multi-event converter (periodic): the OR
     stream's pair correlation, and the converter's freeness conditioned on the edge.
 
@@ -397,6 +397,9 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight):  # pragma: no
     for k in range(ns):
         for j in range(n):
             bb[k, j] = min(block[j, k], 1.0 - 1e-9)
+    span = moments[0]
+    span1 = moments[1]
+    kap = moments[2]
     n_span = span.shape[0]
     m0 = n_span  # the first lag with a share of the dead time
     for m in range(n_span - 1, 0, -1):
@@ -427,7 +430,7 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight):  # pragma: no
     d_i = np.zeros(n)
     s0 = span[0]
     for sweep in range(2):
-        full = sweep == 1 and n_w > m0
+        full = sweep == 1
         for k in range(ns):
             if k >= window_steps:
                 c[k, :] = 0.0
@@ -456,7 +459,7 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight):  # pragma: no
                             pq[m, i] = cc
                     for i in range(n):
                         qq[m, i] = pq[m, i]  # Phi = 1 where the factors do not hold
-                if seen > 0.0:
+                if seen > 0.0 and n_w > m0:
                     # Phi_i(m) from the deepest lag with pair factors to the shallowest
                     for m in range(n_w - 1, m0 - 1, -1):
                         g = 1.0
@@ -473,10 +476,21 @@ def multi_event_rate(edge, block, span, window_steps, lag_weight):  # pragma: no
                         for i in range(n):
                             phi = acc[i] / max(g + s0 * pq[m, i], 1e-12)
                             qq[m, i] = pq[m, i] * phi
+                # second order in the step: the edge's and the conversions' slopes
+                for i in range(n):
+                    ok = o[k, i]
+                    acc[i] = 0.0
+                    if ok > 0.0:
+                        acc[i] = (o[(k + 1) % ns, i] - o[(k - 1) % ns, i]) / (2.0 * ok)
                 for m in range(m0, n_span):
                     s = span[m]
+                    s1 = span1[m]
+                    sk = 0.0
+                    if cs[m] > 0.0:
+                        up = cs[m - 1] if m > 1 else cs[m]
+                        sk = kap[m] * (up - cs[m + 1]) / ((2.0 if m > 1 else 1.0) * cs[m])
                     for i in range(n):
-                        d_i[i] += s * qq[m, i]
+                        d_i[i] += (s + s1 * acc[i] + sk) * qq[m, i]
             else:
                 for m in range(1, n_span):
                     s = span[m]

@@ -270,6 +270,38 @@ def dead_span(dt_s: float, lo_s: float, hi_s: float) -> np.ndarray:
     return _readonly(ov.mean(axis=0))
 
 
+@functools.lru_cache(maxsize=64)
+def dead_span_moments(dt_s: float, lo_s: float, hi_s: float) -> np.ndarray:
+    r"""(3, m): :func:`dead_span` and its first moments, for densities linear within a
+    step: row 0 the share :math:`E[h - l]` of step ``k - m`` inside ``(t - hi, t -
+    lo)``, row 1 :math:`E[(\tau - \tfrac12)(h - l)]`, row 2 :math:`E[(h^2 - l^2)/2 -
+    (h - l)/2]`, with ``[l, h]`` the part inside in that step's own unit coordinate
+    and :math:`\tau` the place of ``t`` in step ``k`` (64-point average). A density
+    ``f(t) = f_k (1 + a (tau - 1/2))`` at the edge and ``g = g_j + g'_j (sigma - 1/2)``
+    in the earlier step give the step average of ``f(t) int g`` as ``f_k`` times
+    ``row0 g_j + a row1 g_j + row2 g'_j`` (second order in the step); read-only, cached.
+
+    >>> dead_span_moments(1.0, 0.0, 1.0).round(4)
+    array([[ 0.5   ,  0.5   ,  0.    ],
+           [ 0.0833, -0.0833,  0.    ],
+           [-0.0833,  0.0833,  0.    ]])
+    """
+    if hi_s <= lo_s:
+        return _readonly(np.zeros((3, 1)))
+    m = np.arange(int(math.ceil(hi_s / dt_s)) + 2)
+    tau = (np.arange(64) + 0.5) / 64
+    u = tau * dt_s
+    a = u[:, None] - hi_s
+    b = u[:, None] - lo_s
+    s0 = -m[None, :] * dt_s
+    lo = np.clip((np.maximum(a, s0) - s0) / dt_s, 0.0, 1.0)
+    hi = np.clip((np.minimum(b, s0 + dt_s) - s0) / dt_s, 0.0, 1.0)
+    ov = np.clip(hi - lo, 0.0, None)
+    hi = lo + ov
+    mom = np.stack([ov, (tau[:, None] - 0.5) * ov, 0.5 * (hi * hi - lo * lo) - 0.5 * ov])
+    return _readonly(mom.mean(axis=1))
+
+
 def _readonly(x: np.ndarray) -> np.ndarray:
     x.flags.writeable = False
     return x
@@ -303,6 +335,57 @@ def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarr
     return np.clip(edge, 0.0, None)
 
 
+def _or_quadrature(
+    sol: MacroPixelSolution, width_s: float, edge: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""The OR's blocking within a step to second order in the step: ``(edge', block)``.
+
+    ``block`` (n, n_steps): each SPAD's expected edges :math:`B_k` in the OR width
+    before the step's middle, from the periodic cubic spline of its cumulative edges
+    (``periodic_cumulative``; the sum of uniform steps is first order: its half steps
+    at the window's ends miss the density's slope, -0.10 % of a dark 50-photon
+    pulse's OR edges at 250 ps). ``edge'``: the edges times the step average of the
+    blocking over the step's mid value, so that ``edge' * prod_{k != i} (1 - block)``
+    is :math:`\int e_i(t) \prod_{k 
+e i} (1 - B_k(t))\,dt` over the step, with each
+    quantity linear within the step (slopes from the neighbouring steps,
+    :math:`	au` the place in the step, :math:`eta_k = dB_k/d	au = e_k(t) - e_k(t - w)`):
+
+    .. math:: rac{e'_i}{e_i} = 1 - rac{lpha_i S_i}{12}
+              + rac{S_i^2 - \sum_{k 
+e i} s_k^2}{24} - \sum_{k 
+e i} rac{eta'_k}{24 (1 - B_k)},
+              \qquad s_k = rac{eta_k}{1 - B_k},\ S_i = \sum_{k 
+e i} s_k,
+
+    :math:`lpha_i` the relative slope of :math:`e_i`, the last term the window's
+    curvature (:math:`eta'_k = e_k'(t) - e_k'(t - w)`). With it the dark 50-photon
+    case's conversions at 250 ps are within 0.01 % of those at 62.5 ps (before: 0.23 %
+    low, the closure's s22 "bias" there).
+    """
+    n = sol.n_steps
+    mid = (np.arange(n) + 0.5) * sol.dt_s
+    block = periodic_cumulative(edge, sol.dt_s, mid) - periodic_cumulative(
+        edge, sol.dt_s, mid - width_s
+    )
+    block = np.clip(block, 0.0, 1.0 - 1e-9)
+    lag = np.arange(n) - width_s / sol.dt_s  # the step values at t - w, linear between
+    i0 = np.floor(lag).astype(np.int64)
+    f = lag - i0
+    i0 %= n
+
+    def at_lag(v: np.ndarray) -> np.ndarray:
+        return v[:, i0] * (1.0 - f) + v[:, (i0 + 1) % n] * f
+
+    slope = 0.5 * (np.roll(edge, -1, axis=1) - np.roll(edge, 1, axis=1))
+    s = (edge - at_lag(edge)) / (1.0 - block)
+    big_s = s.sum(axis=0) - s
+    s2 = (s * s).sum(axis=0) - s * s
+    curv = (slope - at_lag(slope)) / (24.0 * (1.0 - block))
+    factor = 1.0 + (big_s * big_s - s2) / 24.0 - (curv.sum(axis=0) - curv)
+    return np.clip(edge * factor - slope * big_s / 12.0, 0.0, None), block
+
+
 def expected_multi_event(
     sol: MacroPixelSolution, p: MultiEventParams | TdcParams, grid: BinGrid
 ) -> np.ndarray:
@@ -313,11 +396,13 @@ def expected_multi_event(
     # (each SPAD's edges >= t_d apart); beyond it the kernel falls back to first order
     t_d = sol.spad.dead_time_s if sol.spad is not None else 0.0
     edge = _multi_event_edges(sol, p)
-    block = (
-        _edges_before_mid(sol, p.or_width_s, edge) if p.or_width_s > 0.0 else np.zeros_like(edge)
-    )
+    if p.or_width_s > 0.0:
+        edge, block = _or_quadrature(sol, p.or_width_s, edge)
+    else:
+        block = np.zeros_like(edge)
     # a writable copy: numba types a read-only array apart (a second compile)
-    span = dead_span(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s).copy()
+    moments = dead_span_moments(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s).copy()
+    span = moments[0].copy()
     ws, _ = _window_steps(sol, grid.window_s)
     # the pair factors' reach: to the first lag where they no longer hold (the freeness
     # recursion runs back to there), at least the dead time's
@@ -325,7 +410,7 @@ def expected_multi_event(
     lag = np.arange(n_lag + 1) * sol.dt_s
     lag_weight = np.clip((t_d - p.or_width_s - lag) / sol.dt_s + 0.5, 0.0, 1.0)
     conv = _kernels.multi_event_rate(
-        np.ascontiguousarray(edge), np.ascontiguousarray(block), span, ws, lag_weight
+        np.ascontiguousarray(edge), np.ascontiguousarray(block), moments, ws, lag_weight
     )
     edges = _tdc_bin_edges(grid, tuple(p.dnl_lsb))
     return np.diff(_plain_cumulative(conv, sol.dt_s, edges, ws))

@@ -347,7 +347,8 @@ def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int, reach
     block = rng.uniform(0.0, 0.3, (n, ns))
     span = np.array([0.2, 1.0, 1.0, 1.0, 0.7, 0.1])
     lag_weight = np.clip(reach - np.arange(12), 0.0, 1.0)
-    got = _kernels.multi_event_rate(edge, block, span, ws, lag_weight)
+    moments = np.stack([span, np.zeros_like(span), np.zeros_like(span)])
+    got = _kernels.multi_event_rate(edge, block, moments, ws, lag_weight)
     ref = _multi_event_rate_by_definition(edge, block, span, ws, lag_weight)
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-14)
     assert np.all(got[ws:] == 0.0) and got[:ws].min() > 0.0
