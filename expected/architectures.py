@@ -341,10 +341,9 @@ def _or_quadrature(
     r"""The OR's blocking within a step to second order in the step: ``(edge', block)``.
 
     ``block`` (n, n_steps): each SPAD's expected edges :math:`B_k` in the OR width
-    before the step's middle, from the periodic cubic spline of its cumulative edges
-    (``periodic_cumulative``; the sum of uniform steps is first order: its half steps
-    at the window's ends miss the density's slope, -0.10 % of a dark 50-photon
-    pulse's OR edges at 250 ps). ``edge'``: the edges times the step average of the
+    before the step's middle, the edges linear within each step (the sum of uniform
+    steps is first order: its part steps at the window's ends miss the density's
+    slope, -0.10 % of a dark 50-photon pulse's OR edges at 250 ps). ``edge'``: the edges times the step average of the
     blocking over the step's mid value, so that ``edge' * prod_{k != i} (1 - block)``
     is :math:`\int e_i(t) \prod_{k 
 e i} (1 - B_k(t))\,dt` over the step, with each
@@ -364,20 +363,28 @@ e i} s_k,
     low, the closure's s22 "bias" there).
     """
     n = sol.n_steps
-    mid = (np.arange(n) + 0.5) * sol.dt_s
-    block = periodic_cumulative(edge, sol.dt_s, mid) - periodic_cumulative(
-        edge, sol.dt_s, mid - width_s
-    )
+    w = width_s / sol.dt_s
+    slope = 0.5 * (np.roll(edge, -1, axis=1) - np.roll(edge, 1, axis=1))
+    # the window (k + 1/2 - w, k + 1/2): uniform steps (window_sums) and each end
+    # step's slope, int_l^h (sigma - 1/2) d sigma over its part [l, h] inside
+    block = _kernels.window_sums(np.ascontiguousarray(edge), w)
+    lo = 0.5 - w
+    j = math.floor(lo)
+    f = lo - j
+    k = np.arange(n)
+    if j == 0:
+        block = block + slope * (0.5 * (0.25 - f * f) - 0.5 * (0.5 - f))
+    else:
+        block = block - slope / 8.0 + slope[:, (k + j) % n] * (0.5 * f * (1.0 - f))
     block = np.clip(block, 0.0, 1.0 - 1e-9)
-    lag = np.arange(n) - width_s / sol.dt_s  # the step values at t - w, linear between
+    lag = k - w  # the step values at t - w, linear between
     i0 = np.floor(lag).astype(np.int64)
-    f = lag - i0
+    g = lag - i0
     i0 %= n
 
     def at_lag(v: np.ndarray) -> np.ndarray:
-        return v[:, i0] * (1.0 - f) + v[:, (i0 + 1) % n] * f
+        return v[:, i0] * (1.0 - g) + v[:, (i0 + 1) % n] * g
 
-    slope = 0.5 * (np.roll(edge, -1, axis=1) - np.roll(edge, 1, axis=1))
     s = (edge - at_lag(edge)) / (1.0 - block)
     big_s = s.sum(axis=0) - s
     s2 = (s * s).sum(axis=0) - s * s

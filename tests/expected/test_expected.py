@@ -277,11 +277,12 @@ def test_a_lone_spad_loses_no_edge_to_the_multi_event_converter() -> None:
 
 
 def _multi_event_rate_by_definition(
-    edge: np.ndarray, block: np.ndarray, span: np.ndarray, ws: int, lag_weight: np.ndarray
+    edge: np.ndarray, block: np.ndarray, moments: np.ndarray, ws: int, lag_weight: np.ndarray
 ) -> np.ndarray:
     """``_kernels.multi_event_rate`` written out from its docstring's definitions, one
     SPAD pair and one lag at a time, the freeness recursion by memoised calls (slow;
     no shared sums)."""
+    span, span1, kap = moments
     n, ns = edge.shape
     bb = np.minimum(block, 1.0 - 1e-9)
     n_span = span.size
@@ -322,7 +323,21 @@ def _multi_event_rate_by_definition(
                     memo[(i, m)] = num / max(free + s0 * conv_given(i, m), 1e-12)
                 return memo[(i, m)]
 
-            d = np.array([sum(span[m] * conv_given(i, m) * phi(i, m) for m in range(1, n_span))
+            def share(i: int, m: int, k: int = k, sweep: int = sweep) -> float:
+                # the dead time's share of lag m, second order in the step (sweep 1)
+                if sweep == 0:
+                    return float(span[m])
+                ok = o[i, k]
+                a_i = (o[i, (k + 1) % ns] - o[i, (k - 1) % ns]) / (2 * ok) if ok > 0 else 0.0
+                cm = c[:, (k - m) % ns].sum()
+                if cm == 0.0:
+                    return float(span[m] + a_i * span1[m])
+                up = c[:, (k - m + 1) % ns].sum() if m > 1 else cm
+                r_c = (up - c[:, (k - m - 1) % ns].sum()) / ((2 if m > 1 else 1) * cm)
+                return float(span[m] + a_i * span1[m] + kap[m] * r_c)
+
+            d = np.array([sum(share(i, m) * conv_given(i, m) * phi(i, m)
+                              for m in range(1, n_span) if span[m] > 0)
                           for i in range(n)])  # fmt: skip
             r = o[:, k] / (1 - s0 * o[:, k])
             big_c = (r * np.maximum(1 - d, 0)).sum() / (1 + s0 * r.sum())
@@ -337,19 +352,19 @@ def _multi_event_rate_by_definition(
 def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int, reach: float) -> None:
     """The kernel's shared sums (the pair factors split into per-SPAD parts, the
     freeness recursion over lags with the sums over SPADs taken once per lag) against
-    the equations written out term by term, on random edges: 4 SPADs, 30 steps, a
-    dead time of 5 steps, lag weights falling to 0 beyond the dead time (and, the last
-    case, inside it); and with the whole cycle converting (the first sweep's last
-    steps seen by the second's first)."""
+    the equations written out term by term, on random edges and step moments: 4 SPADs,
+    30 steps, a dead time of 5 steps, lag weights falling to 0 beyond the dead time
+    (and, the last case, inside it); and with the whole cycle converting (the first
+    sweep's last steps seen by the second's first)."""
     rng = np.random.default_rng(seed)
     n = 4
     edge = rng.uniform(0.0, 0.25, (n, ns))
     block = rng.uniform(0.0, 0.3, (n, ns))
     span = np.array([0.2, 1.0, 1.0, 1.0, 0.7, 0.1])
+    moments = np.stack([span, rng.uniform(-0.1, 0.1, 6), rng.uniform(-0.1, 0.1, 6)])
     lag_weight = np.clip(reach - np.arange(12), 0.0, 1.0)
-    moments = np.stack([span, np.zeros_like(span), np.zeros_like(span)])
     got = _kernels.multi_event_rate(edge, block, moments, ws, lag_weight)
-    ref = _multi_event_rate_by_definition(edge, block, span, ws, lag_weight)
+    ref = _multi_event_rate_by_definition(edge, block, moments, ws, lag_weight)
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-14)
     assert np.all(got[ws:] == 0.0) and got[:ws].min() > 0.0
 
