@@ -11,7 +11,7 @@ parameters. ``--case``:
   light, ``first_photon``;
 - ``multi_event``: white 99 % and black 10 % planes at 1.5-5 m in five steps under room
   light, ``multi_event`` (the converter beyond first order, ``expected._kernels.
-  multi_event_rate``: the white runs keep its triplet terms on).
+  multi_event_rate``: its pair factors and freeness recursion).
 
     python benchmarks/bench_calibrate_speed.py [--case multi_event] [--workers 2]
         [--file F.h5] [--keep F.h5]

@@ -34,10 +34,16 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   conversions before the edge are weighted with the OR stream's pair
   correlation to it (the SPAD that converted is dead through the converter's
   dead time, exact for independent SPADs with ``d + w <= t_d``), and the
-  converter's freeness at each of them is conditioned on the later edge too
-  (a triplet closure, ``2 d + w <= t_d``); ``_kernels.multi_event_rate``.
+  converter's freeness at each of them is conditioned on the later edge too,
+  by the converter's own recursion in the system conditioned on that edge, back
+  to where the pair factors end (exact for a stationary Poisson OR stream and at
+  a pulse's first conversion); ``_kernels.multi_event_rate``. Second order in
+  the chain step: the OR's blocking and the dead time's shares averaged over the
+  step with the densities' slopes (``_or_quadrature``, ``dead_span_moments``).
   Crosstalk edges within the OR width or dead time of their source add
-  nothing, but leave their target dead (``_multi_event_edges``).
+  nothing, but leave their target dead (``_multi_event_edges``; the source's and
+  target's correlation after a conversion is left out: 0.2 % low with Table II
+  crosstalk at 10 and 100 klux, docs/expected.md).
 - ``coincidence``: the comparator rises on an edge of SPAD :math:`i` when
   exactly :math:`k-1` other SPADs have a window open (Poisson-binomial: exact
   for independent SPADs with dead time >= the window); with one conversion
@@ -342,25 +348,24 @@ def _or_quadrature(
 
     ``block`` (n, n_steps): each SPAD's expected edges :math:`B_k` in the OR width
     before the step's middle, the edges linear within each step (the sum of uniform
-    steps is first order: its part steps at the window's ends miss the density's
-    slope, -0.10 % of a dark 50-photon pulse's OR edges at 250 ps). ``edge'``: the edges times the step average of the
-    blocking over the step's mid value, so that ``edge' * prod_{k != i} (1 - block)``
-    is :math:`\int e_i(t) \prod_{k 
-e i} (1 - B_k(t))\,dt` over the step, with each
-    quantity linear within the step (slopes from the neighbouring steps,
-    :math:`	au` the place in the step, :math:`eta_k = dB_k/d	au = e_k(t) - e_k(t - w)`):
+    steps is first order: its end steps miss the density's slope, -0.10 % of a dark
+    50-photon pulse's OR edges at 250 ps). ``edge'``: the edges times the step
+    average of the blocking over its value at the step's middle, so that
+    ``edge' * prod_{k != i} (1 - block)`` is :math:`\int e_i(t) \prod_{k \ne i}
+    (1 - B_k(t))\,dt` over the step, each quantity linear within the step (slopes
+    from the neighbouring steps; :math:`\tau` the place in the step, :math:`\beta_k =
+    dB_k/d\tau = e_k(t) - e_k(t - w)`, :math:`s_k = \beta_k / (1 - B_k)`,
+    :math:`S_i = \sum_{k \ne i} s_k`, :math:`\alpha_i` the relative slope of
+    :math:`e_i`):
 
-    .. math:: rac{e'_i}{e_i} = 1 - rac{lpha_i S_i}{12}
-              + rac{S_i^2 - \sum_{k 
-e i} s_k^2}{24} - \sum_{k 
-e i} rac{eta'_k}{24 (1 - B_k)},
-              \qquad s_k = rac{eta_k}{1 - B_k},\ S_i = \sum_{k 
-e i} s_k,
+    .. math:: \frac{e'_i}{e_i} = 1 - \frac{\alpha_i S_i}{12}
+              + \frac{S_i^2 - \sum_{k \ne i} s_k^2}{24}
+              - \sum_{k \ne i} \frac{\beta'_k}{24 (1 - B_k)},
 
-    :math:`lpha_i` the relative slope of :math:`e_i`, the last term the window's
-    curvature (:math:`eta'_k = e_k'(t) - e_k'(t - w)`). With it the dark 50-photon
-    case's conversions at 250 ps are within 0.01 % of those at 62.5 ps (before: 0.23 %
-    low, the closure's s22 "bias" there).
+    the last term the window's curvature (:math:`\beta'_k = e'_k(t) - e'_k(t - w)`).
+    With it and :func:`dead_span_moments` the dark 50-photon case's conversions at
+    250 ps are within 0.004 % of those at 31 ps (before: 0.23 % low, most of s22's
+    "closure bias" there).
     """
     n = sol.n_steps
     w = width_s / sol.dt_s

@@ -313,7 +313,7 @@ def _multi_event_rate_by_definition(
 
             memo: dict[tuple[int, int], float] = {}
 
-            def phi(i: int, m: int, k: int = k, sweep: int = sweep) -> float:
+            def phi(i: int, m: int, k: int = k, sweep: int = sweep, memo: dict = memo) -> float:
                 if sweep == 0 or m >= n_w:
                     return 1.0
                 if (i, m) not in memo:
@@ -394,6 +394,44 @@ def test_multi_event_beyond_first_order_in_the_converter_dead_time(label: str) -
     assert c.chi2_dof < chi2_max and abs(c.total_rel) < total_tol, c
     if bg == 0.0:  # at 100 klux the centroid of 10-45 ns is the background's (+4.4 s, 37 ps)
         assert abs(c.centroid_sigma) < 4.0, c
+
+
+# s23: the totals within the Monte-Carlo's error where s22's model was 3.5-8 sigma low
+# (docs/expected.md, "The closure's bias"): the freeness given the later edge from the
+# converter's own recursion (100 klux: -0.24 -> -0.03 %, passive 5 photons -0.30 ->
+# -0.01 %) and the OR blocking and dead-time shares second order in the step (dark 50
+# photons -0.30 -> -0.05 %). 60 x 3000 cycles, a seed of their own: main at 00ff20c
+# fails all three (-0.43, -0.28, -0.32 %: 6.4, 8.0, 9.0 sigma), this model -0.18, -0.07,
+# -0.03 % (2.7, 2.0, 0.8 sigma).
+TOTALS = {
+    "nonparalyzable_dark_50": (_spad("nonparalyzable"), 0.0, 50.0),
+    "nonparalyzable_100klux_50": (_spad("nonparalyzable"), 1.8e7, 50.0),
+    "passive_100klux_5": (_spad("passive"), 1.8e7, 5.0),
+}
+
+
+@pytest.mark.parametrize("label", sorted(TOTALS))
+def test_multi_event_totals_within_the_monte_carlo_error(label: str) -> None:
+    spad, bg, mu = TOTALS[label]
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=mu, delay_s=20e-9,
+                         background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    n = 3000
+    mc = monte_carlo_batches(flux, spad, TDC, ["multi_event"], n_cycles=n, n_batches=60, seed=23)
+    tot = mc["multi_event"].sum(axis=1)
+    err = tot.std(ddof=1) / np.sqrt(tot.size)
+    ex = expected_histograms(flux, spad, TDC, ["multi_event"], n_cycles=n)["multi_event"]
+    assert abs(ex.sum() - tot.mean()) < 4.0 * err, (ex.sum() / tot.mean() - 1, err / tot.mean())
+
+
+def test_multi_event_is_second_order_in_the_chain_step() -> None:
+    """A bright dark pulse (50 photons, each SPAD fires about once in it): the model at
+    250 ps steps within 0.02 % of its value at 31.25 ps (uniform steps: 0.23 % low)."""
+    spad = _spad("nonparalyzable")
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=50.0, delay_s=20e-9,
+                         weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    coarse = expected_histograms(flux, spad, TDC, ["multi_event"])["multi_event"].sum()
+    fine = expected_histograms(flux, spad, TDC, ["multi_event"], max_step_s=31.25e-12)
+    assert abs(coarse / fine["multi_event"].sum() - 1.0) < 2e-4
 
 
 def test_sst_saturation_needs_the_distribution_not_the_mean() -> None:
