@@ -425,7 +425,30 @@ def multi_event_rate(edge, block, moments, window_steps, lag_weight):  # pragma:
     c = np.zeros((ns, n))
     pq = np.zeros((n_q, n))  # conversions at lag m given i's edge, over Phi_i(m)
     qq = np.zeros((n_q, n))  # pq * Phi
-    cs = np.zeros(n_q)
+    sq = np.zeros((n_q + 1, n))  # suffix sums of qq over the lags
+    cs = np.zeros(n_q + 1)
+    # the dead time's run of whole steps (shares exactly 1, summed from sq) and the
+    # other lags with a share (each weighted)
+    a1 = 1
+    a2 = 0
+    a = 1
+    while a < n_span:
+        if span[a] == 1.0:
+            b = a
+            while b + 1 < n_span and span[b + 1] == 1.0:
+                b += 1
+            if b - a > a2 - a1:
+                a1 = a
+                a2 = b
+            a = b + 1
+        else:
+            a += 1
+    special = np.zeros(n_span, np.int64)
+    n_sp = 0
+    for a in range(1, n_span):
+        if span[a] != 0.0 and not (a1 <= a <= a2):
+            special[n_sp] = a
+            n_sp += 1
     acc = np.zeros(n)
     d_i = np.zeros(n)
     s0 = span[0]
@@ -439,7 +462,7 @@ def multi_event_rate(edge, block, moments, window_steps, lag_weight):  # pragma:
             d_i[:] = 0.0
             if full:
                 seen = 0.0
-                for m in range(1, n_q):
+                for m in range(max(m0 - 1, 1), n_q):  # the lags D and Phi read
                     u = (k - m) % ns
                     cc = 0.0
                     for j in range(n):
@@ -460,22 +483,27 @@ def multi_event_rate(edge, block, moments, window_steps, lag_weight):  # pragma:
                     for i in range(n):
                         qq[m, i] = pq[m, i]  # Phi = 1 where the factors do not hold
                 if seen > 0.0 and n_w > m0:
-                    # Phi_i(m) from the deepest lag with pair factors to the shallowest
+                    # Phi_i(m) from the deepest lag with pair factors to the shallowest;
+                    # the window's run of whole steps from suffix sums of qq
+                    sq[n_q, :] = 0.0
+                    for m in range(n_q - 1, n_w - 1, -1):
+                        for i in range(n):
+                            sq[m, i] = sq[m + 1, i] + qq[m, i]
                     for m in range(n_w - 1, m0 - 1, -1):
                         g = 1.0
                         for a in range(n_span):
-                            if m + a < n_q:
-                                g -= span[a] * cs[m + a]
-                        acc[:] = 1.0
-                        for a in range(1, n_span):
-                            s = span[a]
-                            if s == 0.0 or m + a >= n_q:
-                                continue
+                            g -= span[a] * cs[m + a]
+                        for i in range(n):
+                            acc[i] = 1.0 - (sq[m + a1, i] - sq[m + a2 + 1, i])
+                        for q in range(n_sp):
+                            a = special[q]
+                            sa = span[a]
                             for i in range(n):
-                                acc[i] -= s * qq[m + a, i]
+                                acc[i] -= sa * qq[m + a, i]
                         for i in range(n):
                             phi = acc[i] / max(g + s0 * pq[m, i], 1e-12)
                             qq[m, i] = pq[m, i] * phi
+                            sq[m, i] = sq[m + 1, i] + qq[m, i]
                 # second order in the step: the edge's and the conversions' slopes
                 for i in range(n):
                     ok = o[k, i]
