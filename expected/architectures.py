@@ -41,9 +41,9 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   the chain step: the OR's blocking and the dead time's shares averaged over the
   step with the densities' slopes (``_or_quadrature``, ``dead_span_moments``).
   Crosstalk edges within the OR width or dead time of their source add
-  nothing, but leave their target dead (``_multi_event_edges``; the source's and
-  target's correlation after a conversion is left out: 0.2 % low with Table II
-  crosstalk at 10 and 100 klux, docs/expected.md).
+  nothing, but leave their target dead (``_multi_event_edges``, first order; the
+  SPADs' correlations through crosstalk are left out: totals 0.2-0.4 % low with
+  Table II crosstalk at 10 and 100 klux, docs/expected.md).
 - ``coincidence``: the comparator rises on an edge of SPAD :math:`i` when
   exactly :math:`k-1` other SPADs have a window open (Poisson-binomial: exact
   for independent SPADs with dead time >= the window); with one conversion
