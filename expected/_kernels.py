@@ -326,9 +326,14 @@ def multi_event_rate(edge, block, moments, window_steps, lag_weight):  # pragma:
 
     ``edge`` (n, n_steps): rising-edge probability of each SPAD per step; ``block``
     (n, n_steps): expected edges of each SPAD in the OR pulse width ``w`` before the
-    step's middle; ``span[m]``: the share of step ``k - m`` inside ``(t - d, t - w)``,
-    averaged over the edge's place in step ``k`` (``d`` the converter dead time);
-    only steps ``k < window_steps`` convert; ``lag_weight[m]``: how far the pair
+    step's middle; ``moments`` (3, m): ``span = moments[0]``, the share of step ``k -
+    m`` inside ``(t - d, t - w)`` averaged over the edge's place in step ``k`` (``d``
+    the converter dead time), and its first moments (``architectures.
+    dead_span_moments``): the share of lag ``m`` in the second sweep is ``span[m] +
+    a_i moments[1, m] + moments[2, m] r(k - m)``, ``a_i`` the relative slope of
+    ``o_i`` at step ``k`` and ``r`` that of the conversions at the earlier step
+    (central differences; second order in the step); only steps ``k <
+    window_steps`` convert; ``lag_weight[m]``: how far the pair
     factors hold at a lag of ``m`` steps (1 while ``m dt + w`` is within the SPADs'
     dead time ``t_d``, 0 beyond, linear across one step); it must reach the first lag
     where it is 0, or its end is taken as that lag.
