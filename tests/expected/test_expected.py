@@ -371,10 +371,11 @@ def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int, reach
 
 # Beyond the first-order converter: several SPAD edges per converter dead time
 # (docs/expected.md, "Where the model is first order"). 20 x 3000 cycles, a seed of
-# its own. Measured on 60 x 3000 cycles: dark 50 photons chi2/dof 1.04-1.31, totals
-# -0.27 .. -0.34 % (Monte-Carlo error 0.07-0.08 %); Table II dark 1.77 (the crosstalk
-# first order); 100 klux totals -0.11 .. -0.26 % (error 0.04 %). The first-order
-# converter gave 13.2-18.4, 28.8 and -0.77 .. -0.86 % on the same batches.
+# its own. Measured on 60 x 3000 cycles (s22's triplet closure): dark 50 photons
+# chi2/dof 1.04-1.31, totals -0.27 .. -0.34 % (Monte-Carlo error 0.07-0.08 %); Table II
+# dark 1.77 (the crosstalk first order); 100 klux totals -0.11 .. -0.26 % (error
+# 0.04 %); s23's model: below, test_multi_event_totals_within_the_monte_carlo_error.
+# The first-order converter gave 13.2-18.4, 28.8 and -0.77 .. -0.86 % on the same batches.
 BRIGHT = {
     "paralyzable_dark_50": (_spad("paralyzable"), 0.0, 50.0, 1.6, 0.01),
     "passive_table_ii_dark_50": (_spad("passive", **TABLE_II), 0.0, 50.0, 2.5, 0.01),
