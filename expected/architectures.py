@@ -34,10 +34,16 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   conversions before the edge are weighted with the OR stream's pair
   correlation to it (the SPAD that converted is dead through the converter's
   dead time, exact for independent SPADs with ``d + w <= t_d``), and the
-  converter's freeness at each of them is conditioned on the later edge too
-  (a triplet closure, ``2 d + w <= t_d``); ``_kernels.multi_event_rate``.
+  converter's freeness at each of them is conditioned on the later edge too,
+  by the converter's own recursion in the system conditioned on that edge, back
+  to where the pair factors end (exact for a stationary Poisson OR stream and at
+  a pulse's first conversion); ``_kernels.multi_event_rate``. Second order in
+  the chain step: the OR's blocking and the dead time's shares averaged over the
+  step with the densities' slopes (``_or_quadrature``, ``dead_span_moments``).
   Crosstalk edges within the OR width or dead time of their source add
-  nothing, but leave their target dead (``_multi_event_edges``).
+  nothing, but leave their target dead (``_multi_event_edges``, first order; the
+  SPADs' correlations through crosstalk are left out: totals 0.2-0.4 % low with
+  Table II crosstalk at 10 and 100 klux, docs/expected.md).
 - ``coincidence``: the comparator rises on an edge of SPAD :math:`i` when
   exactly :math:`k-1` other SPADs have a window open (Poisson-binomial: exact
   for independent SPADs with dead time >= the window); with one conversion
@@ -270,6 +276,38 @@ def dead_span(dt_s: float, lo_s: float, hi_s: float) -> np.ndarray:
     return _readonly(ov.mean(axis=0))
 
 
+@functools.lru_cache(maxsize=64)
+def dead_span_moments(dt_s: float, lo_s: float, hi_s: float) -> np.ndarray:
+    r"""(3, m): :func:`dead_span` and its first moments, for densities linear within a
+    step: row 0 the share :math:`E[h - l]` of step ``k - m`` inside ``(t - hi, t -
+    lo)``, row 1 :math:`E[(\tau - \tfrac12)(h - l)]`, row 2 :math:`E[(h^2 - l^2)/2 -
+    (h - l)/2]`, with ``[l, h]`` the part inside in that step's own unit coordinate
+    and :math:`\tau` the place of ``t`` in step ``k`` (64-point average). A density
+    ``f(t) = f_k (1 + a (tau - 1/2))`` at the edge and ``g = g_j + g'_j (sigma - 1/2)``
+    in the earlier step give the step average of ``f(t) int g`` as ``f_k`` times
+    ``row0 g_j + a row1 g_j + row2 g'_j`` (second order in the step); read-only, cached.
+
+    >>> dead_span_moments(1.0, 0.0, 1.0).round(4)
+    array([[ 0.5   ,  0.5   ,  0.    ],
+           [ 0.0833, -0.0833,  0.    ],
+           [-0.0833,  0.0833,  0.    ]])
+    """
+    if hi_s <= lo_s:
+        return _readonly(np.zeros((3, 1)))
+    m = np.arange(int(math.ceil(hi_s / dt_s)) + 2)
+    tau = (np.arange(64) + 0.5) / 64
+    u = tau * dt_s
+    a = u[:, None] - hi_s
+    b = u[:, None] - lo_s
+    s0 = -m[None, :] * dt_s
+    lo = np.clip((np.maximum(a, s0) - s0) / dt_s, 0.0, 1.0)
+    hi = np.clip((np.minimum(b, s0 + dt_s) - s0) / dt_s, 0.0, 1.0)
+    ov = np.clip(hi - lo, 0.0, None)
+    hi = lo + ov
+    mom = np.stack([ov, (tau[:, None] - 0.5) * ov, 0.5 * (hi * hi - lo * lo) - 0.5 * ov])
+    return _readonly(mom.mean(axis=1))
+
+
 def _readonly(x: np.ndarray) -> np.ndarray:
     x.flags.writeable = False
     return x
@@ -281,9 +319,6 @@ def _edges_before_mid(
     """(n, n_steps): expected edges of each SPAD in (t_mid - width, t_mid)."""
     edge = sol.edge if edge is None else edge
     return _kernels.window_sums(np.ascontiguousarray(edge), width_s / sol.dt_s)
-
-
-_TRIPLET_BLOCK_S = 0.75e-9
 
 
 def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarray:
@@ -306,6 +341,63 @@ def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarr
     return np.clip(edge, 0.0, None)
 
 
+def _or_quadrature(
+    sol: MacroPixelSolution, width_s: float, edge: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""The OR's blocking within a step to second order in the step: ``(edge', block)``.
+
+    ``block`` (n, n_steps): each SPAD's expected edges :math:`B_k` in the OR width
+    before the step's middle, the edges linear within each step (the sum of uniform
+    steps is first order: its end steps miss the density's slope, -0.10 % of a dark
+    50-photon pulse's OR edges at 250 ps). ``edge'``: the edges times the step
+    average of the blocking over its value at the step's middle, so that
+    ``edge' * prod_{k != i} (1 - block)`` is :math:`\int e_i(t) \prod_{k \ne i}
+    (1 - B_k(t))\,dt` over the step, each quantity linear within the step (slopes
+    from the neighbouring steps; :math:`\tau` the place in the step, :math:`\beta_k =
+    dB_k/d\tau = e_k(t) - e_k(t - w)`, :math:`s_k = \beta_k / (1 - B_k)`,
+    :math:`S_i = \sum_{k \ne i} s_k`, :math:`\alpha_i` the relative slope of
+    :math:`e_i`):
+
+    .. math:: \frac{e'_i}{e_i} = 1 - \frac{\alpha_i S_i}{12}
+              + \frac{S_i^2 - \sum_{k \ne i} s_k^2}{24}
+              - \sum_{k \ne i} \frac{\beta'_k}{24 (1 - B_k)},
+
+    the last term the window's curvature (:math:`\beta'_k = e'_k(t) - e'_k(t - w)`).
+    With it and :func:`dead_span_moments` the dark 50-photon case's conversions at
+    250 ps are within 0.004 % of those at 31 ps (before: 0.23 % low, most of s22's
+    "closure bias" there).
+    """
+    n = sol.n_steps
+    w = width_s / sol.dt_s
+    slope = 0.5 * (np.roll(edge, -1, axis=1) - np.roll(edge, 1, axis=1))
+    # the window (k + 1/2 - w, k + 1/2): uniform steps (window_sums) and each end
+    # step's slope, int_l^h (sigma - 1/2) d sigma over its part [l, h] inside
+    block = _kernels.window_sums(np.ascontiguousarray(edge), w)
+    lo = 0.5 - w
+    j = math.floor(lo)
+    f = lo - j
+    k = np.arange(n)
+    if j == 0:
+        block = block + slope * (0.5 * (0.25 - f * f) - 0.5 * (0.5 - f))
+    else:
+        block = block - slope / 8.0 + slope[:, (k + j) % n] * (0.5 * f * (1.0 - f))
+    block = np.clip(block, 0.0, 1.0 - 1e-9)
+    lag = k - w  # the step values at t - w, linear between
+    i0 = np.floor(lag).astype(np.int64)
+    g = lag - i0
+    i0 %= n
+
+    def at_lag(v: np.ndarray) -> np.ndarray:
+        return v[:, i0] * (1.0 - g) + v[:, (i0 + 1) % n] * g
+
+    s = (edge - at_lag(edge)) / (1.0 - block)
+    big_s = s.sum(axis=0) - s
+    s2 = (s * s).sum(axis=0) - s * s
+    curv = (slope - at_lag(slope)) / (24.0 * (1.0 - block))
+    factor = 1.0 + (big_s * big_s - s2) / 24.0 - (curv.sum(axis=0) - curv)
+    return np.clip(edge * factor - slope * big_s / 12.0, 0.0, None), block
+
+
 def expected_multi_event(
     sol: MacroPixelSolution, p: MultiEventParams | TdcParams, grid: BinGrid
 ) -> np.ndarray:
@@ -316,20 +408,21 @@ def expected_multi_event(
     # (each SPAD's edges >= t_d apart); beyond it the kernel falls back to first order
     t_d = sol.spad.dead_time_s if sol.spad is not None else 0.0
     edge = _multi_event_edges(sol, p)
-    block = (
-        _edges_before_mid(sol, p.or_width_s, edge) if p.or_width_s > 0.0 else np.zeros_like(edge)
-    )
+    if p.or_width_s > 0.0:
+        edge, block = _or_quadrature(sol, p.or_width_s, edge)
+    else:
+        block = np.zeros_like(edge)
     # a writable copy: numba types a read-only array apart (a second compile)
-    span = dead_span(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s).copy()
+    moments = dead_span_moments(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s).copy()
+    span = moments[0].copy()
     ws, _ = _window_steps(sol, grid.window_s)
-    lag = np.arange(2 * span.shape[0]) * sol.dt_s
+    # the pair factors' reach: to the first lag where they no longer hold (the freeness
+    # recursion runs back to there), at least the dead time's
+    n_lag = max(int(math.ceil((t_d - p.or_width_s) / sol.dt_s + 0.5)) + 1, span.shape[0])
+    lag = np.arange(n_lag + 1) * sol.dt_s
     lag_weight = np.clip((t_d - p.or_width_s - lag) / sol.dt_s + 0.5, 0.0, 1.0)
-    # the triplet terms' earlier conversions in blocks of ~0.75 ns (an odd number of
-    # steps), the factors at each block's middle: within 4e-5 of the peak of the
-    # step-by-step sum at 250 ps (three lab cases), at 55-65 % of its cost
-    v_steps = 2 * int(_TRIPLET_BLOCK_S / (2.0 * sol.dt_s)) + 1
     conv = _kernels.multi_event_rate(
-        np.ascontiguousarray(edge), np.ascontiguousarray(block), span, ws, lag_weight, v_steps
+        np.ascontiguousarray(edge), np.ascontiguousarray(block), moments, ws, lag_weight
     )
     edges = _tdc_bin_edges(grid, tuple(p.dnl_lsb))
     return np.diff(_plain_cumulative(conv, sol.dt_s, edges, ws))

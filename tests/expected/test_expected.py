@@ -277,12 +277,16 @@ def test_a_lone_spad_loses_no_edge_to_the_multi_event_converter() -> None:
 
 
 def _multi_event_rate_by_definition(
-    edge: np.ndarray, block: np.ndarray, span: np.ndarray, ws: int, lag_weight: np.ndarray
+    edge: np.ndarray, block: np.ndarray, moments: np.ndarray, ws: int, lag_weight: np.ndarray
 ) -> np.ndarray:
     """``_kernels.multi_event_rate`` written out from its docstring's definitions, one
-    SPAD pair and one earlier conversion at a time (slow; no shared sums)."""
+    SPAD pair and one lag at a time, the freeness recursion by memoised calls (slow;
+    no shared sums)."""
+    span, span1, kap = moments
     n, ns = edge.shape
     bb = np.minimum(block, 1.0 - 1e-9)
+    n_span = span.size
+    n_w = 1 + max((m for m in range(1, lag_weight.size) if lag_weight[m] > 0.0), default=0)
 
     def rho(i: int, j: int, a: int, t: int) -> float:  # OR edge of i at t given j's at a
         if i == j:
@@ -294,67 +298,84 @@ def _multi_event_rate_by_definition(
     o = np.array([[edge[i, k] * np.prod([1 - bb[j, k] for j in range(n) if j != i])
                    for k in range(ns)] for i in range(n)])  # fmt: skip
     c = np.zeros((n, ns))
-    busy = np.zeros((n, ns))  # D_j(u) = E0_j(u)
     s0 = span[0]
     for sweep in range(2):
         for k in range(ns):
             if k >= ws:
                 c[:, k] = 0.0
                 continue
-            d = np.zeros(n)
-            for m in range(1, span.size):
-                u, wp = (k - m) % ns, lag_weight[m]
-                for i in range(n):
-                    pair = sum(rho(i, j, u, k) * c[j, u] for j in range(n))
-                    d[i] += span[m] * (wp * pair + (1 - wp) * c[:, u].sum())
-                    if sweep == 0:
-                        continue
-                    for j in range(n):  # phi_ji = 1 - (E_ji - E0_j) / (1 - E0_j)
-                        if j == i:
-                            continue
-                        e_diff = 0.0
-                        for m2 in range(1, span.size):
-                            v = (u - m2) % ns
-                            w3 = span[m2] * lag_weight[m + m2]
-                            for el in range(n):
-                                if el != j:
-                                    f = rho(j, el, v, u) * (rho(i, el, v, k) - 1)
-                                    e_diff += w3 * c[el, v] * f
-                        d[i] -= (span[m] * wp * rho(i, j, u, k) * c[j, u]
-                                 / max(1 - busy[j, u], 1e-12) * e_diff)  # fmt: skip
+
+            def conv_given(i: int, m: int, k: int = k) -> float:
+                # conversions at lag m given i's OR edge at k, over Phi_i(m)
+                u = (k - m) % ns
+                wp = lag_weight[m] if m < lag_weight.size else 0.0
+                return sum((wp * rho(i, j, u, k) + 1 - wp) * c[j, u] for j in range(n))
+
+            memo: dict[tuple[int, int], float] = {}
+
+            def phi(i: int, m: int, k: int = k, sweep: int = sweep, memo: dict = memo) -> float:
+                if sweep == 0 or m >= n_w:
+                    return 1.0
+                if (i, m) not in memo:
+                    num = 1 - sum(span[a] * conv_given(i, m + a) * phi(i, m + a)
+                                  for a in range(1, n_span))  # fmt: skip
+                    free = 1 - sum(span[a] * c[:, (k - m - a) % ns].sum() for a in range(n_span))
+                    memo[(i, m)] = num / max(free + s0 * conv_given(i, m), 1e-12)
+                return memo[(i, m)]
+
+            def share(i: int, m: int, k: int = k, sweep: int = sweep) -> float:
+                # the dead time's share of lag m, second order in the step (sweep 1)
+                if sweep == 0:
+                    return float(span[m])
+                ok = o[i, k]
+                a_i = (o[i, (k + 1) % ns] - o[i, (k - 1) % ns]) / (2 * ok) if ok > 0 else 0.0
+                cm = c[:, (k - m) % ns].sum()
+                if cm == 0.0:
+                    return float(span[m] + a_i * span1[m])
+                up = c[:, (k - m + 1) % ns].sum() if m > 1 else cm
+                r_c = (up - c[:, (k - m - 1) % ns].sum()) / ((2 if m > 1 else 1) * cm)
+                return float(span[m] + a_i * span1[m] + kap[m] * r_c)
+
+            d = np.array([sum(share(i, m) * conv_given(i, m) * phi(i, m)
+                              for m in range(1, n_span) if span[m] > 0)
+                          for i in range(n)])  # fmt: skip
             r = o[:, k] / (1 - s0 * o[:, k])
             big_c = (r * np.maximum(1 - d, 0)).sum() / (1 + s0 * r.sum())
             c[:, k] = o[:, k] * np.maximum(1 - d - s0 * big_c, 0) / (1 - s0 * o[:, k])
-            busy[:, k] = d
     return c.sum(axis=0)
 
 
-@pytest.mark.parametrize(("seed", "ns", "ws"), [(0, 30, 26), (1, 30, 26), (2, 30, 30)])
-def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int) -> None:
+@pytest.mark.parametrize(
+    ("seed", "ns", "ws", "reach"), [(0, 30, 26, 9.5), (1, 30, 26, 9.5), (2, 30, 30, 9.5),
+                                    (3, 30, 26, 3.3)]
+)  # fmt: skip
+def test_multi_event_kernel_is_its_definition(seed: int, ns: int, ws: int, reach: float) -> None:
     """The kernel's shared sums (the pair factors split into per-SPAD parts, the
-    triplet terms' sums over SPADs taken once per earlier conversion, kept for the last
-    dead time only) against the equations written out term by term, on random edges:
-    4 SPADs, 30 steps, a dead time of 5 steps, lag weights falling to 0 within the
-    triplets' reach; and with the whole cycle converting (the first sweep's last steps
-    seen by the second's first)."""
+    freeness recursion over lags with the sums over SPADs taken once per lag) against
+    the equations written out term by term, on random edges and step moments: 4 SPADs,
+    30 steps, a dead time of 5 steps, lag weights falling to 0 beyond the dead time
+    (and, the last case, inside it); and with the whole cycle converting (the first
+    sweep's last steps seen by the second's first)."""
     rng = np.random.default_rng(seed)
     n = 4
     edge = rng.uniform(0.0, 0.25, (n, ns))
     block = rng.uniform(0.0, 0.3, (n, ns))
     span = np.array([0.2, 1.0, 1.0, 1.0, 0.7, 0.1])
-    lag_weight = np.clip(9.5 - np.arange(2 * span.size), 0.0, 1.0)
-    got = _kernels.multi_event_rate(edge, block, span, ws, lag_weight, 1)
-    ref = _multi_event_rate_by_definition(edge, block, span, ws, lag_weight)
+    moments = np.stack([span, rng.uniform(-0.1, 0.1, 6), rng.uniform(-0.1, 0.1, 6)])
+    lag_weight = np.clip(reach - np.arange(12), 0.0, 1.0)
+    got = _kernels.multi_event_rate(edge, block, moments, ws, lag_weight)
+    ref = _multi_event_rate_by_definition(edge, block, moments, ws, lag_weight)
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-14)
     assert np.all(got[ws:] == 0.0) and got[:ws].min() > 0.0
 
 
 # Beyond the first-order converter: several SPAD edges per converter dead time
 # (docs/expected.md, "Where the model is first order"). 20 x 3000 cycles, a seed of
-# its own. Measured on 60 x 3000 cycles: dark 50 photons chi2/dof 1.04-1.31, totals
-# -0.27 .. -0.34 % (Monte-Carlo error 0.07-0.08 %); Table II dark 1.77 (the crosstalk
-# first order); 100 klux totals -0.11 .. -0.26 % (error 0.04 %). The first-order
-# converter gave 13.2-18.4, 28.8 and -0.77 .. -0.86 % on the same batches.
+# its own. Measured on 60 x 3000 cycles (s22's triplet closure): dark 50 photons
+# chi2/dof 1.04-1.31, totals -0.27 .. -0.34 % (Monte-Carlo error 0.07-0.08 %); Table II
+# dark 1.77 (the crosstalk first order); 100 klux totals -0.11 .. -0.26 % (error
+# 0.04 %); s23's model: below, test_multi_event_totals_within_the_monte_carlo_error.
+# The first-order converter gave 13.2-18.4, 28.8 and -0.77 .. -0.86 % on the same batches.
 BRIGHT = {
     "paralyzable_dark_50": (_spad("paralyzable"), 0.0, 50.0, 1.6, 0.01),
     "passive_table_ii_dark_50": (_spad("passive", **TABLE_II), 0.0, 50.0, 2.5, 0.01),
@@ -374,6 +395,44 @@ def test_multi_event_beyond_first_order_in_the_converter_dead_time(label: str) -
     assert c.chi2_dof < chi2_max and abs(c.total_rel) < total_tol, c
     if bg == 0.0:  # at 100 klux the centroid of 10-45 ns is the background's (+4.4 s, 37 ps)
         assert abs(c.centroid_sigma) < 4.0, c
+
+
+# s23: the totals within the Monte-Carlo's error where s22's model was 3.5-8 sigma low
+# (docs/expected.md, "The closure's bias"): the freeness given the later edge from the
+# converter's own recursion (100 klux: -0.24 -> -0.03 %, passive 5 photons -0.30 ->
+# -0.01 %) and the OR blocking and dead-time shares second order in the step (dark 50
+# photons -0.30 -> -0.05 %). 60 x 3000 cycles, a seed of their own: main at 00ff20c
+# fails all three (-0.43, -0.28, -0.32 %: 6.4, 8.0, 9.0 sigma), this model -0.18, -0.07,
+# -0.03 % (2.7, 2.0, 0.8 sigma).
+TOTALS = {
+    "nonparalyzable_dark_50": (_spad("nonparalyzable"), 0.0, 50.0),
+    "nonparalyzable_100klux_50": (_spad("nonparalyzable"), 1.8e7, 50.0),
+    "passive_100klux_5": (_spad("passive"), 1.8e7, 5.0),
+}
+
+
+@pytest.mark.parametrize("label", sorted(TOTALS))
+def test_multi_event_totals_within_the_monte_carlo_error(label: str) -> None:
+    spad, bg, mu = TOTALS[label]
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=mu, delay_s=20e-9,
+                         background_cps=bg, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    n = 3000
+    mc = monte_carlo_batches(flux, spad, TDC, ["multi_event"], n_cycles=n, n_batches=60, seed=23)
+    tot = mc["multi_event"].sum(axis=1)
+    err = tot.std(ddof=1) / np.sqrt(tot.size)
+    ex = expected_histograms(flux, spad, TDC, ["multi_event"], n_cycles=n)["multi_event"]
+    assert abs(ex.sum() - tot.mean()) < 4.0 * err, (ex.sum() / tot.mean() - 1, err / tot.mean())
+
+
+def test_multi_event_is_second_order_in_the_chain_step() -> None:
+    """A bright dark pulse (50 photons, each SPAD fires about once in it): the model at
+    250 ps steps within 0.02 % of its value at 31.25 ps (uniform steps: 0.23 % low)."""
+    spad = _spad("nonparalyzable")
+    flux = gaussian_flux(LAYOUT, spad, period_s=PERIOD, signal_photons=50.0, delay_s=20e-9,
+                         weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    coarse = expected_histograms(flux, spad, TDC, ["multi_event"])["multi_event"].sum()
+    fine = expected_histograms(flux, spad, TDC, ["multi_event"], max_step_s=31.25e-12)
+    assert abs(coarse / fine["multi_event"].sum() - 1.0) < 2e-4
 
 
 def test_sst_saturation_needs_the_distribution_not_the_mean() -> None:
