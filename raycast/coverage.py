@@ -49,8 +49,7 @@ import weakref
 import numpy as np
 
 from raycast import _coverage_kernels as _ck
-from raycast import _kernels
-from raycast.estimator import _SURFACE_OFFSET_M, Beam, _PupilSampling, background_quadrature
+from raycast.estimator import Beam, _PupilSampling, _radiance_walk, background_quadrature
 from raycast.geometry import Pose
 from raycast.instrument import Instrument
 from raycast.scene import Scene
@@ -125,40 +124,31 @@ def _trace(
     factor and the first hit's distance along ``axis`` (scene frame; inf: none) of rays
     (o, d) in the instrument frame.
 
-    The factor is :func:`raycast.estimator._radiance_factor`'s (the same kernel,
-    :func:`raycast._kernels.background_bounce`).
+    The factor is :func:`raycast.estimator._radiance_factor`'s: the same walk
+    (:func:`raycast.estimator._radiance_walk`), which shows this the faces it meets.
     """
     n = len(o)
-    out = np.zeros(n)
     first = np.full(n, -1, np.int64)
     second = np.full(n, -2, np.int64)
     z = np.full(n, np.inf)
-    if n == 0:
-        return first, second, out, z
-    if pose is not None:
-        o, d = pose.points(o), pose.directions(d)
-    embree = scene.embree
-    shift = embree.origin_m
-    faces = scene.packed_faces
-    o = np.ascontiguousarray(o, dtype=np.float64)
-    d = np.ascontiguousarray(d, dtype=np.float64)
-    o32 = np.ascontiguousarray(o - shift, dtype=np.float32)
-    d32 = np.ascontiguousarray(d, dtype=np.float32)
-    ray = np.arange(n, dtype=np.int64)
-    weight = np.ones(n)
-    for bounce in range(max_bounces):
-        if ray.size == 0:
-            break
-        geom, prim, _t = embree.intersect_local(o32, d32)
+    face_base = scene.packed_faces[0]
+
+    def record(
+        bounce: int,
+        ray: np.ndarray,
+        geom: np.ndarray,
+        prim: np.ndarray,
+        t: np.ndarray,
+        d: np.ndarray,
+    ) -> None:
         hit = geom >= 0
-        if bounce == 0:
-            first[hit] = faces[0][geom[hit]] + prim[hit]
-            z[hit] = _t[hit] * (d[hit] @ axis)
+        if bounce == 0:  # every ray still traced: ray == arange(n)
+            first[hit] = face_base[geom[hit]] + prim[hit]
+            z[hit] = t[hit] * (d[hit] @ axis)
         elif bounce == 1:
-            second[ray] = np.where(hit, faces[0][np.maximum(geom, 0)] + prim, -1)
-        ray, o, d, o32, d32 = _kernels.background_bounce(
-            geom, prim, o, d, ray, weight, out, *faces, _SURFACE_OFFSET_M, shift
-        )
+            second[ray] = np.where(hit, face_base[np.maximum(geom, 0)] + prim, -1)
+
+    out = _radiance_walk(scene, o, d, pose, max_bounces, record)
     return first, second, out, z
 
 

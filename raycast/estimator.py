@@ -52,6 +52,7 @@ rays by Fermat's principle and drop out.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass
 
@@ -544,6 +545,26 @@ def _radiance_factor(
     same arithmetic (``tests/raycast/test_adaptive_background.py`` compares
     them). ``beam_args`` is not used (kept for the callers' symmetry).
     """
+    return _radiance_walk(scene, q, d, pose, max_bounces)
+
+
+def _radiance_walk(
+    scene: Scene,
+    q: np.ndarray,
+    d: np.ndarray,
+    pose: Pose | None,
+    max_bounces: int,
+    on_hit: Callable[[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+    | None = None,
+) -> np.ndarray:
+    """:func:`_radiance_factor`'s walk of the rays (q, d) (instrument frame) and their
+    perfect-mirror chains, by :func:`raycast._kernels.background_bounce`.
+
+    ``on_hit(bounce, ray, geom, prim, t, d)``, if given, sees each bounce's
+    intersections before the kernel moves the rays on: ``ray`` the indices of the
+    rays still traced, ``geom``/``prim``/``t`` Embree's answer for them, ``d`` their
+    directions (scene frame); ``raycast.coverage`` records the faces met that way.
+    """
     n = len(q)
     out = np.zeros(n)
     if n == 0:
@@ -559,10 +580,12 @@ def _radiance_factor(
     d32 = np.ascontiguousarray(d, dtype=np.float32)
     ray = np.arange(n, dtype=np.int64)
     weight = np.ones(n)
-    for _ in range(max_bounces):
+    for bounce in range(max_bounces):
         if ray.size == 0:
             break
-        geom, prim, _t = embree.intersect_local(o32, d32)
+        geom, prim, t = embree.intersect_local(o32, d32)
+        if on_hit is not None:
+            on_hit(bounce, ray, geom, prim, t, d)
         ray, o, d, o32, d32 = _kernels.background_bounce(
             geom, prim, o, d, ray, weight, out, *faces, _SURFACE_OFFSET_M, shift
         )
