@@ -20,19 +20,12 @@ import time
 from typing import Any
 
 import numpy as np
-
-# validate_expected.py's grid order (a case's seed is 2026 + its place)
-MODELS = ("nonparalyzable", "paralyzable", "passive")
-BACKGROUNDS = (("dark", 0.0), ("room", 1e5), ("10klux", 1.8e6), ("100klux", 1.8e7))
-SIGNALS = (0.05, 5.0, 50.0)
+from validate_expected import BASE_SPAD, TABLE_II, TABLE_II_CROSSTALK, grid, setup
 
 
 def grid_index(label: str) -> int:
-    """The place of a case in ``validate_expected.py``'s grid."""
-    labels = [f"{m} {b} mu={s:g}" for m in MODELS for b, _ in BACKGROUNDS for s in SIGNALS]
-    labels += [f"passive+TableII {b} mu={s:g}" for b, s in (("dark", 50.0), ("10klux", 5.0),
-                                                             ("100klux", 0.5))]  # fmt: skip
-    return labels.index(label)
+    """The place of a case in ``validate_expected.py``'s grid (its seed's offset)."""
+    return [c[0] for c in grid(setup()[1])].index(label)
 
 
 def main() -> None:
@@ -46,18 +39,9 @@ def main() -> None:
     from detector.params import SpadParams
     from expected.histograms import expected_histograms
     from expected.validation import compare, gaussian_flux, monte_carlo_batches
-    from raycast.sensor import SensorLayout
-    from tdc.params import TdcParams
 
-    layout = SensorLayout(n_rows=4, n_cols=4, pitch_m=15e-6, macro_size=4)
-    tdc = TdcParams(bin_s=250e-12, window_s=80e-9, sst_bits=4)
-    base = dict(
-        pdp=0.05, fill_factor=0.605, pitch_m=15e-6, dead_time_s=10e-9, pulse_width_s=0.0,
-        dcr_cps=65.0, afterpulse_prob=0.0, afterpulse_tau_s=20e-9, crosstalk_h=0.0,
-        crosstalk_v=0.0, crosstalk_d=0.0, jitter_fwhm_s=0.0,
-    )  # fmt: skip
-    xt = dict(crosstalk_h=0.03021, crosstalk_v=0.01087, crosstalk_d=0.00725)
-    table_ii = dict(afterpulse_prob=0.002, jitter_fwhm_s=150e-12, **xt)
+    layout, tdc = setup()
+    base, xt, table_ii = BASE_SPAD, TABLE_II_CROSSTALK, TABLE_II
     pas = {"dead_time_model": "passive"}
     cases: list[tuple[str, dict[str, Any], float, float, int | None]] = [
         # label, spad, background per SPAD [cps], photons, seed offset

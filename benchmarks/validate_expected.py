@@ -26,35 +26,31 @@ import numpy as np
 
 NAMES = ["first_photon", "coincidence", "multi_event", "sst"]
 
+BASE_SPAD: dict[str, Any] = dict(
+    pdp=0.05, fill_factor=0.605, pitch_m=15e-6, dead_time_s=10e-9, pulse_width_s=0.0,
+    dcr_cps=65.0, afterpulse_prob=0.0, afterpulse_tau_s=20e-9, crosstalk_h=0.0,
+    crosstalk_v=0.0, crosstalk_d=0.0, jitter_fwhm_s=0.0,
+)  # fmt: skip
+"""The SPAD of every case, every effect off (a case's own keys go over it)."""
+TABLE_II_CROSSTALK: dict[str, Any] = dict(crosstalk_h=0.03021, crosstalk_v=0.01087,
+                                          crosstalk_d=0.00725)  # fmt: skip
+TABLE_II: dict[str, Any] = dict(afterpulse_prob=0.002, jitter_fwhm_s=150e-12, **TABLE_II_CROSSTALK)
+"""The paper's Table II effects: afterpulsing, crosstalk, jitter."""
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--batches", type=int, default=20)
-    ap.add_argument("--cycles", type=int, default=3000)
-    ap.add_argument("--seed", type=int, default=2026)
-    ap.add_argument("--only", default="", help="run the cases whose label contains this")
-    ap.add_argument("--names", default=",".join(NAMES), help="architectures, comma-separated")
-    args = ap.parse_args()
-    names = [n for n in args.names.split(",") if n]
-    unknown = sorted(set(names) - set(NAMES))
-    if unknown:
-        raise SystemExit(f"validate_expected: --names {unknown[0]!r} is unknown; valid: {NAMES}")
-    from detector.params import SpadParams
-    from expected.histograms import expected_histograms
-    from expected.validation import compare, gaussian_flux, monte_carlo_batches
+
+def setup() -> tuple[Any, Any]:
+    """The 4 x 4 macro-pixel and the lab TDC (80 ns of 250 ps bins) of every case."""
     from raycast.sensor import SensorLayout
     from tdc.params import TdcParams
 
     layout = SensorLayout(n_rows=4, n_cols=4, pitch_m=15e-6, macro_size=4)
-    tdc = TdcParams(bin_s=250e-12, window_s=80e-9, sst_bits=4)
-    base = dict(
-        pdp=0.05, fill_factor=0.605, pitch_m=15e-6, dead_time_s=10e-9, pulse_width_s=0.0,
-        dcr_cps=65.0, afterpulse_prob=0.0, afterpulse_tau_s=20e-9, crosstalk_h=0.0,
-        crosstalk_v=0.0, crosstalk_d=0.0, jitter_fwhm_s=0.0,
-    )  # fmt: skip
-    table_ii = dict(afterpulse_prob=0.002, crosstalk_h=0.03021, crosstalk_v=0.01087,
-                    crosstalk_d=0.00725, jitter_fwhm_s=150e-12)  # fmt: skip
-    cases: list[tuple[str, dict[str, Any], float, float, TdcParams]] = []
+    return layout, TdcParams(bin_s=250e-12, window_s=80e-9, sst_bits=4)
+
+
+def grid(tdc: Any) -> list[tuple[str, dict[str, Any], float, float, Any]]:
+    """The cases (label, SPAD keys, background per SPAD [cps], photons, TDC); a case's
+    seed is ``--seed`` plus its place here."""
+    cases: list[tuple[str, dict[str, Any], float, float, Any]] = []
     for model in ("nonparalyzable", "paralyzable", "passive"):
         for bg_label, bg in (("dark", 0.0), ("room", 1e5), ("10klux", 1.8e6), ("100klux", 1.8e7)):
             for mu in (0.05, 5.0, 50.0):
@@ -63,7 +59,7 @@ def main() -> None:
     skew = tuple(float(v) for v in 40e-12 * np.sin(np.arange(16)))
     for bg_label, bg, mu in (("dark", 0.0, 50.0), ("10klux", 1.8e6, 5.0), ("100klux", 1.8e7, 0.5)):
         cases.append((f"passive+TableII {bg_label} mu={mu:g}",
-                      {"dead_time_model": "passive", **table_ii}, bg, mu, tdc))  # fmt: skip
+                      {"dead_time_model": "passive", **TABLE_II}, bg, mu, tdc))  # fmt: skip
     cases.append(
         (
             "passive+jitter tail 10klux mu=5",
@@ -87,8 +83,30 @@ def main() -> None:
             extra = {"dead_time_model": model, "pulse_width_s": 4e-9}
             cases.append((f"{model}+pulse 4ns {bg_label} mu={mu:g}", extra, bg, mu, tdc))
     cases.append(("passive+pulse 10ns+TableII 10klux mu=5",
-                  {"dead_time_model": "passive", "pulse_width_s": 10e-9, **table_ii}, 1.8e6, 5.0,
+                  {"dead_time_model": "passive", "pulse_width_s": 10e-9, **TABLE_II}, 1.8e6, 5.0,
                   tdc))  # fmt: skip
+    return cases
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batches", type=int, default=20)
+    ap.add_argument("--cycles", type=int, default=3000)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--only", default="", help="run the cases whose label contains this")
+    ap.add_argument("--names", default=",".join(NAMES), help="architectures, comma-separated")
+    args = ap.parse_args()
+    names = [n for n in args.names.split(",") if n]
+    unknown = sorted(set(names) - set(NAMES))
+    if unknown:
+        raise SystemExit(f"validate_expected: --names {unknown[0]!r} is unknown; valid: {NAMES}")
+    from detector.params import SpadParams
+    from expected.histograms import expected_histograms
+    from expected.validation import compare, gaussian_flux, monte_carlo_batches
+
+    layout, tdc = setup()
+    base = BASE_SPAD
+    cases = grid(tdc)
     labels = [c[0] for c in cases]  # the seed of a case is its place in the whole grid
     cases = [c for c in cases if args.only in c[0]]
     print(f"{args.batches} batches x {args.cycles} cycles per case; chi2/dof (null mean 1), "
