@@ -1,10 +1,16 @@
-"""Fixtures for the raycast tests: the lab instrument with and without galvos, and the
-automotive preset's config and instrument (one thread)."""
+"""Fixtures for the raycast tests: the lab instrument with and without galvos, the
+automotive preset's config and instrument (one thread), and the camera equation per SPAD."""
 
 from __future__ import annotations
 
-import pytest
+import math
+from collections.abc import Callable
 
+import numpy as np
+import pytest
+from scipy import integrate
+
+from raycast.estimator import background_quadrature
 from spadscan.build import instrument_from_config
 from spadscan.config import load_config, resolve_config
 
@@ -44,3 +50,37 @@ def automotive():
     """The automotive preset (one thread) and its instrument, one per test module."""
     config = resolve_config(load_config("automotive", None, ["numerics.threads=1"]))
     return config, instrument_from_config(config)
+
+
+def _camera_equation(
+    config, instrument, rho: float, levels: int | None = None
+) -> tuple[np.ndarray, float]:
+    r"""Per SPAD: :math:`T \rho/\pi \, A \int\!\!\int_\text{SPAD} \cos^4\theta \, dx\,dy / f^2`
+    (the camera equation of a thin lens, its sensor in the focal plane), and the
+    largest relative change of :math:`\cos^4\theta = (1 + t^2)^{-2}` across one cell of
+    the per-SPAD geometry's quadrature at ``levels`` (which bounds its error per SPAD)."""
+    lay = instrument.layout
+    f = config.receiver.lens_focal_length_m
+    area = math.pi * config.receiver.lens_diameter_m**2 / 4.0
+    h = lay.pitch_m / f  # one SPAD in tangent units
+    out = np.empty(lay.n_spad)
+    for i, (r, c) in enumerate(lay.spad_rc):
+        x0, y0 = (c - lay.n_cols / 2) * h, (r - lay.n_rows / 2) * h
+        out[i], _ = integrate.dblquad(
+            lambda y, x: (1.0 + x * x + y * y) ** -2, x0, x0 + h, y0, y0 + h, epsrel=1e-10
+        )
+    t_max = math.hypot(lay.n_cols / 2 * h, lay.n_rows / 2 * h)
+    quadrature = (
+        background_quadrature(instrument)
+        if levels is None
+        else (background_quadrature(instrument, levels))
+    )
+    cell = h / quadrature.pitch_cells
+    variation = 4.0 * t_max * cell / (1.0 + t_max**2) * math.sqrt(2.0)
+    return instrument.receive_transmission * rho / math.pi * area * out, variation
+
+
+@pytest.fixture(scope="session")
+def camera_equation() -> Callable[..., tuple[np.ndarray, float]]:
+    """``camera_equation(config, instrument, rho, levels=None)``: see :func:`_camera_equation`."""
+    return _camera_equation

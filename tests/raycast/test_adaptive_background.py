@@ -16,7 +16,6 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from scipy import integrate
 
 from raycast import _kernels
 from raycast.brdf import Brdf, lambertian
@@ -35,28 +34,7 @@ from spadscan.build import instrument_from_config
 RHO = 0.4
 
 
-def _camera_equation(config, instrument) -> tuple[np.ndarray, float]:
-    r"""Per SPAD: :math:`T \rho/\pi \, A \int\!\!\int_\text{SPAD} \cos^4\theta \, dx\,dy / f^2`
-    (the camera equation of a thin lens, its sensor in the focal plane), and the
-    largest relative change of :math:`\cos^4\theta = (1 + t^2)^{-2}` across one of the
-    quadrature's cells (which bounds the quadrature's error per SPAD)."""
-    lay = instrument.layout
-    f = config.receiver.lens_focal_length_m
-    area = math.pi * config.receiver.lens_diameter_m**2 / 4.0
-    h = lay.pitch_m / f  # one SPAD in tangent units
-    out = np.empty(lay.n_spad)
-    for i, (r, c) in enumerate(lay.spad_rc):
-        x0, y0 = (c - lay.n_cols / 2) * h, (r - lay.n_rows / 2) * h
-        out[i], _ = integrate.dblquad(
-            lambda y, x: (1.0 + x * x + y * y) ** -2, x0, x0 + h, y0, y0 + h, epsrel=1e-10
-        )
-    t_max = math.hypot(lay.n_cols / 2 * h, lay.n_rows / 2 * h)
-    cell = h / background_quadrature(instrument).pitch_cells
-    variation = 4.0 * t_max * cell / (1.0 + t_max**2) * math.sqrt(2.0)
-    return instrument.receive_transmission * RHO / math.pi * area * out, variation
-
-
-def test_uniform_wall_gives_every_spad_its_camera_equation(automotive) -> None:
+def test_uniform_wall_gives_every_spad_its_camera_equation(automotive, camera_equation) -> None:
     """A Lambertian wall filling the column's field: each SPAD's coupling equals the
     camera equation (cos^4 falloff across the 120 rows: 3.3 %) within the
     quadrature's bound (the integrand's change across one cell, ~2e-4), where the
@@ -68,7 +46,7 @@ def test_uniform_wall_gives_every_spad_its_camera_equation(automotive) -> None:
         (plane_target(12.0, lambertian(RHO), origin=beam.origin, direction=beam.direction,
                       size_m=40.0),), threads=1,
     )  # fmt: skip
-    expected, bound = _camera_equation(config, instrument)
+    expected, bound = camera_equation(config, instrument, RHO)
     assert expected.max() / expected.min() > 1.03  # the falloff the test resolves
     got = adaptive_background(scene, instrument)
     np.testing.assert_allclose(got, expected, rtol=bound)

@@ -30,27 +30,7 @@ RHO_A, RHO_B = 0.6, 0.1
 DISTANCE_M = 10.0
 
 
-def _camera_equation(config, instrument) -> tuple[np.ndarray, float]:
-    r"""Per SPAD :math:`T \rho_A/\pi\, A \iint_\text{SPAD} \cos^4\theta\, dx\,dy / f^2`
-    (a thin lens, the sensor in its focal plane), and the bound on the error of the
-    per-SPAD geometry's quadrature (the change of :math:`\cos^4` across one of its cells)."""
-    lay = instrument.layout
-    f = config.receiver.lens_focal_length_m
-    area = math.pi * config.receiver.lens_diameter_m**2 / 4.0
-    h = lay.pitch_m / f
-    out = np.empty(lay.n_spad)
-    for i, (r, c) in enumerate(lay.spad_rc):
-        x0, y0 = (c - lay.n_cols / 2) * h, (r - lay.n_rows / 2) * h
-        out[i], _ = integrate.dblquad(
-            lambda y, x: (1.0 + x * x + y * y) ** -2, x0, x0 + h, y0, y0 + h, epsrel=1e-10
-        )
-    t_max = math.hypot(lay.n_cols / 2 * h, lay.n_rows / 2 * h)
-    cell = h / background_quadrature(instrument, 2).pitch_cells
-    variation = 4.0 * t_max * cell / (1.0 + t_max**2) * math.sqrt(2.0)
-    return instrument.receive_transmission * RHO_A / math.pi * area * out, variation
-
-
-def test_uniform_wall_gives_every_spad_its_camera_equation(automotive) -> None:
+def test_uniform_wall_gives_every_spad_its_camera_equation(automotive, camera_equation) -> None:
     """One Lambertian wall over the field: every SPAD sees one factor, so its coupling
     is its etendue share times rho / pi, the camera equation within the geometry
     quadrature's bound (~1e-3; cos^4 falls 3.3 % over the rows, which it resolves)."""
@@ -60,7 +40,7 @@ def test_uniform_wall_gives_every_spad_its_camera_equation(automotive) -> None:
         (plane_target(12.0, lambertian(RHO_A), origin=beam.origin, direction=beam.direction,
                       size_m=40.0),), threads=1,
     )  # fmt: skip
-    expected, bound = _camera_equation(config, instrument)
+    expected, bound = camera_equation(config, instrument, RHO_A, levels=2)
     assert expected.max() / expected.min() > 1.03
     stats = CoverageStats()
     got = coverage_background(scene, instrument, stats=stats)
