@@ -257,35 +257,16 @@ def _window_steps(sol: MacroPixelSolution, window_s: float) -> tuple[int, float]
 
 
 @functools.lru_cache(maxsize=64)
-def dead_span(dt_s: float, lo_s: float, hi_s: float) -> np.ndarray:
-    """Share of step ``k - m`` inside ``(t - hi, t - lo)`` for ``t`` uniform in step ``k``,
-    ``m = 0, 1, ...`` (64-point average over the place of ``t``); read-only, cached (a
-    calibration asks for the same few spans at every evaluation).
-
-    >>> dead_span(1.0, 0.0, 1.0)
-    array([0.5, 0.5, 0. ])
-    """
-    if hi_s <= lo_s:
-        return _readonly(np.zeros(1))
-    m = np.arange(int(math.ceil(hi_s / dt_s)) + 2)
-    u = (np.arange(64) + 0.5) / 64 * dt_s  # t - start of step k
-    a = u[:, None] - hi_s  # interval, relative to the start of step k
-    b = u[:, None] - lo_s
-    s0 = -m[None, :] * dt_s  # start of step k - m
-    ov = np.clip(np.minimum(b, s0 + dt_s) - np.maximum(a, s0), 0.0, None) / dt_s
-    return _readonly(ov.mean(axis=0))
-
-
-@functools.lru_cache(maxsize=64)
 def dead_span_moments(dt_s: float, lo_s: float, hi_s: float) -> np.ndarray:
-    r"""(3, m): :func:`dead_span` and its first moments, for densities linear within a
-    step: row 0 the share :math:`E[h - l]` of step ``k - m`` inside ``(t - hi, t -
-    lo)``, row 1 :math:`E[(\tau - \tfrac12)(h - l)]`, row 2 :math:`E[(h^2 - l^2)/2 -
+    r"""(3, m): the share of step ``k - m`` inside ``(t - hi, t - lo)`` for ``t`` in step
+    ``k`` and its first moments, for densities linear within a step: row 0 the share
+    :math:`E[h - l]`, row 1 :math:`E[(\tau - \tfrac12)(h - l)]`, row 2 :math:`E[(h^2 - l^2)/2 -
     (h - l)/2]`, with ``[l, h]`` the part inside in that step's own unit coordinate
     and :math:`\tau` the place of ``t`` in step ``k`` (64-point average). A density
     ``f(t) = f_k (1 + a (tau - 1/2))`` at the edge and ``g = g_j + g'_j (sigma - 1/2)``
     in the earlier step give the step average of ``f(t) int g`` as ``f_k`` times
-    ``row0 g_j + a row1 g_j + row2 g'_j`` (second order in the step); read-only, cached.
+    ``row0 g_j + a row1 g_j + row2 g'_j`` (second order in the step); read-only, cached (a
+    calibration asks for the same few spans at every evaluation).
 
     >>> dead_span_moments(1.0, 0.0, 1.0).round(4)
     array([[ 0.5   ,  0.5   ,  0.    ],
@@ -414,11 +395,10 @@ def expected_multi_event(
         block = np.zeros_like(edge)
     # a writable copy: numba types a read-only array apart (a second compile)
     moments = dead_span_moments(sol.dt_s, min(p.or_width_s, p.dead_time_s), p.dead_time_s).copy()
-    span = moments[0].copy()
     ws, _ = _window_steps(sol, grid.window_s)
     # the pair factors' reach: to the first lag where they no longer hold (the freeness
     # recursion runs back to there), at least the dead time's
-    n_lag = max(int(math.ceil((t_d - p.or_width_s) / sol.dt_s + 0.5)) + 1, span.shape[0])
+    n_lag = max(int(math.ceil((t_d - p.or_width_s) / sol.dt_s + 0.5)) + 1, moments.shape[1])
     lag = np.arange(n_lag + 1) * sol.dt_s
     lag_weight = np.clip((t_d - p.or_width_s - lag) / sol.dt_s + 0.5, 0.0, 1.0)
     conv = _kernels.multi_event_rate(

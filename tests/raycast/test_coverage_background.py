@@ -82,19 +82,25 @@ def _edge_scene(instrument, sky: bool) -> tuple[Scene, float, float]:
     return Scene(tuple(objects), threads=1), x0, k
 
 
+def _edge_line(instrument, k: float, x0_m):
+    """The wall's edge X = x0 + k Y (at ``DISTANCE_M``) as the sensor line
+    a ux + b uy + c = 0, via the lens's inverse image Jacobian (``c`` as ``x0_m``'s shape)."""
+    s, _ = _frame(instrument)
+    m = s.inv_jacobian
+    a = DISTANCE_M * (m[0, 0] - k * m[1, 0])
+    b = DISTANCE_M * (m[0, 1] - k * m[1, 1])
+    return a, b, -a * s.uv0[0] - b * s.uv0[1] - x0_m
+
+
 def _left_share(instrument, x0_m: float, k: float) -> np.ndarray:
     """Each SPAD's share of its image left of the edge. The image is the square
     [x, x + p] x [y, y + p] on the sensor, seen at t = M (uv - uv0) (M the lens's inverse
     image Jacobian), and a wall point (X, Y) at distance D at t = (X, Y) / D, so the
     edge X = x0 + k Y is the line g(uv) = a ux + b uy + c = 0 on the sensor; for each
     ux the left part of [y, y + p] is an interval, whose length ``quad`` integrates."""
-    s, _ = _frame(instrument)
+    a, b, c = _edge_line(instrument, k, x0_m)
     lay = instrument.layout
     p = lay.pitch_m
-    m = s.inv_jacobian
-    a = DISTANCE_M * (m[0, 0] - k * m[1, 0])
-    b = DISTANCE_M * (m[0, 1] - k * m[1, 1])
-    c = -a * s.uv0[0] - b * s.uv0[1] - x0_m
     assert abs(b) > 0.0
     out = np.empty(lay.n_spad)
     for i, (r, col) in enumerate(lay.spad_rc):
@@ -114,13 +120,9 @@ def _left_share_closed(instrument, x0_m: np.ndarray, k: float) -> np.ndarray:
     """:func:`_left_share` for many edge offsets at once (n_offsets, n_spad): the
     interval length is ``clip(h(ux), 0, p)`` with h linear in ux, whose integral over
     [x, x + p] is elementary (split where h crosses 0 and p)."""
-    s, _ = _frame(instrument)
+    a, b, c = _edge_line(instrument, k, np.asarray(x0_m, float)[:, None])
     lay = instrument.layout
     p = lay.pitch_m
-    m = s.inv_jacobian
-    a = DISTANCE_M * (m[0, 0] - k * m[1, 0])
-    b = DISTANCE_M * (m[0, 1] - k * m[1, 1])
-    c = -a * s.uv0[0] - b * s.uv0[1] - np.asarray(x0_m, float)[:, None]
     ux0 = (lay.spad_rc[:, 1] - lay.n_cols / 2) * p
     uy0 = (lay.spad_rc[:, 0] - lay.n_rows / 2) * p
     # h(ux) = slope ux + icpt: the length left of the edge in [uy0, uy0 + p] before clipping
