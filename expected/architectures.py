@@ -302,6 +302,19 @@ def _edges_before_mid(
     return _kernels.window_sums(np.ascontiguousarray(edge), width_s / sol.dt_s)
 
 
+MULTI_EVENT_CROSSTALK_GENERATIONS = 3
+"""Crosstalk cascade generations in the SPAD carriers of the ``multi_event`` model
+(``MacroPixelSolution.with_crosstalk_generations``). The SPAD edges the OR sees are the
+SPADs' edges less those fired by a neighbour's edge; with one generation the
+targets' deadness lacked the crosstalk of crosstalk avalanches (and of the passive
+model's hidden re-triggers) while the pairs took their sources from the solution with
+crosstalk, so the OR's edges came out low: with Table II crosstalk, passive, 5
+photons, an OR width of 0.1 ps and no converter dead time, -0.39 % at 10 klux and
+-0.21 % at 100 klux against the Monte-Carlo's (error 0.04 %, 32 generations); three
+generations -0.00 % and +0.03 % (the fourth changes them by < 1e-5;
+``benchmarks/multi_event_closure.py --cascades``)."""
+
+
 def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarray:
     r"""(n, n_steps) SPAD edges the multi-event OR sees.
 
@@ -385,6 +398,7 @@ def expected_multi_event(
     """Expected multi-event counts per cycle, (n_bins,) [-] (module notes)."""
     p = p if isinstance(p, MultiEventParams) else MultiEventParams.from_tdc(p)
     _check_origin(sol, grid)
+    sol = sol.with_crosstalk_generations(MULTI_EVENT_CROSSTALK_GENERATIONS)
     # the factors hold at lags whose windows fit in the SPADs' dead time t_d
     # (each SPAD's edges >= t_d apart); beyond it the kernel falls back to first order
     t_d = sol.spad.dead_time_s if sol.spad is not None else 0.0

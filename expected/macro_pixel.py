@@ -27,6 +27,7 @@ separate step:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -206,6 +207,10 @@ class MacroPixelSolution:
     crosstalk_delay_s: float = 0.0
     spad: SpadParams | None = None
     crosstalk_in: np.ndarray | None = None
+    crosstalk_iterations: int = 1
+    _cascade: Callable[[int], tuple[np.ndarray, tuple[SpadSolution, ...]]] | None = field(
+        default=None, repr=False
+    )
     _cache: dict[str, object] = field(default_factory=dict, repr=False)
 
     def _get(self, key: str) -> object:
@@ -266,6 +271,28 @@ class MacroPixelSolution:
     @property
     def n_spad(self) -> int:
         return int(self.spads.shape[0])
+
+    def with_crosstalk_generations(self, generations: int) -> MacroPixelSolution:
+        """This macro-pixel with (at least) ``generations`` crosstalk cascade generations in
+        its SPADs' carriers (``solve_macro_pixel``'s ``crosstalk_iterations``): itself when
+        it has them or has no crosstalk, else a solution of its own (cached here) whose
+        chains are solved on first use, from this one's lower generations. Its OR-side
+        quantities (``edge_or``, ``or_solutions``) are its main ones, all crosstalk
+        cascaded: for an architecture that takes the macro-pixel's own crosstalk pairs
+        out itself (``expected.architectures._multi_event_edges``), not ``first_photon``."""
+        if self._cascade is None or generations <= self.crosstalk_iterations:
+            return self
+        key = f"generations_{generations}"
+        if key not in self._cache:
+            cascade = self._cascade
+            self._cache[key] = dataclasses.replace(
+                self,
+                crosstalk_iterations=generations,
+                _main=lambda: cascade(generations),
+                _or=None,
+                _cache={},
+            )
+        return self._cache[key]  # type: ignore[return-value]
 
     def crosstalk_pairs(self, kind: str = "avalanche") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r"""Avalanches of one macro-pixel SPAD fired by another's, per step (true time).
@@ -463,25 +490,43 @@ def solve_macro_pixel(
         # carriers times the crosstalk probability); the main and the OR solutions are
         # then converged from there, each only when an architecture asks for it
         first = _solve_rows(base[involved], tables, tol, max_cycles=crosstalk_cycles)
-        sols = first
         p_ext = np.where(inside[:, None], 0.0, p_mat)
-        for it in range(crosstalk_iterations):
-            src = np.stack([_crosstalk_source(s, tables) for s in sols])
-            src = _delay(src, delay_steps)
-            extra = p_mat.T @ src
-            if it == 0:
-                ext_extra = p_ext.T @ src
-            rows = base[involved] + extra
-            if it + 1 < crosstalk_iterations:  # a further generation needs this one solved
-                sols = _solve_rows(rows, tables, tol, sols, max_cycles=max_cycles)
-        main_rows = rows[idx]
+        # levels[j]: the involved SPADs solved with j crosstalk generations (0: the
+        # source chain above); rows[k]: the carriers with k generations, each made and
+        # solved only when a solution asks for it
+        levels: list[list[SpadSolution]] = [first]
+        gen_rows: dict[int, np.ndarray] = {}
+        src0 = _delay(np.stack([_crosstalk_source(s, tables) for s in first]), delay_steps)
+        ext_extra = p_ext.T @ src0
+
+        def carriers_with(k: int) -> np.ndarray:
+            if k not in gen_rows:
+                sols = level(k - 1)
+                src = src0 if k == 1 else _delay(
+                    np.stack([_crosstalk_source(s, tables) for s in sols]), delay_steps
+                )
+                gen_rows[k] = base[involved] + p_mat.T @ src
+            return gen_rows[k]
+
+        def level(j: int) -> list[SpadSolution]:
+            while len(levels) <= j:
+                k = len(levels)
+                levels.append(_solve_rows(carriers_with(k), tables, tol, levels[k - 1],
+                                          max_cycles=max_cycles))  # fmt: skip
+            return levels[j]
+
         first_idx = [first[i] for i in idx]
         p_in = p_mat[np.ix_(idx, idx)]
 
+        def cascade(k: int) -> tuple[np.ndarray, tuple[SpadSolution, ...]]:
+            # converged from the state with one generation less, shifted to the new
+            # background
+            rows_k = carriers_with(k)[idx]
+            st = [level(k - 1)[i] for i in idx]
+            return rows_k, tuple(_solve_rows(rows_k, tables, tol, st, max_cycles))
+
         def main() -> tuple[np.ndarray, tuple[SpadSolution, ...]]:
-            # converged from the one-cycle state shifted to the new background
-            st = [sols[i] for i in idx]
-            return main_rows, tuple(_solve_rows(main_rows, tables, tol, st, max_cycles))
+            return cascade(crosstalk_iterations)
 
         # the OR architectures: crosstalk from outside the macro-pixel only
         or_rows = base[spads] + ext_extra[idx]
@@ -497,6 +542,7 @@ def solve_macro_pixel(
             return carriers, tuple(_solve_rows(carriers, tables, tol, max_cycles=max_cycles))
 
         or_builder = None  # the same as the main solution
+        cascade = None  # type: ignore[assignment]
         p_in = None
     return MacroPixelSolution(
         period_s=period,
@@ -509,8 +555,10 @@ def solve_macro_pixel(
         jitter_level=(shift_h, weight_h),
         spad=spad,
         crosstalk_in=p_in,
+        crosstalk_iterations=crosstalk_iterations,
         _main=main,
         _or=or_builder,
+        _cascade=cascade,
     )
 
 
