@@ -501,10 +501,10 @@ def solve_macro_pixel(
 
         def carriers_with(k: int) -> np.ndarray:
             if k not in gen_rows:
-                sols = level(k - 1)
-                src = src0 if k == 1 else _delay(
-                    np.stack([_crosstalk_source(s, tables) for s in sols]), delay_steps
-                )
+                src = src0
+                if k > 1:
+                    src = np.stack([_crosstalk_source(s, tables) for s in level(k - 1)])
+                    src = _delay(src, delay_steps)
                 gen_rows[k] = base[involved] + p_mat.T @ src
             return gen_rows[k]
 
