@@ -1,0 +1,111 @@
+"""The ``multi_event`` model with crosstalk against the Monte-Carlo, the OR width and the
+converter dead time apart (``benchmarks/multi_event_closure.py --variants``).
+
+Table II crosstalk, passive SPADs, 5 photons on the 4 x 4 macro-pixel, 200 x 3000
+cycles, three converters on the same events; tolerances 4 of the Monte-Carlo's
+standard errors. Measured on these batches (model / Monte-Carlo - 1, in its errors):
+
+    case                               s23's model   cascades only   this model
+    SPAD edges the OR sees, 10 klux    -8.8          +0.2            +0.2
+    SPAD edges the OR sees, 100 klux   -8.9          +1.7            +1.7
+    the OR's share, 100 klux           -2.3          -5.5            -0.2
+    total, 100 klux                    -8.1          -2.7            -0.5
+
+(s23: one crosstalk generation; cascades only: three generations, the OR's blocking
+independent of crosstalk, ``_or_crosstalk_factor`` left out.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+
+import detector
+from detector.params import SpadParams
+from expected.architectures import BinGrid, expected_multi_event
+from expected.macro_pixel import solve_macro_pixel
+from expected.validation import gaussian_flux
+from raycast.sensor import SensorLayout
+from tdc.multi_event import MultiEventParams, multi_event
+from tdc.params import TdcParams
+
+PERIOD = 1 / 12e6
+LAYOUT = SensorLayout(n_rows=4, n_cols=4, pitch_m=15e-6, macro_size=4)  # one macro-pixel
+TDC = TdcParams(bin_s=250e-12, window_s=80e-9, sst_bits=4)
+SPAD = SpadParams(
+    pdp=0.05, fill_factor=0.605, pitch_m=15e-6, dead_time_s=10e-9, dead_time_model="passive",
+    pulse_width_s=0.0, dcr_cps=65.0, afterpulse_prob=0.0, afterpulse_tau_s=20e-9,
+    crosstalk_h=0.03021, crosstalk_v=0.01087, crosstalk_d=0.00725, jitter_fwhm_s=0.0,
+)  # fmt: skip
+_ME = MultiEventParams.from_tdc(TDC)  # OR width 1 ns, converter dead time 4 ns
+CONVERTERS = {
+    "edges": dataclasses.replace(_ME, or_width_s=1e-13, dead_time_s=0.0),  # the SPAD edges
+    "or": dataclasses.replace(_ME, dead_time_s=0.0),
+    "total": _ME,
+}
+BACKGROUND = {"10klux": 1.8e6, "100klux": 1.8e7}  # detected per SPAD [1/s]
+
+
+@functools.cache
+def _run(light: str) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Per converter: the Monte-Carlo's totals per batch and the model's, per cycle."""
+    flux = gaussian_flux(LAYOUT, SPAD, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9,
+                         background_cps=BACKGROUND[light],
+                         weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    n = 3000
+    mc: dict[str, list[float]] = {k: [] for k in CONVERTERS}
+    for child in np.random.SeedSequence(31).spawn(200):
+        ev = detector.simulate(flux, SPAD, n_cycles=n, rng=np.random.default_rng(child),
+                               threads=1)  # fmt: skip
+        for k, p in CONVERTERS.items():
+            mc[k].append(multi_event(ev, p).counts[0].sum() / n)
+    sol = solve_macro_pixel(flux, SPAD, max_step_s=TDC.bin_s)
+    grid = BinGrid.from_tdc(TDC)
+    model = {k: float(expected_multi_event(sol, p, grid).sum()) for k, p in CONVERTERS.items()}
+    return {k: np.asarray(v) for k, v in mc.items()}, model
+
+
+def _pull(x: np.ndarray, model: float) -> tuple[float, float]:
+    """(model / mean - 1, its error from the batches)."""
+    return model / x.mean() - 1.0, float(x.std(ddof=1) / np.sqrt(x.size) / x.mean())
+
+
+@pytest.mark.parametrize("light", sorted(BACKGROUND))
+def test_the_spad_edges_the_or_sees_carry_the_crosstalk_cascades(light: str) -> None:
+    """A crosstalk avalanche fires its own neighbours: the targets' deadness takes every
+    generation (the OR merges the prompt crosstalk edges with their sources)."""
+    mc, model = _run(light)
+    rel, err = _pull(mc["edges"], model["edges"])
+    assert abs(rel) < 4.0 * err, (rel, err)
+
+
+def test_the_or_blocking_is_rarer_after_a_neighbours_crosstalk() -> None:
+    """The OR width's share of the edges: a neighbour's edge just before an edge of SPAD i
+    would have fired i (``_or_crosstalk_factor``), paired over the same events."""
+    mc, model = _run("100klux")
+    rel, err = _pull(mc["or"] / mc["edges"], model["or"] / model["edges"])
+    assert abs(rel) < 4.0 * err, (rel, err)
+
+
+def test_the_total_with_crosstalk_at_100klux() -> None:
+    mc, model = _run("100klux")
+    rel, err = _pull(mc["total"], model["total"])
+    assert abs(rel) < 4.0 * err, (rel, err)
+
+
+def test_a_solution_with_more_generations_is_the_one_solved_with_them() -> None:
+    """``with_crosstalk_generations`` solves lazily what ``crosstalk_iterations`` solves:
+    the same chains, bit for bit; with as many or fewer generations it is the solution."""
+    flux = gaussian_flux(LAYOUT, SPAD, period_s=PERIOD, signal_photons=5.0, delay_s=20e-9,
+                         background_cps=1.8e6, weights=np.linspace(0.5, 1.5, 16))  # fmt: skip
+    one = solve_macro_pixel(flux, SPAD)
+    three = solve_macro_pixel(flux, SPAD, crosstalk_iterations=3)
+    lazy = one.with_crosstalk_generations(3)
+    assert lazy.crosstalk_iterations == 3 and lazy is one.with_crosstalk_generations(3)
+    np.testing.assert_array_equal(lazy.edge, three.edge)
+    np.testing.assert_array_equal(lazy.carriers, three.carriers)
+    assert not np.array_equal(one.edge, three.edge)
+    assert three.with_crosstalk_generations(2) is three
