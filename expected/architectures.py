@@ -431,20 +431,16 @@ def _or_crosstalk_factor(
     non-paralyzable -0.089 % and -0.000 % (``benchmarks/multi_event_closure.py
     --variants``).
     """
-    if sol.crosstalk_in is None or sol.spad is None:
-        return None
-    pa, pb = np.nonzero(sol.crosstalk_in)
-    if pa.size == 0:
+    p_in = sol.crosstalk_in
+    if p_in is None or sol.spad is None or not np.any(p_in):
         return None
     src = np.stack([_crosstalk_source(s, sol.tables) for s in sol.solutions])
     src = _delay(src, sol.crosstalk_delay_s / sol.dt_s)
     n_src = _kernels.window_sums(np.ascontiguousarray(src), sol.spad.dead_time_s / sol.dt_s)
-    prob = sol.crosstalk_in[pa, pb][:, None]
     r = block / (1.0 - np.clip(block, 0.0, 1.0 - 1e-9))
     h = max(0.0, 1.0 - sol.crosstalk_delay_s / width_s)
-    delta = np.zeros_like(block)
-    np.add.at(delta, pb, prob * r[pa] * (h - n_src[pa]))  # i = b, j = a
-    np.add.at(delta, pa, -prob * r[pb] * n_src[pa])  # i = a, j = b
+    # delta_i = sum_j p_ji r_j (h - N_j) - N_i sum_j p_ij r_j
+    delta = p_in.T @ (r * (h - n_src)) - n_src * (p_in @ r)
     return 1.0 + delta
 
 
