@@ -74,8 +74,6 @@ from expected import _kernels
 from expected.macro_pixel import (
     MacroPixelSolution,
     _convolve,
-    _crosstalk_source,
-    _delay,
     periodic_cumulative,
     periodic_interp,
 )
@@ -312,9 +310,10 @@ targets' deadness lacked the crosstalk of crosstalk avalanches (and of the passi
 model's hidden re-triggers) while the pairs took their sources from the solution with
 crosstalk, so the OR's edges came out low: with Table II crosstalk, passive, 5
 photons, an OR width of 0.1 ps and no converter dead time, -0.39 % at 10 klux and
--0.21 % at 100 klux against the Monte-Carlo's (error 0.04 %, 32 generations); three
+-0.21 % at 100 klux against the Monte-Carlo's (errors 0.04 and 0.02 %, 200 x 3000
+cycles, 32 generations); three
 generations -0.00 % and +0.03 % (the fourth changes them by < 1e-5;
-``benchmarks/multi_event_closure.py --cascades``)."""
+``benchmarks/multi_event_closure.py --variants``)."""
 
 
 def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarray:
@@ -394,56 +393,6 @@ def _or_quadrature(
     return np.clip(edge * factor - slope * big_s / 12.0, 0.0, None), block
 
 
-def _or_crosstalk_factor(
-    sol: MacroPixelSolution, width_s: float, block: np.ndarray
-) -> np.ndarray | None:
-    r"""(n, n_steps): the OR's blocking of each SPAD's edges corrected for crosstalk, as a
-    factor on the edges (None without crosstalk pairs in the macro-pixel).
-
-    The OR passes an edge of SPAD :math:`i` at :math:`t` when no other SPAD :math:`j` had
-    an edge in :math:`(t - w, t)`; the independent model blocks it with
-    :math:`\prod_{j \ne i} (1 - b_j)`. Given :math:`i`'s edge at :math:`t`, an edge of
-    :math:`j` at :math:`t' \in (t - w, t)` is rarer by the pair factor
-    :math:`\rho_{ij} = 1 - p_{ji} h + p_{ji} N_j + p_{ij} N_i`, first order in the
-    Table II probabilities (``crosstalk_in``, :math:`p_{ab}`: ``a`` fires ``b``):
-
-    - :math:`-p_{ji} h`: :math:`j`'s avalanche at :math:`t'` would have fired :math:`i`,
-      dead (or re-triggered) through :math:`t` as :math:`w < t_d`; :math:`h = \max(0, 1 -
-      \delta/w)` the share of the window that the crosstalk delay :math:`\delta` leaves
-      before :math:`t`;
-    - :math:`+p_{ji} N_j`: :math:`j` armed at :math:`t'` fired nothing into :math:`i` in
-      the dead time before, which the independent :math:`P(i` armed at :math:`t)` counts
-      as a risk; :math:`+p_{ij} N_i`: :math:`i` silent through its dead time before
-      :math:`t` fired nothing into :math:`j` either (Bayes);
-
-    with :math:`N_a(t) = \int_{t - t_d}^{t} \nu_a(s)\, ds` the avalanches of :math:`a`
-    that fire neighbours (``_crosstalk_source``) in the SPADs' dead time :math:`t_d`
-    before :math:`t`. Each crosstalk carrier in these terms is taken to fire its target
-    for certain, as the target is armed at the later time (a bound: its recharge or
-    dead time may have been running, -0.14 -> -0.05 % on the passive 50-photon pulse
-    with the unconditioned avalanches per carrier instead), and the window by its end
-    (:math:`t' \approx t`: first order in :math:`w / t_d`). Then
-    :math:`\prod_{j \ne i}(1 - \rho_{ij} b_j) = \prod_{j \ne i} (1 - b_j)\, [1 +
-    \sum_{j \ne i} (1 - \rho_{ij})\, b_j / (1 - b_j)]` to first order: the factor is the
-    bracket. Measured with Table II crosstalk, 5 photons, an OR width of 1 ns and no
-    converter dead time at 100 klux (300 x 3000 cycles; the OR's share of the edges,
-    model over Monte-Carlo): passive -0.086 +- 0.013 % without it, -0.002 % with it;
-    non-paralyzable -0.089 % and -0.000 % (``benchmarks/multi_event_closure.py
-    --variants``).
-    """
-    p_in = sol.crosstalk_in
-    if p_in is None or sol.spad is None or not np.any(p_in):
-        return None
-    src = np.stack([_crosstalk_source(s, sol.tables) for s in sol.solutions])
-    src = _delay(src, sol.crosstalk_delay_s / sol.dt_s)
-    n_src = _kernels.window_sums(np.ascontiguousarray(src), sol.spad.dead_time_s / sol.dt_s)
-    r = block / (1.0 - np.clip(block, 0.0, 1.0 - 1e-9))
-    h = max(0.0, 1.0 - sol.crosstalk_delay_s / width_s)
-    # delta_i = sum_j p_ji r_j (h - N_j) - N_i sum_j p_ij r_j
-    delta = p_in.T @ (r * (h - n_src)) - n_src * (p_in @ r)
-    return 1.0 + delta
-
-
 def expected_multi_event(
     sol: MacroPixelSolution, p: MultiEventParams | TdcParams, grid: BinGrid
 ) -> np.ndarray:
@@ -457,9 +406,6 @@ def expected_multi_event(
     edge = _multi_event_edges(sol, p)
     if p.or_width_s > 0.0:
         edge, block = _or_quadrature(sol, p.or_width_s, edge)
-        factor = _or_crosstalk_factor(sol, p.or_width_s, block)
-        if factor is not None:
-            edge = edge * factor
     else:
         block = np.zeros_like(edge)
     # a writable copy: numba types a read-only array apart (a second compile)
