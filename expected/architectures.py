@@ -302,7 +302,7 @@ def _edges_before_mid(
     return _kernels.window_sums(np.ascontiguousarray(edge), width_s / sol.dt_s)
 
 
-MULTI_EVENT_CROSSTALK_GENERATIONS = 3
+MULTI_EVENT_CROSSTALK_GENERATIONS = 2
 """Crosstalk cascade generations in the SPAD carriers of the ``multi_event`` model
 (``MacroPixelSolution.with_crosstalk_generations``). The SPAD edges the OR sees are the
 SPADs' edges less those fired by a neighbour's edge; with one generation the
@@ -311,9 +311,10 @@ model's hidden re-triggers) while the pairs took their sources from the solution
 crosstalk, so the OR's edges came out low: with Table II crosstalk, passive, 5
 photons, an OR width of 0.1 ps and no converter dead time, -0.39 % at 10 klux and
 -0.21 % at 100 klux against the Monte-Carlo's (errors 0.04 and 0.02 %, 200 x 3000
-cycles, 32 generations); three
-generations -0.00 % and +0.03 % (the fourth changes them by < 1e-5;
-``benchmarks/multi_event_closure.py --variants``)."""
+cycles, 32 generations); two generations -0.02 % and +0.02 %. A third changes the
+totals by +0.02 % (10 klux) and +0.006 % (100 klux), below those errors, for one
+more chain solution of the macro-pixel and its neighbours (+1.3 ms of ~6.6 ms a
+histogram; ``benchmarks/multi_event_closure.py --variants``, ``--generations``)."""
 
 
 def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarray:

@@ -1,19 +1,21 @@
-"""The ``multi_event`` model with crosstalk against the Monte-Carlo, the OR width and the
-converter dead time apart (``benchmarks/multi_event_closure.py --variants``).
+"""The ``multi_event`` model's crosstalk cascades against the Monte-Carlo: the SPAD edges
+the OR sees (an OR width of 0.1 ps, no converter dead time, so that a prompt crosstalk
+edge merges with its source's and nothing else is lost; ``benchmarks/
+multi_event_closure.py --variants``).
 
 Table II crosstalk, passive SPADs, 5 photons on the 4 x 4 macro-pixel, 200 x 3000
-cycles, two converters on the same events; tolerances 4 of the Monte-Carlo's
-standard errors. Measured on these batches (model / Monte-Carlo - 1, in its errors):
+cycles; tolerance 4 of the Monte-Carlo's standard errors. Measured on these batches
+(model / Monte-Carlo - 1, in its errors):
 
     case                               s23's model   this model
-    SPAD edges the OR sees, 10 klux    -8.8          +0.2
-    SPAD edges the OR sees, 100 klux   -8.9          +1.7
-    total, 100 klux                    -8.1          -2.7
+    SPAD edges the OR sees, 10 klux    -8.8          -0.4
+    SPAD edges the OR sees, 100 klux   -8.9          +1.2
 
-(s23: one crosstalk generation; this model three.) What is left of the total at
-100 klux is the OR's blocking, which takes the SPADs as independent: its share of
-the edges is -0.087 +- 0.016 % (-5.5 sigma) on these batches (docs/expected.md,
-"The crosstalk closure").
+(s23: one crosstalk generation; this model two.) The totals with the converter's OR
+width and dead time on the same batches: -7.6 / -8.1 sigma on s23's model, -2.1 /
+-3.0 sigma on this one, whose OR blocking still takes the SPADs as independent (its
+share of the edges -0.087 +- 0.016 % at 100 klux; docs/expected.md, "The crosstalk
+closure"): not a test here.
 """
 
 from __future__ import annotations
@@ -41,10 +43,9 @@ SPAD = SpadParams(
     pulse_width_s=0.0, dcr_cps=65.0, afterpulse_prob=0.0, afterpulse_tau_s=20e-9,
     crosstalk_h=0.03021, crosstalk_v=0.01087, crosstalk_d=0.00725, jitter_fwhm_s=0.0,
 )  # fmt: skip
-_ME = MultiEventParams.from_tdc(TDC)  # OR width 1 ns, converter dead time 4 ns
+_ME = MultiEventParams.from_tdc(TDC)
 CONVERTERS = {
     "edges": dataclasses.replace(_ME, or_width_s=1e-13, dead_time_s=0.0),  # the SPAD edges
-    "total": _ME,
 }
 BACKGROUND = {"10klux": 1.8e6, "100klux": 1.8e7}  # detected per SPAD [1/s]
 
@@ -79,12 +80,6 @@ def test_the_spad_edges_the_or_sees_carry_the_crosstalk_cascades(light: str) -> 
     generation (the OR merges the prompt crosstalk edges with their sources)."""
     mc, model = _run(light)
     rel, err = _pull(mc["edges"], model["edges"])
-    assert abs(rel) < 4.0 * err, (rel, err)
-
-
-def test_the_total_with_crosstalk_at_100klux() -> None:
-    mc, model = _run("100klux")
-    rel, err = _pull(mc["total"], model["total"])
     assert abs(rel) < 4.0 * err, (rel, err)
 
 
