@@ -41,9 +41,11 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   the chain step: the OR's blocking and the dead time's shares averaged over the
   step with the densities' slopes (``_or_quadrature``, ``dead_span_moments``).
   Crosstalk edges within the OR width or dead time of their source add
-  nothing, but leave their target dead (``_multi_event_edges``, first order; the
-  SPADs' correlations through crosstalk are left out: totals 0.2-0.4 % low with
-  Table II crosstalk at 10 and 100 klux, docs/expected.md).
+  nothing, but leave their target dead (``_multi_event_edges``, first order in the
+  pairs, the targets' deadness with two cascade generations,
+  ``MULTI_EVENT_CROSSTALK_GENERATIONS``); the SPADs' correlations through crosstalk
+  in the OR's blocking and the converter's pair factors are left out (Table II
+  crosstalk alone, 100 klux: totals -0.06 +- 0.03 %, docs/expected.md).
 - ``coincidence``: the comparator rises on an edge of SPAD :math:`i` when
   exactly :math:`k-1` other SPADs have a window open (Poisson-binomial: exact
   for independent SPADs with dead time >= the window); with one conversion

@@ -9,15 +9,18 @@ separate step:
    probability :math:`p_{ij}` (``detector.crosstalk``, the real layout, across
    macro-pixel borders), ``crosstalk_delay_s`` later. The model adds
    :math:`\sum_i p_{ij}\,\nu_i(t - d)` to the carrier counts of :math:`j` as if
-   they were Poisson, and re-solves to the fixed point (cascades in
-   expectation). Left out: the correlation between the source's avalanche and
+   they were Poisson, and re-solves to the fixed point; ``crosstalk_iterations``
+   re-solutions give that many cascade generations (the crosstalk of crosstalk
+   avalanches), and ``MacroPixelSolution.with_crosstalk_generations`` the same
+   solution with more of them, solved on first use (``multi_event`` takes two,
+   ``calibrate`` solves an SST run with three). Left out: the correlation between the source's avalanche and
    the target's state (both lit by the same pulse), and the simultaneity of
    the two pulses (the SST saturation treats the SPADs as independent).
    In the paralyzable model restarts fire no neighbour. The OR-combining
    architectures (``first_photon``, ``multi_event``) see the SPADs without the
    macro-pixel's own crosstalk: a crosstalk edge within the OR width or the
-   converter dead time of its source adds nothing there (the later deadness of
-   the target is neglected: second order).
+   converter dead time of its source adds nothing there (``multi_event`` keeps the
+   target's later deadness: ``expected.architectures._multi_event_edges``).
 2. **Jitter** (docs/detector.md 3.7): each time stamp moves by
    :math:`G + B E`; the expected edge density and output level of each SPAD are
    convolved (periodically) with that distribution (``detector.jitter.jitter_cdf``):
