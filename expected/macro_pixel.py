@@ -13,10 +13,10 @@ separate step:
    re-solutions give that many cascade generations (the crosstalk of crosstalk
    avalanches), and ``MacroPixelSolution.with_crosstalk_generations`` the same
    solution with more of them, solved on first use (``multi_event`` takes two,
-   ``calibrate`` solves an SST run with three). Left out: the correlation between the source's avalanche and
-   the target's state (both lit by the same pulse), and the simultaneity of
-   the two pulses (the SST saturation treats the SPADs as independent).
-   In the paralyzable model restarts fire no neighbour. The OR-combining
+   ``calibrate`` solves an SST run with three). Left out: the correlation between
+   the source's avalanche and the target's state (both lit by the same pulse),
+   and the simultaneity of the two pulses (the SST saturation treats the SPADs as
+   independent). In the paralyzable model restarts fire no neighbour. The OR-combining
    architectures (``first_photon``, ``multi_event``) see the SPADs without the
    macro-pixel's own crosstalk: a crosstalk edge within the OR width or the
    converter dead time of its source adds nothing there (``multi_event`` keeps the
