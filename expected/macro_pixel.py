@@ -331,11 +331,16 @@ class MacroPixelSolution:
 
     def first_edge_survival(self) -> np.ndarray:
         """(n, n_steps + 1): probability of no rising edge of each SPAD from the origin to each
-        step boundary (true time; crosstalk from outside the macro-pixel only) [-]."""
+        step boundary (true time) [-].
+
+        The first passage starts from the steady state with all crosstalk (``solutions``:
+        at the window's start a SPAD may be dead from an avalanche its neighbours fired)
+        and runs with the carriers without the macro-pixel's own (``or_carriers``): before
+        the first edge no SPAD of the macro-pixel had an edge to fire its neighbours."""
         if "survival" not in self._cache:
             self._cache["survival"] = np.stack(
                 [
-                    first_edge_survival(self.or_carriers[i], self.tables, self.or_solutions[i])
+                    first_edge_survival(self.or_carriers[i], self.tables, self.solutions[i])
                     for i in range(self.n_spad)
                 ]
             )
