@@ -18,7 +18,9 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
 - ``first_photon``: the converter arms at :math:`t_0` and converts the first
   OR edge of :math:`[t_0, t_0 + n b)`. With an ideal OR the first edge
   survives to :math:`t` with :math:`\prod_i S_i(t)`, :math:`S_i` each SPAD's
-  first-passage survival from its steady state (``first_edge_survival``):
+  first-passage survival from its steady state (``first_edge_survival``: from the
+  state with all crosstalk, with the carriers without the macro-pixel's own, which
+  need an edge before the first):
   exact in true time (Coates 1968, J. Phys. E 1, 878, for Poisson inputs, here
   with each SPAD's dead-time renewal process). Jitter moves each SPAD's edges:
   :math:`S_i^J(t) = S_i(t)\,e^{-(\Lambda_i^J(t) - \Lambda_i(t))}`, the change of

@@ -20,7 +20,9 @@ separate step:
    architectures (``first_photon``, ``multi_event``) see the SPADs without the
    macro-pixel's own crosstalk: a crosstalk edge within the OR width or the
    converter dead time of its source adds nothing there (``multi_event`` keeps the
-   target's later deadness: ``expected.architectures._multi_event_edges``).
+   target's later deadness: ``expected.architectures._multi_event_edges``;
+   ``first_photon`` the deadness it leaves at the window's start: its first passage
+   starts from the state with all crosstalk, ``first_edge_survival``).
 2. **Jitter** (docs/detector.md 3.7): each time stamp moves by
    :math:`G + B E`; the expected edge density and output level of each SPAD are
    convolved (periodically) with that distribution (``detector.jitter.jitter_cdf``):
