@@ -36,11 +36,20 @@ versions took the tree with ``tolerance=-1`` at 256 rays per SPAD as the
 reference, which did not split cells whose nine rays all saw zero (sky,
 windows that mirror it): SPADs partly lit there were zero in it.
 
+``--classify`` (with ``--sweep``) also tallies each estimator's SPADs by what the
+reference's rays met in them (:data:`CLASSES`, the first that holds: a mirror
+seen in a mirror, a mirror's border, an edge inside a reflection, a uniform
+reflection, a sky boundary, a radiance factor on under 10 % of the SPAD, an
+edge, uniform), per class the SPADs beyond 5 % by coupling over the column's
+mean and their share of the error in counts (|error| x coupling: the
+background counts are proportional to the coupling); ``--save PATH`` writes
+every lit SPAD (reference, estimates, features) to an ``.npz``.
+
 ``--paired-cpu N`` only times the trace of every N-th column, the modes
 alternated column by column (min of 3 each), for a CPU comparison at one load.
 
     python benchmarks/bench_background.py [--columns 10 96 150] [--reference-rays 4000000]
-        [--sweep [--reference-error-every 4]] [--paired-cpu N]
+        [--sweep [--reference-error-every 4] [--classify [--save PATH]]] [--paired-cpu N]
 """
 
 from __future__ import annotations
@@ -55,15 +64,143 @@ import numpy as np
 MODES = ("rays", "ratio", "adaptive", "coverage")
 # the sweep's reference: full_background at 1024 rays per SPAD, two independent scrambles
 REFERENCE_SEEDS = (7, 8)
+# --classify: a SPAD "sees" a part of its image when that part holds this share of its weight
+_SHARE_EPS = 1e-3
+CLASSES = (
+    "mirror in mirror",
+    "reflection: mirror's border",
+    "reflection: edge in it",
+    "reflection: uniform",
+    "sky boundary",
+    "thin: a factor under 10 %",
+    "edge",
+    "uniform",
+)
+BRIGHTNESS_EDGES = (0.0, 0.01, 0.1, 1.0, np.inf)  # coupling / column mean
 
 
-def _sweep(ctx, trace, full_quadrature, rays: int, error_every: int) -> dict:
-    """Every SPAD of every column: ratio and adaptive against the every-ray reference."""
+def _reference_features(scene, quad, pose, max_bounces: int) -> tuple[np.ndarray, dict]:
+    """``full_background`` of ``quad`` (the same walk and sums) and per SPAD what its rays met.
+
+    Per SPAD, shares of its quadrature weight: rays into the sky (``sky``), through
+    one mirror or more (``mirror``, ``mirror2``: two or more), the number of distinct
+    radiance factors (``n_factor``, relative 1e-9; each above ``_SHARE_EPS``) and the
+    smallest such factor's share (``minority``), and the same count over the rays
+    through a mirror (``n_factor_reflected``).
+    """
+    from raycast.estimator import _radiance_walk
+
+    q, d = quad.q.reshape(-1, 3), quad.d.reshape(-1, 3)
+    landed = np.flatnonzero(quad.spad >= 0)
+    spad, w = quad.spad[landed], quad.weight[landed]
+    n = len(landed)
+    sky = np.zeros(n, bool)
+    bounces = np.zeros(n, np.int64)
+
+    def record(bounce, ray, geom, prim, t, dd) -> None:
+        if bounce == 0:
+            sky[:] = geom < 0
+        bounces[ray[geom >= 0]] = bounce + 1
+
+    factor = _radiance_walk(scene, q[landed], d[landed], pose, max_bounces, record)
+    n_spad = quad.n_spad
+    ref = np.bincount(spad, w * factor, minlength=n_spad)
+    total = np.bincount(spad, w, minlength=n_spad)
+    tot = np.maximum(total, 1e-300)
+
+    def share(mask: np.ndarray) -> np.ndarray:
+        return np.bincount(spad[mask], w[mask], minlength=n_spad) / tot
+
+    # distinct factors per SPAD, each with its share of the weight
+    key = np.round(np.log(np.maximum(factor, 1e-30)) * 1e8).astype(np.int64)
+    key[factor <= 0.0] = np.iinfo(np.int64).min
+    pair, inv = np.unique(np.stack([spad, key], 1), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    pw = np.bincount(inv, w) / tot[pair[:, 0]]
+    big = pw > _SHARE_EPS
+    n_factor = np.bincount(pair[big, 0], minlength=n_spad)
+    minority = np.ones(n_spad)
+    np.minimum.at(minority, pair[big, 0], pw[big])
+    refl = bounces >= 2
+    pair_r, inv_r = np.unique(np.stack([spad[refl], key[refl]], 1), axis=0, return_inverse=True)
+    pw_r = np.bincount(inv_r.ravel(), w[refl]) / tot[pair_r[:, 0]]
+    n_factor_r = np.bincount(pair_r[pw_r > _SHARE_EPS, 0], minlength=n_spad)
+    return ref, {
+        "sky": share(sky),
+        "mirror": share(refl),
+        "mirror2": share(bounces >= 3),
+        "n_factor": n_factor,
+        "minority": minority,
+        "n_factor_reflected": n_factor_r,
+    }
+
+
+def _classify(feat: dict) -> np.ndarray:
+    """Each SPAD's class (index into CLASSES): the first that holds, in that order."""
+    eps = _SHARE_EPS
+    cls = np.full(len(feat["sky"]), len(CLASSES) - 1)
+    tests = (
+        feat["mirror2"] > eps,
+        (feat["mirror"] > eps) & (feat["mirror"] < 1 - eps),
+        (feat["mirror"] > eps) & (feat["n_factor_reflected"] > 1),
+        feat["mirror"] > eps,
+        (feat["sky"] > eps) & (feat["sky"] < 1 - eps),
+        (feat["n_factor"] > 1) & (feat["minority"] < 0.1),
+        feat["n_factor"] > 1,
+    )
+    for k in range(len(tests) - 1, -1, -1):
+        cls[tests[k]] = k
+    return cls
+
+
+def _class_table(e, ref, mean, cls) -> dict:
+    """Per class: SPADs, those beyond 5 %, by brightness, and their share of the counts' error."""
+    abs_err = np.abs(e) * ref  # the error in counts (coupling x the same irradiance)
+    bad = np.abs(e) > 0.05
+    bright = ref / mean
+    out: dict = {
+        "counts_weighted_rel_error": float(abs_err.sum() / ref.sum()),
+        "counts_weighted_rel_error_beyond_5pct_spads": float(abs_err[bad].sum() / ref.sum()),
+        "counts_share_of_spads_beyond_5pct": float(ref[bad].sum() / ref.sum()),
+    }
+    for k, name in enumerate(CLASSES):
+        m = cls == k
+        mb = m & bad
+        out[name] = {
+            "spads": int(m.sum()),
+            "beyond_5pct": int(mb.sum()),
+            "beyond_5pct_by_coupling_over_column_mean": [
+                int(np.sum(mb & (bright >= lo) & (bright < hi)))
+                for lo, hi in zip(BRIGHTNESS_EDGES[:-1], BRIGHTNESS_EDGES[1:], strict=True)
+            ],
+            "share_of_counts_error": float(abs_err[m].sum() / max(abs_err.sum(), 1e-300)),
+            "counts_weighted_rel_error_in_class": float(
+                abs_err[m].sum() / max(ref[m].sum(), 1e-300)
+            ),
+            "beyond_5pct_over_under": [int(np.sum(mb & (e > 0))), int(np.sum(mb & (e < 0)))],
+        }
+    return out
+
+
+def _sweep(
+    ctx, trace, full_quadrature, rays: int, error_every: int, features=None, save: str = ""
+) -> dict:
+    """Every SPAD of every column: ratio and adaptive against the every-ray reference.
+
+    With ``features`` (column -> (reference, features), :func:`_reference_features`)
+    each estimator's SPADs are also tallied by class (:func:`_class_table`); ``save``
+    writes every lit SPAD's reference, estimates and features to an ``.npz``.
+    """
     n_col = len(ctx.plan.azimuth_rad)
     n_rows, n_cols = ctx.instrument.layout.n_rows, ctx.instrument.layout.n_cols
-    refs, own = [], []
+    refs, own, feats = [], [], []
     for j in range(n_col):
-        refs.append(full_quadrature(j))
+        if features is not None:
+            ref_j, feat_j = features(j)
+            refs.append(ref_j)
+            feats.append(feat_j)
+        else:
+            refs.append(full_quadrature(j))
         if j % error_every == 0:
             other = full_quadrature(j, REFERENCE_SEEDS[1])
             lit = (refs[-1] > 0) & (other > 0)
@@ -86,8 +223,22 @@ def _sweep(ctx, trace, full_quadrature, rays: int, error_every: int) -> dict:
         },
         "columns": n_col,
     }
+    saved: dict = {}
+    if features is not None:
+        lit_all = [r > 0 for r in refs]
+        saved["column"] = np.concatenate([np.full(m.sum(), j) for j, m in enumerate(lit_all)])
+        saved["spad"] = np.concatenate([np.flatnonzero(m) for m in lit_all])
+        saved["reference"] = np.concatenate([r[m] for r, m in zip(refs, lit_all, strict=True)])
+        saved["column_mean"] = np.concatenate(
+            [np.full(m.sum(), r.mean()) for r, m in zip(refs, lit_all, strict=True)]
+        )
+        for k in feats[0]:
+            saved[k] = np.concatenate([f[k][m] for f, m in zip(feats, lit_all, strict=True)])
+        cls = _classify(saved)
+        doc["spads_per_class"] = {name: int(np.sum(cls == k)) for k, name in enumerate(CLASSES)}
     for mode in MODES[1:]:
         rel, floor, col_rms, col_floor, where, cpu, n_rays = [], [], [], [], [], 0.0, 0
+        ests = []
         for j in range(n_col):
             est, c, nr = trace(j, rays, mode, 1 + j)
             cpu, n_rays = cpu + c, n_rays + nr
@@ -95,6 +246,7 @@ def _sweep(ctx, trace, full_quadrature, rays: int, error_every: int) -> dict:
             lit = ref > 0
             if not lit.any():
                 continue
+            ests.append(est[lit])
             e = (est - ref)[lit] / ref[lit]
             f = (est - ref)[lit] / np.maximum(ref, 0.01 * ref.mean())[lit]
             rel.append(e)
@@ -142,6 +294,12 @@ def _sweep(ctx, trace, full_quadrature, rays: int, error_every: int) -> dict:
             "trace_cpu_ms_per_column": 1e3 * cpu / n_col,
             "rays_traced_per_column": n_rays / n_col,
         }
+        if features is not None:
+            saved[mode] = np.concatenate(ests)
+            err = saved[mode] / saved["reference"] - 1.0
+            doc[mode]["classes"] = _class_table(err, saved["reference"], saved["column_mean"], cls)
+    if save and saved:
+        np.savez_compressed(save, **saved)
     return doc
 
 
@@ -192,6 +350,12 @@ def main() -> None:
     ap.add_argument("--rays", type=int, default=2500)
     ap.add_argument("--sweep", action="store_true", help="every column against the quadrature")
     ap.add_argument("--reference-error-every", type=int, default=4)
+    ap.add_argument(
+        "--classify",
+        action="store_true",
+        help="with --sweep: tally each estimator's SPADs by what the reference's rays met",
+    )
+    ap.add_argument("--save", default="", help="with --classify: every lit SPAD to this .npz")
     ap.add_argument(
         "--levels", type=int, default=None, help="numerics.background_levels [the preset's]"
     )
@@ -262,6 +426,14 @@ def main() -> None:
             seed=seed,
         )
 
+    def reference_features(j: int) -> tuple[np.ndarray, dict]:
+        pose = pose_of(j)
+        quad = background_quadrature(instrument, 5, REFERENCE_SEEDS[0])
+        return _reference_features(
+            bundle.scene, quad, None if pose.is_identity else pose,
+            config.numerics.max_specular_bounces,
+        )  # fmt: skip
+
     if args.paired_cpu:
         doc_cpu = _paired_cpu(trace, len(ctx.plan.azimuth_rad), args.paired_cpu, args.rays)
         doc_cpu["background_levels"] = config.numerics.background_levels
@@ -298,7 +470,10 @@ def main() -> None:
     }
 
     if args.sweep:
-        doc["sweep"] = _sweep(ctx, trace, full_quadrature, args.rays, args.reference_error_every)
+        doc["sweep"] = _sweep(
+            ctx, trace, full_quadrature, args.rays, args.reference_error_every,
+            reference_features if args.classify else None, args.save,
+        )  # fmt: skip
     doc["load_average_before"] = load_before
     doc["load_average_after"] = list(os.getloadavg())
     doc["times"] = "CPU seconds (time.process_time), one process, threads=1"
