@@ -113,6 +113,8 @@ class EmbreeScene:
     def __init__(self, meshes: Sequence[tuple[np.ndarray, np.ndarray]], threads: int = 0) -> None:
         all_v = np.concatenate([np.asarray(v, dtype=np.float64) for v, _ in meshes])
         self.origin_m = 0.5 * (all_v.min(axis=0) + all_v.max(axis=0))
+        # the largest local coordinate of a vertex [m] (what float32 rounds, relative)
+        self.half_extent_m = 0.5 * float(np.max(all_v.max(axis=0) - all_v.min(axis=0)))
         self.threads = threads or default_threads()
         self.rays_traced = 0  # every ray handed to Embree by this scene
         self._count_lock = threading.Lock()

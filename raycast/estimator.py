@@ -83,8 +83,10 @@ __all__ = [
 
 Beam = GaussianBeam | LineBeam | FlashBeam
 
-# Shadow and continuation rays start this far off the surface [m].
+# Shadow and continuation rays start this far off the surface [m], or in a large scene
+# this many float32 epsilons of its half-extent (_surface_offset_m), whichever is larger.
 _SURFACE_OFFSET_M = 1e-6
+_OFFSET_EPSILONS = 4.0
 # Receiver rays per chunk of work (fixed, so results do not depend on threads).
 _CHUNK_RAYS = 16_384
 # Receiver rays enter the instrument from this far in front of the pupil [m].
@@ -136,6 +138,39 @@ class Tally:
         if not self.spad:
             return np.zeros(0, np.int32), np.zeros(0), np.zeros(0)
         return np.concatenate(self.spad), np.concatenate(self.delay), np.concatenate(self.energy)
+
+
+def _surface_offset_m(scene: Scene) -> float:
+    r"""How far off a surface shadow and continuation rays start in ``scene`` [m].
+
+    Embree takes float32 coordinates relative to the scene's centre
+    (:class:`raycast._embree.EmbreeScene`), so a point at local coordinate
+    :math:`|x| \le R` (``half_extent_m``) is rounded by up to half an ulp,
+    :math:`\epsilon R / 2` per axis with :math:`\epsilon = 2^{-23}`, and so are the
+    triangle's vertices: the start of a ray lies within :math:`\sqrt 3\,\epsilon R`
+    of where it was put, relative to the rounded plane. An offset smaller than that
+    lets the ray start behind its own face and hit it again at
+    :math:`t \approx 0` (a shadow ray then finds the surface unlit, a mirror's
+    reflection sees the mirror). The offset is therefore scaled with the scene's
+    extent, as error bounds on ray origins prescribe (M. Pharr, W. Jakob and
+    G. Humphreys, *Physically Based Rendering*, 3rd ed., Morgan Kaufmann 2016,
+    sec. 3.9; C. Waechter and N. Binder, "A fast and robust method for avoiding
+    self-intersection", *Ray Tracing Gems*, Apress 2019, ch. 6):
+    :math:`\max(10^{-6}\,\text{m},\ 4 \epsilon R)`, about 2.3 times the bound.
+    At the street's :math:`R \approx 97` m that is 46 um, where 1 um let ~47 % of the
+    rays from the end wall back towards the sensor hit the wall again.
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> from raycast.brdf import lambertian
+    >>> from raycast.scene import Scene, SceneObject
+    >>> box = SceneObject("b", trimesh.creation.box((200.0, 1.0, 1.0)), lambertian(0.5))
+    >>> round(_surface_offset_m(Scene((box,))) / (4 * 2.0**-23 * 100.0), 12)
+    1.0
+    """
+    eps = float(np.finfo(np.float32).eps)
+    return max(_SURFACE_OFFSET_M, _OFFSET_EPSILONS * eps * scene.embree.half_extent_m)
 
 
 def _pupil_start(o: np.ndarray, d: np.ndarray, instrument: Instrument) -> np.ndarray:
@@ -257,7 +292,7 @@ def _backward(
                 per_ray_bg,
                 *faces,
                 *beam_args,
-                _SURFACE_OFFSET_M,
+                _surface_offset_m(scene),
                 shift,
             )
         )
@@ -574,6 +609,7 @@ def _radiance_walk(
     embree = scene.embree
     shift = embree.origin_m
     faces = scene.packed_faces
+    offset = _surface_offset_m(scene)
     o = np.ascontiguousarray(q, dtype=np.float64)
     d = np.ascontiguousarray(d, dtype=np.float64)
     o32 = np.ascontiguousarray(o - shift, dtype=np.float32)
@@ -587,7 +623,7 @@ def _radiance_walk(
         if on_hit is not None:
             on_hit(bounce, ray, geom, prim, t, d)
         ray, o, d, o32, d32 = _kernels.background_bounce(
-            geom, prim, o, d, ray, weight, out, *faces, _SURFACE_OFFSET_M, shift
+            geom, prim, o, d, ray, weight, out, *faces, offset, shift
         )
     return out
 
@@ -833,7 +869,7 @@ def _forward(
         path[idx] += hits.t[sel]
         normal = hits.normal[sel]
         d = reflect(d[sel], normal)
-        o = hits.point[sel] + _SURFACE_OFFSET_M * normal
+        o = hits.point[sel] + _surface_offset_m(scene) * normal
     return spad_hit, energy
 
 

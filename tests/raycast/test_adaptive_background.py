@@ -18,10 +18,11 @@ import pytest
 import trimesh
 
 from raycast import _kernels
-from raycast.brdf import Brdf, lambertian
+from raycast.brdf import Brdf, lambertian, mirror
 from raycast.estimator import (
     _radiance_factor,
     _scrambled_net,
+    _surface_offset_m,
     adaptive_background,
     background_quadrature,
     full_background,
@@ -279,3 +280,37 @@ def test_background_kernel_is_the_receiver_kernel_without_the_next_event(automot
     np.testing.assert_array_equal(out[0][0], out[1][0])
     np.testing.assert_array_equal(out[0][1], out[1][1])
     assert out[0][2] == out[1][2]
+
+
+def test_rays_leave_surfaces_far_from_the_scene_centre_without_hitting_them_again() -> None:
+    """A mirror (reflectance 0.5) 100 m from the scene's centre, a Lambertian wall
+    (0.6) 100 m on the other side: every ray from the centre towards the mirror has
+    the radiance factor 0.5 x 0.6 / pi, and a shadow ray from a wall point back to the
+    centre is unblocked. Embree's float32 rounds there by ~4 um, so a fixed 1 um
+    offset let about half the rays start behind their face and hit it again."""
+    z = np.array([0.0, 0.0, 1.0])
+    centre = np.zeros(3)
+    scene = Scene(
+        (
+            plane_target(100.0, mirror(0.5), origin=centre, direction=z, name="mirror"),
+            plane_target(100.0, lambertian(0.6), origin=centre, direction=-z, name="wall"),
+        ),
+        threads=1,
+    )
+    rng = np.random.default_rng(3)
+    d = np.column_stack([rng.uniform(-0.02, 0.02, (2000, 2)), np.ones(2000)])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    q = np.zeros_like(d)
+    factor = _radiance_factor(scene, q, d, None, 4, ())
+    np.testing.assert_allclose(factor, 0.5 * 0.6 / math.pi, rtol=1e-12)
+    hits = scene.intersect(q, -d)  # the wall
+    assert hits.hit.all()
+    offset = _surface_offset_m(scene)
+    start = hits.point + offset * hits.normal * np.sign(hits.normal @ z)[:, None]
+    embree = scene.embree
+    blocked = embree.occluded_local(
+        np.ascontiguousarray(start - embree.origin_m, dtype=np.float32),
+        np.ascontiguousarray(d, dtype=np.float32),
+        np.ascontiguousarray(hits.t - 2.0 * offset, dtype=np.float32),
+    )
+    assert not blocked.any()
