@@ -39,10 +39,10 @@ windows that mirror it): SPADs partly lit there were zero in it.
 ``--classify`` (with ``--sweep``) also tallies each estimator's SPADs by what the
 reference's rays met in them (:data:`CLASSES`, the first that holds: a mirror
 seen in a mirror, a mirror's border, an edge inside a reflection, a uniform
-reflection, a sky boundary, a radiance factor on under 10 % of the SPAD, an
-edge, uniform), per class the SPADs beyond 5 % by coupling over the column's
-mean and their share of the error in counts (|error| x coupling: the
-background counts are proportional to the coupling); ``--save PATH`` writes
+reflection, a sky boundary, a radiance factor on a region narrower than half a
+pitch (thin objects, slivers), an edge, uniform), per class the SPADs beyond
+5 % by coupling over the column's mean and their share of the error in counts
+(|error| x coupling: the background counts are proportional to the coupling); ``--save PATH`` writes
 every lit SPAD (reference, estimates, features) to an ``.npz``.
 
 ``--paired-cpu N`` only times the trace of every N-th column, the modes
@@ -72,7 +72,7 @@ CLASSES = (
     "reflection: edge in it",
     "reflection: uniform",
     "sky boundary",
-    "thin: a factor under 10 %",
+    "thin: a factor under half a pitch wide",
     "edge",
     "uniform",
 )
@@ -85,8 +85,9 @@ def _reference_features(scene, quad, pose, max_bounces: int) -> tuple[np.ndarray
     Per SPAD, shares of its quadrature weight: rays into the sky (``sky``), through
     one mirror or more (``mirror``, ``mirror2``: two or more), the number of distinct
     radiance factors (``n_factor``, relative 1e-9; each above ``_SHARE_EPS``) and the
-    smallest such factor's share (``minority``), and the same count over the rays
-    through a mirror (``n_factor_reflected``).
+    smallest such factor's share (``minority``), how many of them fill a region
+    narrower than half a pitch in it (``narrow``: area over longest extent), and the
+    same count over the rays through a mirror (``n_factor_reflected``).
     """
     from raycast.estimator import _radiance_walk
 
@@ -95,12 +96,12 @@ def _reference_features(scene, quad, pose, max_bounces: int) -> tuple[np.ndarray
     spad, w = quad.spad[landed], quad.weight[landed]
     n = len(landed)
     sky = np.zeros(n, bool)
-    bounces = np.zeros(n, np.int64)
+    mirrors = np.zeros(n, np.int64)  # the mirrors a ray met (escaped or not after them)
 
     def record(bounce, ray, geom, prim, t, dd) -> None:
         if bounce == 0:
             sky[:] = geom < 0
-        bounces[ray[geom >= 0]] = bounce + 1
+        mirrors[ray] = bounce
 
     factor = _radiance_walk(scene, q[landed], d[landed], pose, max_bounces, record)
     n_spad = quad.n_spad
@@ -121,16 +122,30 @@ def _reference_features(scene, quad, pose, max_bounces: int) -> tuple[np.ndarray
     n_factor = np.bincount(pair[big, 0], minlength=n_spad)
     minority = np.ones(n_spad)
     np.minimum.at(minority, pair[big, 0], pw[big])
-    refl = bounces >= 2
+    # each factor's region in the SPAD: narrower than half a pitch (its area over its
+    # longest extent on the quadrature's grid of pitch / 2**levels cells)?
+    gi, gj = np.divmod(landed, quad.q.shape[1])
+    ext = np.zeros((len(pair), 4), np.int64)
+    ext[:, 0] = ext[:, 2] = np.iinfo(np.int64).max
+    np.minimum.at(ext[:, 0], inv, gi)
+    np.maximum.at(ext[:, 1], inv, gi)
+    np.minimum.at(ext[:, 2], inv, gj)
+    np.maximum.at(ext[:, 3], inv, gj)
+    cells = np.bincount(inv)
+    longest = np.maximum(ext[:, 1] - ext[:, 0], ext[:, 3] - ext[:, 2]) + 1
+    narrow = big & (cells / longest < 0.5 * quad.pitch_cells)
+    n_narrow = np.bincount(pair[narrow, 0], minlength=n_spad)
+    refl = mirrors >= 1
     pair_r, inv_r = np.unique(np.stack([spad[refl], key[refl]], 1), axis=0, return_inverse=True)
     pw_r = np.bincount(inv_r.ravel(), w[refl]) / tot[pair_r[:, 0]]
     n_factor_r = np.bincount(pair_r[pw_r > _SHARE_EPS, 0], minlength=n_spad)
     return ref, {
         "sky": share(sky),
         "mirror": share(refl),
-        "mirror2": share(bounces >= 3),
+        "mirror2": share(mirrors >= 2),
         "n_factor": n_factor,
         "minority": minority,
+        "narrow": n_narrow,
         "n_factor_reflected": n_factor_r,
     }
 
@@ -145,7 +160,7 @@ def _classify(feat: dict) -> np.ndarray:
         (feat["mirror"] > eps) & (feat["n_factor_reflected"] > 1),
         feat["mirror"] > eps,
         (feat["sky"] > eps) & (feat["sky"] < 1 - eps),
-        (feat["n_factor"] > 1) & (feat["minority"] < 0.1),
+        (feat["n_factor"] > 1) & (feat["narrow"] > 0),
         feat["n_factor"] > 1,
     )
     for k in range(len(tests) - 1, -1, -1):

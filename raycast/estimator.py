@@ -52,6 +52,7 @@ rays by Fermat's principle and drop out.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass
@@ -416,7 +417,9 @@ class BackgroundQuadrature:
     ``half_m`` the half-size of the gridded image (sensor x, y) [m]. ``cells``
     holds, for each level (0: cells of one pitch, ``levels``: the finest), the
     weight its cells' rays bring to each SPAD, as (indptr, spad, weight) over
-    the level's cells in row-major order (compressed sparse rows).
+    the level's cells in row-major order (compressed sparse rows). ``rep`` holds,
+    for each level, the finest cell (a, b) whose ray stands for each of its cells
+    in :func:`adaptive_background` (:func:`_representatives`).
     """
 
     q: np.ndarray
@@ -427,6 +430,7 @@ class BackgroundQuadrature:
     half_m: np.ndarray
     n_spad: int
     cells: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+    rep: tuple[tuple[np.ndarray, np.ndarray], ...]
 
     @property
     def geometry(self) -> np.ndarray:
@@ -495,6 +499,63 @@ def _scrambled_net(m: int, n_sets: int, rng: np.random.Generator) -> np.ndarray:
     return (digits + rng.random((n_sets, n, 2))) / n
 
 
+def _representatives(
+    levels: int, px: int, py: int, rng: np.random.Generator
+) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    r"""Per level, the finest cell whose ray stands for each cell of a quadtree over
+    ``px`` x ``py`` pitch cells of :math:`2^{levels}` finest cells a side.
+
+    The finest cells of a pitch cell are ranked by a digitally shifted Sobol
+    (0, 2)-sequence in base 2 (the van der Corput sequence and the second Sobol
+    coordinate, whose generator matrix is Pascal's triangle mod 2: I. M. Sobol',
+    USSR Comput. Math. Math. Phys. 7, 86, 1967; Niederreiter 1992, ch. 4), each
+    coordinate's digits XOR-ed with random bits per pitch cell; a cell's
+    representative is its finest cell of lowest rank. The first :math:`4^k` points of
+    a (0, 2)-sequence are a (0, 2k, 2)-net, and a digital shift keeps that, so each
+    of a cell's four children holds one of the ranks up to its parent's next four:
+    the child that holds the parent's representative keeps it (its ray is traced
+    once), and a pitch cell's representative is uniform over it. The quadtree's
+    coarse rays are then jittered over each cell, not all in its corner: a feature
+    thinner than a pitch that runs along a row or a column of the array, between
+    rays one pitch apart, is no longer missed in every cell it crosses.
+
+    Examples
+    --------
+    >>> rep = _representatives(2, 1, 1, np.random.default_rng(0))
+    >>> [r[0].shape for r in rep]  # one pitch cell: 1, 2 x 2 and 4 x 4 cells
+    [(1, 1), (2, 2), (4, 4)]
+    >>> a0, b0 = int(rep[0][0][0, 0]), int(rep[0][1][0, 0])
+    >>> bool(rep[1][0][a0 // 2, b0 // 2] == a0 and rep[1][1][a0 // 2, b0 // 2] == b0)
+    True
+    """
+    r = 1 << levels
+    m = 2 * levels
+    i = np.arange(1 << m)
+    digits = (i[:, None] >> np.arange(m)) & 1  # a_k of i = sum a_k 2^k
+    pascal = np.array([[math.comb(k, j) % 2 for k in range(m)] for j in range(m)])
+    weights = 1 << (levels - 1 - np.arange(levels))
+    # the first ``levels`` digits of x (the radical inverse) and y: the point's finest cell
+    u = digits[:, :levels] @ weights
+    v = ((digits @ pascal.T) % 2)[:, :levels] @ weights
+    shift = rng.integers(0, r, size=(2, px, py))
+    ranks = np.empty((px, r, py, r), np.int64)
+    ca, cb = np.indices((px, py))
+    for k in range(1 << m):
+        ranks[ca, u[k] ^ shift[0], cb, v[k] ^ shift[1]] = k
+    out = []
+    for lv in range(levels + 1):
+        s = r >> lv
+        nx, ny = px * r // s, py * r // s
+        block = ranks.reshape(nx, s, ny, s).transpose(0, 2, 1, 3).reshape(nx, ny, s * s)
+        k = np.argmin(block, axis=2)
+        a = np.arange(nx)[:, None] * s + k // s
+        b = np.arange(ny)[None, :] * s + k % s
+        for x in (a, b):
+            x.flags.writeable = False
+        out.append((a, b))
+    return tuple(out)
+
+
 def background_quadrature(
     instrument: Instrument, levels: int = _BACKGROUND_LEVELS, seed: int = _BACKGROUND_SEED
 ) -> BackgroundQuadrature:
@@ -556,8 +617,11 @@ def background_quadrature(
         a.flags.writeable = False
     n_spad = layout.n_spad
     cells = tuple(_cell_sums(spad, weight, kx, ky, r >> lv, n_spad) for lv in range(levels + 1))
+    # the representatives' digital shifts come from a generator of their own, so that
+    # the quadrature's rays are those of the same seed before they were added
+    rep = _representatives(levels, px, py, np.random.default_rng([seed, 1]))
     quadrature = BackgroundQuadrature(
-        q.reshape(kx, ky, 3), d.reshape(kx, ky, 3), spad, weight, r, half, n_spad, cells
+        q.reshape(kx, ky, 3), d.reshape(kx, ky, 3), spad, weight, r, half, n_spad, cells, rep
     )
     instrument.__dict__[key] = quadrature
     return quadrature
@@ -657,7 +721,10 @@ def adaptive_background(
     differs from one of its 8 neighbours', or from that of a ``probe`` inside
     it, is a candidate, :math:`\Delta_c` its largest difference. Where an
     edge crosses a cell that is not split, taking the factor of its one ray
-    (a point uniform on the cell) for the whole cell has the variance
+    (its representative, a point uniform on the cell: :func:`_representatives`;
+    until session 24 every cell's ray lay in its corner finest cell, which biased
+    the cells left unsplit at an edge by up to their width) for the whole cell
+    has the variance
     :math:`(w_c\Delta_c)^2 p(1-p) \le (w_c \Delta_c)^2/4`, :math:`p` the
     cell's share on one side and :math:`w_c` its weight; a SPAD's
     candidates are split into 2 x 2 (three new rays traced, the fourth keeps
@@ -739,10 +806,10 @@ def _adaptive_background(
         level, own_ray,
     )  # fmt: skip
     ta, tb = np.nonzero(own_ray)
+    ra, rb = quad.rep[0][0][ta, tb], quad.rep[0][1][ta, tb]
     level[ta, tb] = _radiance_factor(
-        scene, quad.q[ta * step, tb * step], quad.d[ta * step, tb * step], pose, max_bounces,
-        beam_args,
-    )  # fmt: skip
+        scene, quad.q[ra, rb], quad.d[ra, rb], pose, max_bounces, beam_args
+    )
     ia, ib = np.indices((nx0, ny0)).reshape(2, -1)
     own = level.ravel()
     depth = 0
@@ -759,16 +826,18 @@ def _adaptive_background(
         ia = (2 * ia[:, None] + np.array([0, 0, 1, 1])).ravel()
         ib = (2 * ib[:, None] + np.array([0, 1, 0, 1])).ravel()
         own = np.repeat(parent, 4)
-        # the (even, even) child's ray is the parent's: traced already unless the
-        # parent (a pitch cell) took a probe's factor
-        new = ((ia % 2) + (ib % 2)) > 0
+        # the child that holds the parent's representative (_representatives) has the
+        # parent's ray: traced already unless the parent (a pitch cell) took a probe's factor
+        (pa, pb), (ca, cb) = quad.rep[depth], quad.rep[depth + 1]
+        ra, rb = ca[ia, ib], cb[ia, ib]
+        new = (ra != pa[ia // 2, ib // 2]) | (rb != pb[ia // 2, ib // 2])
         if depth == 0:
             new |= ~own_ray[ia // 2, ib // 2]
         step //= 2
         depth += 1
         own[new] = _radiance_factor(
-            scene, quad.q[ia[new] * step, ib[new] * step], quad.d[ia[new] * step, ib[new] * step],
-            pose, max_bounces, beam_args,
+            scene, quad.q[ra[new], rb[new]], quad.d[ra[new], rb[new]], pose, max_bounces,
+            beam_args,
         )  # fmt: skip
         if step > 1:
             nx, ny = level.shape

@@ -21,6 +21,7 @@ from raycast import _kernels
 from raycast.brdf import Brdf, lambertian, mirror
 from raycast.estimator import (
     _radiance_factor,
+    _representatives,
     _scrambled_net,
     _surface_offset_m,
     adaptive_background,
@@ -314,3 +315,34 @@ def test_rays_leave_surfaces_far_from_the_scene_centre_without_hitting_them_agai
         np.ascontiguousarray(hits.t - 2.0 * offset, dtype=np.float32),
     )
     assert not blocked.any()
+
+
+def test_each_cell_of_the_tree_is_represented_by_a_uniform_point_of_it() -> None:
+    """``_representatives``: every cell's representative lies in it, the child that
+    holds its parent's keeps it, and over 4096 pitch cells of 4 x 4 finest cells the
+    pitch cells' and the quarter cells' representatives are uniform over the 16 and 4
+    finest cells (chi-square, 15 and 3 degrees of freedom, below the 1e-4 quantile:
+    a point in the corner, as before, puts all of them in one)."""
+    from scipy.stats import chi2
+
+    px = py = 64
+    rep = _representatives(2, px, py, np.random.default_rng(11))
+    for lv, (a, b) in enumerate(rep):
+        s = 4 >> lv
+        assert ((a // s) == np.arange(a.shape[0])[:, None]).all()
+        assert ((b // s) == np.arange(b.shape[1])[None, :]).all()
+        if lv:
+            pa, pb = rep[lv - 1]
+            parent_a = np.repeat(np.repeat(pa, 2, 0), 2, 1)
+            parent_b = np.repeat(np.repeat(pb, 2, 0), 2, 1)
+            inside = (parent_a // s == np.arange(a.shape[0])[:, None]) & (
+                parent_b // s == np.arange(b.shape[1])[None, :]
+            )
+            assert (a[inside] == parent_a[inside]).all() and (b[inside] == parent_b[inside]).all()
+    a0, b0 = rep[0]
+    counts = np.bincount(((a0 % 4) * 4 + b0 % 4).ravel(), minlength=16)
+    assert ((counts - 256.0) ** 2 / 256.0).sum() < chi2.isf(1e-4, 15)
+    a1, b1 = rep[1]
+    counts = np.bincount(((a1 % 2) * 2 + b1 % 2).ravel(), minlength=4)
+    n = a1.size / 4
+    assert ((counts - n) ** 2 / n).sum() < chi2.isf(1e-4, 3)
