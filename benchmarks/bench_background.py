@@ -39,11 +39,12 @@ windows that mirror it): SPADs partly lit there were zero in it.
 ``--classify`` (with ``--sweep``) also tallies each estimator's SPADs by what the
 reference's rays met in them (:data:`CLASSES`, the first that holds: a mirror
 seen in a mirror, a mirror's border, an edge inside a reflection, a uniform
-reflection, a sky boundary, a radiance factor on a region narrower than half a
-pitch (thin objects, slivers), an edge, uniform), per class the SPADs beyond
-5 % by coupling over the column's mean and their share of the error in counts
-(|error| x coupling: the background counts are proportional to the coupling); ``--save PATH`` writes
-every lit SPAD (reference, estimates, features) to an ``.npz``.
+reflection, a sky boundary, a thin object (a radiance factor on a strip across
+the SPAD or an island in it, narrower than half a pitch), an edge, uniform),
+per class the SPADs beyond 5 % by coupling over the column's mean and their
+share of the error in counts (|error| x coupling: the background counts are
+proportional to the coupling); ``--save PATH`` writes every lit SPAD
+(reference, estimates, features) to an ``.npz``.
 
 ``--paired-cpu N`` only times the trace of every N-th column, the modes
 alternated column by column (min of 3 each), for a CPU comparison at one load.
@@ -72,7 +73,7 @@ CLASSES = (
     "reflection: edge in it",
     "reflection: uniform",
     "sky boundary",
-    "thin: a factor under half a pitch wide",
+    "thin object: a strip or island under half a pitch",
     "edge",
     "uniform",
 )
@@ -86,7 +87,9 @@ def _reference_features(scene, quad, pose, max_bounces: int) -> tuple[np.ndarray
     one mirror or more (``mirror``, ``mirror2``: two or more), the number of distinct
     radiance factors (``n_factor``, relative 1e-9; each above ``_SHARE_EPS``) and the
     smallest such factor's share (``minority``), how many of them fill a region
-    narrower than half a pitch in it (``narrow``: area over longest extent), and the
+    narrower than half a pitch in it (``narrow``: area over longest extent) that
+    touches none of its sides or two opposite ones only (a thin object's, not an
+    edge's), and the
     same count over the rays through a mirror (``n_factor_reflected``).
     """
     from raycast.estimator import _radiance_walk
@@ -133,7 +136,28 @@ def _reference_features(scene, quad, pose, max_bounces: int) -> tuple[np.ndarray
     np.maximum.at(ext[:, 3], inv, gj)
     cells = np.bincount(inv)
     longest = np.maximum(ext[:, 1] - ext[:, 0], ext[:, 3] - ext[:, 2]) + 1
-    narrow = big & (cells / longest < 0.5 * quad.pitch_cells)
+    # ... and a thin object's, not an edge's: it touches no side of the SPAD, or two
+    # opposite sides and neither of the other two (a strip across it)
+    box = np.zeros((n_spad, 4), np.int64)
+    box[:, 0] = box[:, 2] = np.iinfo(np.int64).max
+    np.minimum.at(box[:, 0], spad, gi)
+    np.maximum.at(box[:, 1], spad, gi)
+    np.minimum.at(box[:, 2], spad, gj)
+    np.maximum.at(box[:, 3], spad, gj)
+    # touches a side: holds over a quarter of the rays in the SPAD's band of an eighth
+    # of a pitch along it (low a, high a, low b, high b)
+    band = max(1, quad.pitch_cells // 8)
+    rel = np.stack([gi - box[spad, 0], box[spad, 1] - gi, gj - box[spad, 2], box[spad, 3] - gj])
+    side = np.zeros((len(pair), 4), bool)
+    for k in range(4):
+        inband = rel[k] < band
+        per_pair = np.bincount(inv[inband], minlength=len(pair))
+        per_spad = np.bincount(spad[inband], minlength=n_spad)
+        side[:, k] = per_pair > 0.25 * per_spad[pair[:, 0]]
+    across_a = side[:, 0] & side[:, 1] & ~side[:, 2] & ~side[:, 3]
+    across_b = side[:, 2] & side[:, 3] & ~side[:, 0] & ~side[:, 1]
+    shape = ~side.any(axis=1) | across_a | across_b
+    narrow = big & shape & (cells / longest < 0.5 * quad.pitch_cells)
     n_narrow = np.bincount(pair[narrow, 0], minlength=n_spad)
     refl = mirrors >= 1
     pair_r, inv_r = np.unique(np.stack([spad[refl], key[refl]], 1), axis=0, return_inverse=True)
