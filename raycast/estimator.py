@@ -56,6 +56,7 @@ import math
 from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -432,6 +433,21 @@ class BackgroundQuadrature:
     cells: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
     rep: tuple[tuple[np.ndarray, np.ndarray], ...]
 
+    @cached_property
+    def rep_lookup(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """Per level: each cell's representative as a flat index into the rays, and
+        whether it is its parent's (False at level 0)."""
+        ky = self.q.shape[1]
+        out = []
+        for lv, (a, b) in enumerate(self.rep):
+            if lv == 0:
+                kept = np.zeros(a.shape, bool)
+            else:
+                pa, pb = (np.repeat(np.repeat(x, 2, 0), 2, 1) for x in self.rep[lv - 1])
+                kept = (a == pa) & (b == pb)
+            out.append((a * ky + b, kept))
+        return tuple(out)
+
     @property
     def geometry(self) -> np.ndarray:
         """Each SPAD's share of the receiver's etendue by this quadrature [m^2 sr]."""
@@ -806,10 +822,10 @@ def _adaptive_background(
         level, own_ray,
     )  # fmt: skip
     ta, tb = np.nonzero(own_ray)
-    ra, rb = quad.rep[0][0][ta, tb], quad.rep[0][1][ta, tb]
-    level[ta, tb] = _radiance_factor(
-        scene, quad.q[ra, rb], quad.d[ra, rb], pose, max_bounces, beam_args
-    )
+    lookup = quad.rep_lookup
+    q_rays, d_rays = quad.q.reshape(-1, 3), quad.d.reshape(-1, 3)
+    r = lookup[0][0][ta, tb]
+    level[ta, tb] = _radiance_factor(scene, q_rays[r], d_rays[r], pose, max_bounces, beam_args)
     ia, ib = np.indices((nx0, ny0)).reshape(2, -1)
     own = level.ravel()
     depth = 0
@@ -828,17 +844,14 @@ def _adaptive_background(
         own = np.repeat(parent, 4)
         # the child that holds the parent's representative (_representatives) has the
         # parent's ray: traced already unless the parent (a pitch cell) took a probe's factor
-        (pa, pb), (ca, cb) = quad.rep[depth], quad.rep[depth + 1]
-        ra, rb = ca[ia, ib], cb[ia, ib]
-        new = (ra != pa[ia // 2, ib // 2]) | (rb != pb[ia // 2, ib // 2])
+        flat, kept = lookup[depth + 1]
+        new = ~kept[ia, ib]
         if depth == 0:
             new |= ~own_ray[ia // 2, ib // 2]
         step //= 2
         depth += 1
-        own[new] = _radiance_factor(
-            scene, quad.q[ra[new], rb[new]], quad.d[ra[new], rb[new]], pose, max_bounces,
-            beam_args,
-        )  # fmt: skip
+        r = flat[ia[new], ib[new]]
+        own[new] = _radiance_factor(scene, q_rays[r], d_rays[r], pose, max_bounces, beam_args)
         if step > 1:
             nx, ny = level.shape
             level = np.broadcast_to(level[:, None, :, None], (nx, 2, ny, 2)).reshape(2 * nx, 2 * ny)
