@@ -93,6 +93,7 @@ def main() -> None:
         default="",
         help="SST covariance variants, comma-separated: no_jitter (term 1 without its jitter "
         "shift, the model of the un-jittered outputs), xt_none (no crosstalk pairs), "
+        "xt_edge (the pairs of rising edges counted as two new pulses, s21-s23), "
         "half_step (mean and covariance on a chain of half the bin), cascades (mean and "
         "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations), "
         "cascades_xt_none (those without the crosstalk pairs) []",
@@ -171,6 +172,9 @@ def main() -> None:
             if v == "no_jitter":
                 flat = dataclasses.replace(spad, jitter_fwhm_s=0.0)
                 variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n, spad=flat))
+            elif v == "xt_edge":  # the s21-s23 pairing: rising edges as two new pulses
+                variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n,
+                                                                crosstalk="edge"))  # fmt: skip
             elif v == "xt_none":
                 variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n,
                                                                 crosstalk="none"))  # fmt: skip

@@ -193,23 +193,16 @@ def _advance(
 
 
 @njit(cache=True, nogil=True)
-def term2(
-    rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0,
-    s, hc, n_lag, tol,
+def _stationary(
+    rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0
 ):  # pragma: no cover - numba  # fmt: skip
-    """Term 2 and the chain's read-out ``p_c`` (module notes).
-
-    ``rk`` (n,) carriers per step; ``u0``, ``tail0`` the periodic steady state at the
-    cycle's start; ``s`` (n_s,) sample times in steps, sorted, in ``[0, n)``; ``hc`` the
-    output-high time in steps. Returns ``(t2, p_c, steps)``: ``t2`` (n_lag + 1, n_s, n_s),
-    ``t2[c, a, b]`` for sample ``a`` in cycle 0 and ``b`` in cycle ``c`` (later than
-    ``a``); ``steps`` the column-steps run (cost).
-    """
+    """The unconditional (periodic steady) state at every step instant of the cycle from
+    ``u0``, ``tail0``: ``(us, ts, surv_all, q_all, nu)``, the cells (n + 1, n_c) and tail
+    (n + 1, n_tl) at each instant, the cells' survivals and the tail's hazard per step,
+    and ``nu`` (n,) the avalanche probability per step."""
     n = rk.shape[0]
     n_c = u0.shape[0]
     n_tl = tail0.shape[0]
-    ns = s.shape[0]
-    # the unconditional state at every instant of the cycle (periodic steady state)
     us = np.empty((n + 1, n_c))
     ts = np.empty((n + 1, n_tl))
     # element loops, not slices assigned from arrays, and the column index an int64, not
@@ -224,6 +217,7 @@ def term2(
         ct[j, 0] = tail0[j]
     surv_all = np.empty((n, n_c))
     q_all = np.empty(n)
+    nu = np.empty(n)
     for k in range(n):
         for j in range(n_c):
             us[k, j] = cu[j, 0]
@@ -231,8 +225,27 @@ def term2(
             ts[k, j] = ct[j, 0]
         _survival(rk[k], cl, ea, surv_all[k])
         q_all[k] = _tail_hazard(rk[k], ct, c0, tail_kappa, ap_rate)
-        _advance(rk[k], cu, ct, c0, surv_all[k], q_all[k], tail_cin, tail_rho, ap_cin, ap_rho, cu)
-    # samples per step
+        nu[k] = _advance(
+            rk[k], cu, ct, c0, surv_all[k], q_all[k], tail_cin, tail_rho, ap_cin, ap_rho, cu
+        )
+    for j in range(n_c):
+        us[n, j] = cu[j, 0]
+    for j in range(n_tl):
+        ts[n, j] = ct[j, 0]
+    return us, ts, surv_all, q_all, nu
+
+
+@njit(cache=True, nogil=True)
+def _sample_levels(us, ts, surv_all, q_all, s, hc):  # pragma: no cover - numba
+    """``first`` (n + 1,): the first sample (sorted ``s``) in each step or later; ``p_c``
+    (n_s,): the chain's read-out of P(high) at the samples."""
+    n = surv_all.shape[0]
+    n_c = us.shape[1]
+    n_tl = ts.shape[1]
+    ns = s.shape[0]
+    c0 = np.int64(0)
+    cu = np.empty((n_c, 1))
+    ct = np.empty((n_tl, 1))
     first = np.full(n + 1, ns, np.int64)
     for b in range(ns - 1, -1, -1):
         first[int(math.floor(s[b]))] = b
@@ -246,6 +259,47 @@ def term2(
         for j in range(n_tl):
             ct[j, 0] = ts[m, j]
         p_c[b] = read_high(cu, ct, c0, surv_all[m], q_all[m], s[b] - m, hc)
+    return first, p_c
+
+
+@njit(cache=True, nogil=True)
+def _taper(lag, band, taper):  # pragma: no cover - numba
+    """Weight of a response ``lag`` steps after its start: 1 up to ``band - taper``, a
+    raised cosine down to 0 at ``band`` (no step where a truncated response ends)."""
+    if lag <= band - taper:
+        return 1.0
+    if lag >= band:
+        return 0.0
+    return 0.5 * (1.0 + math.cos(math.pi * (lag - (band - taper)) / taper))
+
+
+@njit(cache=True, nogil=True)
+def term2(
+    rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0,
+    s, hc, n_lag, tol, kav, band, taper,
+):  # pragma: no cover - numba  # fmt: skip
+    """Term 2 and the chain's read-out ``p_c`` (module notes).
+
+    ``rk`` (n,) carriers per step; ``u0``, ``tail0`` the periodic steady state at the
+    cycle's start; ``s`` (n_s,) sample times in steps, sorted, in ``[0, n)``; ``hc`` the
+    output-high time in steps. Returns ``(t2, p_c, steps)``: ``t2`` (n_lag + 1, n_s, n_s),
+    ``t2[c, a, b]`` for sample ``a`` in cycle 0 and ``b`` in cycle ``c`` (later than
+    ``a``); ``steps`` the column-steps run (cost).
+
+    ``kav`` (n_s, band + 1), filled unless it has no rows: ``kav[a, l]`` the covariance
+    of the output at ``s[a]`` with an avalanche in step ``floor(s[a]) + l``,
+    :math:`P(X(s) = 1, N_k = 1) - p_c(s)\,\nu_k`, from the same columns (their avalanches),
+    times :func:`_taper` of ``l`` (:func:`carrier_response` the steps before).
+    """
+    n = rk.shape[0]
+    n_c = u0.shape[0]
+    n_tl = tail0.shape[0]
+    ns = s.shape[0]
+    c0 = np.int64(0)
+    us, ts, surv_all, q_all, nu = _stationary(
+        rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0
+    )
+    first, p_c = _sample_levels(us, ts, surv_all, q_all, s, hc)
     t2 = np.zeros((n_lag + 1, ns, ns))
     au = np.zeros((n_c, 1))
     at = np.zeros((n_tl, 1))
@@ -278,6 +332,8 @@ def term2(
                     au[j + 1, 0] = x * sv[j] * hs
                 bsum += x * (1.0 - sv[j]) * hs
         au[0, 0] = f * aval
+        if kav.shape[0] > 0:  # high at s and an avalanche in its step, before or after it
+            kav[a, 0] = f * aval + (1.0 - f) * bsum - p_c[a] * nu[m]
         # the avalanches in (s, m+1] of a SPAD high at s: their age is known to within
         # (s, m+1], not a whole step; their pulse is read exactly (like term 1) until they
         # avalanche again, as one mass ``cm`` in cell ``cj``
@@ -331,16 +387,18 @@ def term2(
                     break
             surv = surv_all[k]
             qb = _tail_hazard(rk[k], bt, c0, tail_kappa, ap_rate)
-            _advance(rk[k], bu, bt, c0, surv, qb, tail_cin, tail_rho, ap_cin, ap_rho, bu)
+            av_k = _advance(rk[k], bu, bt, c0, surv, qb, tail_cin, tail_rho, ap_cin, ap_rho, bu)
             steps += 1
             if not merged:
                 qa = _tail_hazard(rk[k], at, c0, tail_kappa, ap_rate)
-                _advance(rk[k], au, at, c0, surv, qa, tail_cin, tail_rho, ap_cin, ap_rho, bu)
+                av_k += _advance(rk[k], au, at, c0, surv, qa, tail_cin, tail_rho, ap_cin, ap_rho,
+                                 bu)  # fmt: skip
                 steps += 1
                 if cm > 0.0:
                     ac = cm * (1.0 - surv[min(cj, n_c - 1)])
                     bu[0, 0] += ac
                     cm -= ac
+                    av_k += ac
                 cj += 1
                 if g - m >= merge_after:
                     if cj < n_c:
@@ -361,6 +419,8 @@ def term2(
                     for j in range(n_c):
                         bu[j, 0] += au[j, 0]
                     merged = True
+            if kav.shape[0] > 0 and g - m <= band:
+                kav[a, g - m] = (av_k - p_c[a] * nu[k]) * _taper(g - m, band, taper)
             g += 1
     return t2, p_c, steps
 
@@ -440,4 +500,197 @@ def crosstalk_pairs_cov(s, cyc, x_tot, hc, d):  # pragma: no cover - numba
                     if ov > 0.0:
                         v += x_tot[i % n] * ov
             out[a, b] = v
+    return out
+
+
+@njit(cache=True, nogil=True)
+def carrier_response(
+    rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0,
+    s, hc, band, taper, tol,
+):  # pragma: no cover - numba  # fmt: skip
+    r"""One SPAD's response to one more carrier, and the covariance of its avalanches with
+    its later output, for every step ``u`` of the cycle (``expected.noise``, crosstalk).
+
+    Samples are taken over two cycles (extended index ``e = c n_s + b``, time
+    ``s[b] + c n``); row ``u`` holds the samples from the first one in step ``u`` on
+    (``first[u] + j``, ``j < R``). Returns ``(G, KB, first, R)``:
+
+    - ``G[u, j]``: :math:`\partial P(X(t) = 1) / \partial R_u`, the change of the level at
+      sample ``t`` by one more carrier in step ``u`` (uniform in it). The carrier triggers
+      from the state :math:`\pi_u` at the step's start with the cells' and the tail's
+      trigger derivatives :math:`w_j = \pi_{u,j}\,\bar g_j\,S_j` (:math:`S_j` the step's
+      survival, so :math:`w_j = \partial(1 - S_j)/\partial R\ \pi_{u,j}`):
+      :math:`G = D_u\,Q(t; u) - Z(t; u)`, :math:`D_u = \sum_j w_j`, :math:`Q` the level
+      after a restart in step ``u`` and :math:`Z` that of the removed survivors
+      :math:`w_j` (each propagated by the chain as a sub-probability column, as in
+      :func:`term2`). A sample in step ``u`` itself gets the share ``f`` before it of
+      the carriers that open a pulse there (:math:`w_j` of the cells low at it).
+    - ``KB[u, j]``: :math:`\nu_u\,(Q(t; u) - p_c(t))`, the covariance of an avalanche in
+      step ``u`` with the output at a sample in a later step.
+
+    Both columns are stopped once relaxed (within ``tol`` of :math:`1` and :math:`D_u`
+    times the unconditional state: the rest is 0) or ``band`` steps on, with
+    :func:`_taper` of the lag.
+    """
+    n = rk.shape[0]
+    n_c = u0.shape[0]
+    n_tl = tail0.shape[0]
+    ns = s.shape[0]
+    c0 = np.int64(0)
+    us, ts, surv_all, q_all, nu = _stationary(
+        rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0
+    )
+    first, p_c = _sample_levels(us, ts, surv_all, q_all, s, hc)
+    # extended samples of each row: steps u .. u + band (two cycles cover them, band < n)
+    r_max = 0
+    for u in range(n):
+        last = u + band
+        cnt = 0
+        for e in range(first[u], 2 * ns):
+            if int(math.floor(s[e % ns])) + (e // ns) * n > last:
+                break
+            cnt += 1
+        r_max = max(r_max, cnt)
+    g_out = np.zeros((n, r_max))
+    kb = np.zeros((n, r_max))
+    qc = np.zeros((n_c, 1))
+    qt = np.zeros((n_tl, 1))
+    zc = np.zeros((n_c, 1))
+    zt = np.zeros((n_tl, 1))
+    for u in range(n):
+        sv = surv_all[u]
+        for j in range(n_c):
+            qc[j, 0] = 0.0
+            zc[j, 0] = 0.0
+        for j in range(n_tl):
+            qt[j, 0] = 0.0
+            zt[j, 0] = 0.0
+        # the trigger derivatives: the tail's survivors (never high) and each cell's
+        g_t = 1.0 - ts[u, 1] * tail_kappa
+        zt0 = ts[u, 0] * g_t * (1.0 - q_all[u])
+        dsum = zt0
+        in_z = 0.0
+        for j in range(n_c):
+            w = us[u, j] * (1.0 - cl[j]) * sv[j]
+            dsum += w
+            if j + 1 < n_c:
+                zc[j + 1, 0] = w
+            else:
+                in_z = w
+        # a sample in step u: the carriers before it (share f) that find the output low
+        for b in range(first[u], first[u + 1]):
+            f = s[b] - u
+            v = zt0
+            for j in range(n_c):
+                hs = min(max(hc - j - f, 0.0), 1.0)
+                v += us[u, j] * (1.0 - cl[j]) * sv[j] * (1.0 - hs)
+            g_out[u, b - first[u]] = f * v
+        if dsum <= 0.0 and nu[u] <= 0.0:
+            continue
+        # Z's tail: the tail's means, joined by the last cell's share (as _advance)
+        tot = zt0 + in_z
+        zt[0, 0] = tot
+        if tot > 0.0:
+            zt[1, 0] = (zt0 * ts[u, 1] + in_z * tail_cin) / tot * tail_rho
+            for c in range(ap_rho.shape[0]):
+                zt[2 + c, 0] = (zt0 * ts[u, 2 + c] + in_z * ap_cin[c]) / tot * ap_rho[c]
+        qc[0, 0] = 1.0  # restarted in step u
+        for g in range(u + 1, u + band + 1):
+            k = g % n
+            cyc = g // n
+            wt = _taper(g - u, band, taper)
+            for b in range(first[k], first[k + 1]):
+                j = cyc * ns + b - first[u]
+                fb = s[b] - k
+                qv = read_high(qc, qt, c0, surv_all[k], _tail_hazard(rk[k], qt, c0, tail_kappa,
+                                                                     ap_rate), fb, hc)  # fmt: skip
+                zv = read_high(zc, zt, c0, surv_all[k], _tail_hazard(rk[k], zt, c0, tail_kappa,
+                                                                     ap_rate), fb, hc)  # fmt: skip
+                g_out[u, j] = (dsum * qv - zv) * wt
+                kb[u, j] = nu[u] * (qv - p_c[b]) * wt
+            if (g - u) % 4 == 0:
+                dq = abs(qt[0, 0] - ts[k, 0]) + abs(qt[0, 0] * qt[1, 0] - ts[k, 0] * ts[k, 1])
+                dz = abs(zt[0, 0] - dsum * ts[k, 0]) + abs(
+                    zt[0, 0] * zt[1, 0] - dsum * ts[k, 0] * ts[k, 1]
+                )
+                for j in range(n_c):
+                    dq += abs(qc[j, 0] - us[k, j])
+                    dz += abs(zc[j, 0] - dsum * us[k, j])
+                if dq <= tol and dz <= tol * dsum:
+                    break
+            surv = surv_all[k]
+            hq = _tail_hazard(rk[k], qt, c0, tail_kappa, ap_rate)
+            _advance(rk[k], qc, qt, c0, surv, hq, tail_cin, tail_rho, ap_cin, ap_rho, qc)
+            hz = _tail_hazard(rk[k], zt, c0, tail_kappa, ap_rate)
+            _advance(rk[k], zc, zt, c0, surv, hz, tail_cin, tail_rho, ap_cin, ap_rho, zc)
+    return g_out, kb, first
+
+
+@njit(cache=True, nogil=True)
+def response_pairs_cov(
+    s, n, first, band, taper, src_cls, tgt_cls, prob, kav, kb, g_resp, d, n_lag
+):  # pragma: no cover - numba  # fmt: skip
+    r"""The crosstalk pairs' covariance to first order in the link: ``M`` (n_s, (2 n_lag + 1)
+    n_s), ``M[i, (c + n_lag) n_s + t]`` :math:`= \sum_{a \to b} p_{ab} \sum_u K_a(s_i, u)\,
+    G_b(s_t + c n;\ u + d)` (``expected.noise``). ``K_a(s, u)``: ``kav`` (steps from that of
+    ``s`` on, :func:`term2`) and ``kb`` (the steps before, :func:`carrier_response`),
+    ``g_resp`` the responses ``G``, per class of SPAD (``src_cls``, ``tgt_cls`` per link,
+    ``prob`` its probability); ``d`` the crosstalk delay [steps], split linearly between
+    two steps."""
+    ns = s.shape[0]
+    r_max = g_resp.shape[2]
+    out = np.zeros((ns, (2 * n_lag + 1) * ns))
+    n_cls = g_resp.shape[0]
+    n_link = prob.shape[0]
+    dk = int(math.floor(d))
+    dfr = d - dk
+    n_rho = 2 * band + dk + 2
+    rho = np.zeros(n_rho)
+    for tc in range(n_cls):
+        any_link = False
+        for li in range(n_link):
+            if tgt_cls[li] == tc:
+                any_link = True
+        if not any_link:
+            continue
+        for i in range(ns):
+            m = int(math.floor(s[i]))
+            # rho[l]: the carriers sent to class tc in step m - band + l (cov. with X(s_i))
+            for x in range(n_rho):
+                rho[x] = 0.0
+            for li in range(n_link):
+                if tgt_cls[li] != tc:
+                    continue
+                sc = src_cls[li]
+                p = prob[li]
+                for x in range(2 * band + 1):
+                    u = m - band + x  # the source's avalanche step
+                    if u >= m:
+                        kv = kav[sc, i, u - m]
+                    else:
+                        up = u % n
+                        e = i + ((up - u) // n) * ns  # s_i's extended index seen from step up
+                        jj = e - first[up]
+                        kv = kb[sc, up, jj] if 0 <= jj < r_max else 0.0
+                    if kv == 0.0:
+                        continue
+                    rho[x + dk] += p * (1.0 - dfr) * kv
+                    rho[x + dk + 1] += p * dfr * kv
+            for x in range(n_rho):
+                w = rho[x]
+                if w == 0.0:
+                    continue
+                v = m - band + x  # the target's carrier step
+                vp = v % n
+                cv = (v - vp) // n
+                base = first[vp]
+                for jj in range(r_max):
+                    gv = g_resp[tc, vp, jj]
+                    if gv == 0.0:
+                        continue
+                    e = base + jj
+                    cyc = e // ns + cv
+                    if cyc < -n_lag or cyc > n_lag:
+                        continue
+                    out[i, (cyc + n_lag) * ns + e % ns] += w * gv
     return out

@@ -110,7 +110,7 @@ def sst_difference_covariance(
     n_cycles: int,
     *,
     method: str = "chain",
-    crosstalk: str = "edge",
+    crosstalk: str = "response",
     spad: SpadParams | None = None,
 ) -> np.ndarray:
     r"""Covariance of :func:`sst_difference` of the SST level histogram.
@@ -218,7 +218,7 @@ def sst_level_covariance(
     spad: SpadParams | None = None,
     n_lag: int = 1,
     tol: float = 1e-6,
-    crosstalk: str = "edge",
+    crosstalk: str = "response",
 ) -> np.ndarray:
     r"""Covariance of the SST level histogram over ``n_cycles`` free-running cycles, from the
     two-time joint probabilities of each SPAD's output (``expected._sst_cov``).
@@ -305,17 +305,36 @@ def sst_level_covariance(
     keep = bool(np.any(sat))
     p11_rows: list[np.ndarray] = []
     marg: list[np.ndarray] = []
+    if crosstalk not in ("response", "edge", "avalanche", "none"):
+        raise ValueError(f"crosstalk {crosstalk!r}: 'response', 'edge', 'avalanche' or 'none'")
+    if crosstalk == "response" and t.paralyzable:
+        crosstalk = "edge"  # its restarts fire no neighbour: the response is not modelled
+    response = crosstalk == "response" and sol.crosstalk_pairs("edge")[0].size > 0
+    band = min(int(np.ceil(hc)) + t.n_cells + PAIRS_BAND_MARGIN, sol.n_steps - 1)
+    taper = max(band // 3, 1)
     cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    classes: dict[bytes, int] = {}
+    cls = np.empty(sol.n_spad, np.int64)
+    resp: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per class: kav, KB, G
+    first = np.zeros(0, np.int64)
     for i in range(sol.n_spad):
         rk = np.ascontiguousarray(sol.carriers[i], dtype=np.float64)
         key = rk.tobytes()
         if key not in cache:
             u0, tail0 = sol.solutions[i].state
+            u0, tail0 = np.ascontiguousarray(u0), np.ascontiguousarray(tail0)
+            kav = np.zeros((ns, band + 1) if response else (0, 0))
             t2, p_c, _ = _sst_cov.term2(
                 rk, t.cl, t.ea, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
-                t.tail_cin, np.ascontiguousarray(u0), np.ascontiguousarray(tail0), s, hc,
-                n_lag, tol,
+                t.tail_cin, u0, tail0, s, hc, n_lag, tol, kav, band, taper,
             )  # fmt: skip
+            if response:
+                g_r, kb, first = _sst_cov.carrier_response(
+                    rk, t.cl, t.ea, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
+                    t.tail_cin, u0, tail0, s, hc, band, taper, tol,
+                )  # fmt: skip
+                resp.append((kav, kb, g_r))
+            classes[key] = len(classes)
             aval = np.ascontiguousarray(sol.solutions[i].avalanche)
             log_s = _sst_cov.diag_log_survival(rk, t.cl, t.ea, depth)
             joint = np.empty_like(t2)
@@ -323,6 +342,7 @@ def sst_level_covariance(
                 t1 = _sst_cov.term1(s, c, aval, log_s, rk, t.cl, t.ea, hc, shifts, weights)
                 joint[c] = t1 + t2[c]
             cache[key] = (joint, p_c)
+        cls[i] = classes[key]
         joint, p_c = cache[key]
         pp = np.outer(p_c, p_c)
         c0 = np.where(later, joint[0] - pp, 0.0)
@@ -340,9 +360,25 @@ def sst_level_covariance(
     # crosstalk: a source's pulse and its target's, ~simultaneous (first order, unsaturated):
     # the pairs that open a pulse on both, a rising edge of each (a passive SPAD's
     # re-trigger while high only lengthens its pulse)
-    if crosstalk not in ("edge", "avalanche", "none"):
-        raise ValueError(f"crosstalk {crosstalk!r}: 'edge', 'avalanche' or 'none'")
-    x = sol.crosstalk_pairs(crosstalk)[2] if crosstalk != "none" else np.zeros((0, 0))
+    if response:
+        a_src, b_tgt = np.nonzero(sol.crosstalk_in)
+        prob = np.ascontiguousarray(sol.crosstalk_in[a_src, b_tgt])
+        r_max = max(r[2].shape[1] for r in resp)
+        stack = [np.zeros((len(resp), *shape)) for shape in
+                 ((ns, band + 1), (sol.n_steps, r_max), (sol.n_steps, r_max))]  # fmt: skip
+        for c_i, arrs in enumerate(resp):
+            for dst, arr in zip(stack, arrs, strict=True):
+                dst[c_i, :, : arr.shape[1]] = arr
+        mx = _sst_cov.response_pairs_cov(
+            s, sol.n_steps, first, band, taper, cls[a_src], cls[b_tgt], prob, *stack,
+            sol.crosstalk_delay_s / dt, n_lag,
+        )  # fmt: skip
+        blk = [mx[:, c * ns : (c + 1) * ns] for c in range(2 * n_lag + 1)]
+        c_lag[0] += blk[n_lag] + blk[n_lag].T
+        for c in range(1, n_lag + 1):
+            c_lag[c] += blk[n_lag + c] + blk[n_lag - c].T
+    x = (sol.crosstalk_pairs(crosstalk)[2] if crosstalk in ("edge", "avalanche")
+         else np.zeros((0, 0)))  # fmt: skip
     if x.shape[0]:
         x_tot = np.ascontiguousarray(x.sum(axis=0))
         d = sol.crosstalk_delay_s / dt
@@ -360,6 +396,12 @@ def sst_level_covariance(
     inv = np.empty_like(order)
     inv[order] = np.arange(ns)
     return total[np.ix_(inv, inv)]
+
+
+PAIRS_BAND_MARGIN = 8
+"""Steps beyond the output-high time and the chain's cells over which the crosstalk
+response (``crosstalk="response"``) is followed before its taper ends it
+(:func:`sst_level_covariance`)."""
 
 
 def periodic_interp_levels(sol: MacroPixelSolution, times_s: np.ndarray) -> np.ndarray:
