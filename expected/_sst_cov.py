@@ -513,7 +513,9 @@ def carrier_response(
 
     Samples are taken over two cycles (extended index ``e = c n_s + b``, time
     ``s[b] + c n``); row ``u`` holds the samples from the first one in step ``u`` on
-    (``first[u] + j``, ``j < R``). Returns ``(G, KB, first, R)``:
+    (``first[u] + j``, ``j < R``). Returns ``(G, KB, first, D, nu)``, ``D`` (n,) the
+    probability that one more carrier in a step triggers (:math:`D_u` below), ``nu`` (n,)
+    the avalanches per step:
 
     - ``G[u, j]``: :math:`\partial P(X(t) = 1) / \partial R_u`, the change of the level at
       sample ``t`` by one more carrier in step ``u`` (uniform in it). The carrier triggers
@@ -553,6 +555,7 @@ def carrier_response(
         r_max = max(r_max, cnt)
     g_out = np.zeros((n, r_max))
     kb = np.zeros((n, r_max))
+    dtrig = np.zeros(n)
     qc = np.zeros((n_c, 1))
     qt = np.zeros((n_tl, 1))
     zc = np.zeros((n_c, 1))
@@ -577,6 +580,7 @@ def carrier_response(
                 zc[j + 1, 0] = w
             else:
                 in_z = w
+        dtrig[u] = dsum
         # a sample in step u: the carriers before it (share f) that find the output low
         for b in range(first[u], first[u + 1]):
             f = s[b] - u
@@ -623,7 +627,7 @@ def carrier_response(
             _advance(rk[k], qc, qt, c0, surv, hq, tail_cin, tail_rho, ap_cin, ap_rho, qc)
             hz = _tail_hazard(rk[k], zt, c0, tail_kappa, ap_rate)
             _advance(rk[k], zc, zt, c0, surv, hz, tail_cin, tail_rho, ap_cin, ap_rho, zc)
-    return g_out, kb, first
+    return g_out, kb, first, dtrig, nu
 
 
 @njit(cache=True, nogil=True)
@@ -635,8 +639,8 @@ def response_pairs_cov(
     G_b(s_t + c n;\ u + d)` (``expected.noise``). ``K_a(s, u)``: ``kav`` (steps from that of
     ``s`` on, :func:`term2`) and ``kb`` (the steps before, :func:`carrier_response`),
     ``g_resp`` the responses ``G``, per class of SPAD (``src_cls``, ``tgt_cls`` per link,
-    ``prob`` its probability); ``d`` the crosstalk delay [steps], split linearly between
-    two steps."""
+    ``prob`` (n_link, n) its weight by the source's step); ``d`` the crosstalk delay
+    [steps], split linearly between two steps."""
     ns = s.shape[0]
     r_max = g_resp.shape[2]
     out = np.zeros((ns, (2 * n_lag + 1) * ns))
@@ -662,9 +666,9 @@ def response_pairs_cov(
                 if tgt_cls[li] != tc:
                     continue
                 sc = src_cls[li]
-                p = prob[li]
                 for x in range(2 * band + 1):
                     u = m - band + x  # the source's avalanche step
+                    p = prob[li, u % n]
                     if u >= m:
                         kv = kav[sc, i, u - m]
                     else:

@@ -329,11 +329,11 @@ def sst_level_covariance(
                 t.tail_cin, u0, tail0, s, hc, n_lag, tol, kav, band, taper,
             )  # fmt: skip
             if response:
-                g_r, kb, first = _sst_cov.carrier_response(
+                g_r, kb, first, d_trig, nu = _sst_cov.carrier_response(
                     rk, t.cl, t.ea, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
                     t.tail_cin, u0, tail0, s, hc, band, taper, tol,
                 )  # fmt: skip
-                resp.append((kav, kb, g_r))
+                resp.append((kav, kb, g_r, d_trig, nu))
             classes[key] = len(classes)
             aval = np.ascontiguousarray(sol.solutions[i].avalanche)
             log_s = _sst_cov.diag_log_survival(rk, t.cl, t.ea, depth)
@@ -361,18 +361,7 @@ def sst_level_covariance(
     # the pairs that open a pulse on both, a rising edge of each (a passive SPAD's
     # re-trigger while high only lengthens its pulse)
     if response:
-        a_src, b_tgt = np.nonzero(sol.crosstalk_in)
-        prob = np.ascontiguousarray(sol.crosstalk_in[a_src, b_tgt])
-        r_max = max(r[2].shape[1] for r in resp)
-        stack = [np.zeros((len(resp), *shape)) for shape in
-                 ((ns, band + 1), (sol.n_steps, r_max), (sol.n_steps, r_max))]  # fmt: skip
-        for c_i, arrs in enumerate(resp):
-            for dst, arr in zip(stack, arrs, strict=True):
-                dst[c_i, :, : arr.shape[1]] = arr
-        mx = _sst_cov.response_pairs_cov(
-            s, sol.n_steps, first, band, taper, cls[a_src], cls[b_tgt], prob, *stack,
-            sol.crosstalk_delay_s / dt, n_lag,
-        )  # fmt: skip
+        mx = _response_pairs(sol, s, first, band, taper, cls, resp, n_lag)
         blk = [mx[:, c * ns : (c + 1) * ns] for c in range(2 * n_lag + 1)]
         c_lag[0] += blk[n_lag] + blk[n_lag].T
         for c in range(1, n_lag + 1):
@@ -396,6 +385,73 @@ def sst_level_covariance(
     inv = np.empty_like(order)
     inv[order] = np.arange(ns)
     return total[np.ix_(inv, inv)]
+
+
+def _response_pairs(
+    sol: MacroPixelSolution,
+    s: np.ndarray,
+    first: np.ndarray,
+    band: int,
+    taper: int,
+    cls: np.ndarray,
+    resp: list[tuple[np.ndarray, ...]],
+    n_lag: int,
+) -> np.ndarray:
+    r"""The crosstalk pairs' covariance ``M`` of :func:`sst_level_covariance`
+    (``_sst_cov.response_pairs_cov``; the covariance is ``M + M^T`` by lag).
+
+    Per class of SPAD ``resp`` holds ``(kav, KB, G, D, nu)`` (``_sst_cov.term2``,
+    ``_sst_cov.carrier_response``). Two terms, both over the macro-pixel's own SPADs:
+
+    - a source's output and the carriers its avalanche sends, with the cascades
+      (prompt: a fired neighbour fires its own, in the same step): the carriers that
+      reach ``b`` from an avalanche of ``a`` in step ``u`` are
+      :math:`[P (I - \mathrm{diag}(D_u) P)^{-1}]_{ab}`, :math:`P` the crosstalk
+      probabilities (:math:`P + P D P + \dots`, the geometric series of the generations);
+    - two neighbours of one source (siblings): :math:`\mathrm{Cov}(X_c(s), X_b(t)) =
+      \sum_u \sum_a 
+u_a(u)\,p_{ac} p_{ab}\,G_c(s; u) G_b(t; u)` (one avalanche's
+      carriers to both; its covariance with itself is :math:`
+u_a`).
+    """
+    ns = s.size
+    n = sol.n_steps
+    p_in = np.asarray(sol.crosstalk_in, dtype=np.float64)
+    n_sp = p_in.shape[0]
+    r_max = max(r[2].shape[1] for r in resp)
+    kav, kb, g_r = (np.zeros((len(resp), *shape)) for shape in
+                    ((ns, band + 1), (n, r_max), (n, r_max)))  # fmt: skip
+    for c_i, arrs in enumerate(resp):
+        for dst, arr in zip((kav, kb, g_r), arrs[:3], strict=True):
+            dst[c_i, :, : arr.shape[1]] = arr
+    d_sp = np.stack([resp[c][3] for c in cls])  # (n_sp, n): a carrier's trigger probability
+    nu_sp = np.stack([resp[c][4] for c in cls])
+    # the cascades: P (I - D_u P)^-1 for every step, the source's own echo left out
+    eye = np.eye(n_sp)
+    p_eff = np.linalg.solve((eye[None] - d_sp.T[:, :, None] * p_in[None]).transpose(0, 2, 1),
+                            np.broadcast_to(p_in.T, (n, n_sp, n_sp))).transpose(0, 2, 1)  # fmt: skip
+    p_eff[:, np.arange(n_sp), np.arange(n_sp)] = 0.0
+    a_src, b_tgt = np.nonzero(np.any(p_eff > 0.0, axis=0))
+    w = np.ascontiguousarray(p_eff[:, a_src, b_tgt].T)
+    delay = sol.crosstalk_delay_s / sol.dt_s
+    mx = _sst_cov.response_pairs_cov(
+        s, n, first, band, taper, cls[a_src], cls[b_tgt], w, kav, kb, g_r, delay, n_lag
+    )
+    # siblings: the source kernel is G_c (no avalanche of c's own: kav only its own step)
+    w_sib = np.einsum("au,ac,ab->cbu", nu_sp, p_in, p_in)
+    w_sib[np.arange(n_sp), np.arange(n_sp)] = 0.0
+    c_sib, b_sib = np.nonzero(np.any(w_sib > 0.0, axis=2))
+    if c_sib.size:
+        g_own = np.zeros_like(kav)
+        steps = np.floor(s).astype(np.int64)
+        g_own[:, np.arange(ns), 0] = g_r[:, steps, np.arange(ns) - first[steps]]
+        # the pairs come in both orders and M + M^T counts each twice: half the weight
+        w2 = np.ascontiguousarray(0.5 * w_sib[c_sib, b_sib])
+        mx += _sst_cov.response_pairs_cov(
+            s, n, first, band, taper, cls[c_sib], cls[b_sib], w2, g_own, g_r, g_r, delay,
+            n_lag,
+        )  # fmt: skip
+    return mx
 
 
 PAIRS_BAND_MARGIN = 8
