@@ -310,7 +310,7 @@ def sst_level_covariance(
     if crosstalk == "response" and t.paralyzable:
         crosstalk = "edge"  # its restarts fire no neighbour: the response is not modelled
     response = crosstalk == "response" and sol.crosstalk_pairs("edge")[0].size > 0
-    band = min(int(np.ceil(hc)) + t.n_cells + PAIRS_BAND_MARGIN, sol.n_steps - 1)
+    band = min(int(np.ceil(hc)) + PAIRS_BAND_STEPS, sol.n_steps - 1)
     taper = max(band // 3, 1)
     cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
     classes: dict[bytes, int] = {}
@@ -454,10 +454,14 @@ u_a`).
     return mx
 
 
-PAIRS_BAND_MARGIN = 8
-"""Steps beyond the output-high time and the chain's cells over which the crosstalk
-response (``crosstalk="response"``) is followed before its taper ends it
-(:func:`sst_level_covariance`)."""
+PAIRS_BAND_STEPS = 28
+"""Chain steps beyond the output-high time over which the crosstalk responses
+(``crosstalk="response"``) are followed, the last third tapered (``_sst_cov._taper``).
+Their sharp parts are a pulse's two ends; what follows (the recharge, the relaxation to
+the unconditional state, cycles long at 10 klux) is smooth and the differenced histogram
+does not see it: on the 200 replicas of ``benchmarks/null_pvalues.py`` the null chi2/dof
+is the same to 1e-4 with 28 and with 166 steps (Table II, bright return and 10 klux;
+the covariance 40 % cheaper)."""
 
 
 def periodic_interp_levels(sol: MacroPixelSolution, times_s: np.ndarray) -> np.ndarray:
