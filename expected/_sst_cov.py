@@ -278,7 +278,7 @@ def term2(
     rk, cl, ea, ap_rate, ap_rho, ap_cin, tail_kappa, tail_rho, tail_cin, u0, tail0,
     s, hc, n_lag, tol, kav, band, taper,
 ):  # pragma: no cover - numba  # fmt: skip
-    """Term 2 and the chain's read-out ``p_c`` (module notes).
+    r"""Term 2 and the chain's read-out ``p_c`` (module notes).
 
     ``rk`` (n,) carriers per step; ``u0``, ``tail0`` the periodic steady state at the
     cycle's start; ``s`` (n_s,) sample times in steps, sorted, in ``[0, n)``; ``hc`` the

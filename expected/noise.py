@@ -34,6 +34,7 @@ residual, referred to :math:`\chi^2_{n}` (Gaussian limit of the counts).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -240,20 +241,38 @@ def sst_level_covariance(
     :math:`\min(S, L)` is the exact one of the bivariate Poisson-binomial of the
     SPADs' 2 x 2 joint tables (``_sst_cov.saturated_pair_cov``). Jitter: a common shift
     of both samples in term 1 (exact for one pulse), none in term 2 (first order).
-    Crosstalk (first order, SPADs otherwise independent): a source's pulse and the
-    pulse it fires on a neighbour ``d`` later are added as a covariance between the two
-    (``_sst_cov.crosstalk_pairs_cov``, pairs from ``sol.crosstalk_pairs``), both taken as
-    new pulses of width :math:`h`. So the pairs counted are those that open a pulse on
-    both SPADs, a rising edge of each (``crosstalk="edge"``, :math:`x_{ab}(k) = p_{ab}\,
-    e_a(k-d)\,e_b(k)/R_b(k)`, :math:`e` the rising edges, :math:`R` the carriers): a
-    passive SPAD's avalanche while it is still high (a re-trigger during the recharge)
-    starts no pulse, it lengthens the one it is in. ``crosstalk="avalanche"``, every
-    avalanche of both (the s20 model), counted those too: on a bright passive return
-    with Table II crosstalk (40 photons, dark) it put the whitened Monte-Carlo chi2/dof at
-    0.948 +- 0.005, the edges at 0.973 (crosstalk left out: 1.040; docs/expected.md
-    section 4). Left out, and measured there: the target's own pulse that the crosstalk
-    pulse pre-empts (it would have fired soon after; the dead time after it), the
-    lengthened pulses' ends, their joint saturation.
+    Crosstalk (``crosstalk="response"``, the default; first order in the link, the
+    SPADs otherwise independent): an avalanche of ``a`` sends ``b`` one more carrier with
+    probability :math:`p_{ab}`, ``d`` later, so :math:`E[X_b(t) \mid N_a] = p_b(t) +
+    p_{ab} \sum_u N_a(u)\,G_b(t; u + d)` and
+
+    .. math:: \mathrm{Cov}(X_a(s), X_b(t)) = p_{ab} \sum_u \mathrm{Cov}(X_a(s), N_a(u))
+              \, G_b(t; u + d),
+
+    :math:`N_a(u)` the avalanche of ``a`` in step ``u`` (its covariance with the output
+    from the same chain columns as term 2, and from a restart in step ``u`` for the
+    samples after it) and :math:`G_b(t; u)` the change of ``b``'s level at ``t`` by one
+    more carrier in step ``u`` (``_sst_cov.carrier_response``: the carrier triggers from
+    ``b``'s state; the restarted SPAD minus the one it replaces, both propagated by the
+    chain). This carries what counting pairs as two new pulses left out: the source's
+    pulse is negative before and after its own avalanche (the SPAD was ready, then
+    dead), and a target already high, or about to fire on its own, gains little. With
+    the cascades (a fired neighbour fires its own, prompt: :math:`P (I - D_u P)^{-1}`,
+    :math:`D_u` the target's trigger probability) and the siblings (two neighbours of
+    one avalanche) of the macro-pixel's own SPADs (``_response_pairs``). The responses
+    are followed ``PAIRS_BAND_STEPS`` past the pulse width and tapered; no jitter
+    (independent between the two SPADs), no saturation. Null chi2/dof on 200 replicas
+    (``benchmarks/null_pvalues.py``, Table II): bright passive return 0.995 +- 0.011, 10
+    klux 1.008 +- 0.006 (1.002 with calibrate's cascaded mean), 1.000 with the crosstalk
+    off (docs/calibration.md, s24). For the paralyzable model (its restarts fire no
+    neighbour) the edge pairs below are taken instead.
+    ``crosstalk="edge"`` (s21-s23): a source's pulse and the pulse it fires on a neighbour
+    ``d`` later added as two new pulses of width :math:`h`
+    (``_sst_cov.crosstalk_pairs_cov``), for the pairs that open a pulse on both SPADs, a
+    rising edge of each (:math:`x_{ab}(k) = p_{ab}\,e_a(k-d)\,e_b(k)/R_b(k)`, :math:`e`
+    the rising edges, :math:`R` the carriers): null chi2/dof 0.961 +- 0.011 and 0.978 +-
+    0.006 on the same replicas (too large a covariance where the outputs are likely high
+    already). ``crosstalk="avalanche"``, every avalanche of both (the s20 model): 0.934.
 
     Parameters
     ----------
@@ -270,9 +289,10 @@ def sst_level_covariance(
     tol : float
         A column's state is taken as relaxed when it is within ``tol`` (relative) of its
         mass times the unconditional state.
-    crosstalk : {"edge", "avalanche", "none"}
-        Which crosstalk pairs open a pulse on both SPADs (above): rising edges (default),
-        every avalanche, or none (the pairs' covariance left out, for comparison).
+    crosstalk : {"response", "edge", "avalanche", "none"}
+        The crosstalk pairs' covariance (above): the response to one more carrier
+        (default), pairs of rising edges or of avalanches as new pulses, or none (left
+        out, for comparison).
 
     Returns
     -------
@@ -315,7 +335,7 @@ def sst_level_covariance(
     cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
     classes: dict[bytes, int] = {}
     cls = np.empty(sol.n_spad, np.int64)
-    resp: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per class: kav, KB, G
+    resp: list[tuple[np.ndarray, ...]] = []  # per class: kav, KB, G, D, nu
     first = np.zeros(0, np.int64)
     for i in range(sol.n_spad):
         rk = np.ascontiguousarray(sol.carriers[i], dtype=np.float64)
@@ -357,9 +377,8 @@ def sst_level_covariance(
             marg.append(np.diag(joint[0]).copy())
     if keep:
         _saturate(c_lag, np.stack(p11_rows), np.stack(marg), sat, p.max_level)
-    # crosstalk: a source's pulse and its target's, ~simultaneous (first order, unsaturated):
-    # the pairs that open a pulse on both, a rising edge of each (a passive SPAD's
-    # re-trigger while high only lengthens its pulse)
+    # crosstalk (first order in the link, unsaturated): the response to one more carrier,
+    # or the pairs as new pulses (edge, avalanche)
     if response:
         mx = _response_pairs(sol, s, first, band, taper, cls, resp, n_lag)
         blk = [mx[:, c * ns : (c + 1) * ns] for c in range(2 * n_lag + 1)]
@@ -394,7 +413,7 @@ def _response_pairs(
     band: int,
     taper: int,
     cls: np.ndarray,
-    resp: list[tuple[np.ndarray, ...]],
+    resp: Sequence[tuple[np.ndarray, ...]],
     n_lag: int,
 ) -> np.ndarray:
     r"""The crosstalk pairs' covariance ``M`` of :func:`sst_level_covariance`
@@ -409,10 +428,8 @@ def _response_pairs(
       :math:`[P (I - \mathrm{diag}(D_u) P)^{-1}]_{ab}`, :math:`P` the crosstalk
       probabilities (:math:`P + P D P + \dots`, the geometric series of the generations);
     - two neighbours of one source (siblings): :math:`\mathrm{Cov}(X_c(s), X_b(t)) =
-      \sum_u \sum_a 
-u_a(u)\,p_{ac} p_{ab}\,G_c(s; u) G_b(t; u)` (one avalanche's
-      carriers to both; its covariance with itself is :math:`
-u_a`).
+      \sum_u \sum_a \nu_a(u)\,p_{ac} p_{ab}\,G_c(s; u) G_b(t; u)` (one avalanche's
+      carriers to both; its covariance with itself is :math:`\nu_a`).
     """
     ns = s.size
     n = sol.n_steps
@@ -428,8 +445,8 @@ u_a`).
     nu_sp = np.stack([resp[c][4] for c in cls])
     # the cascades: P (I - D_u P)^-1 for every step, the source's own echo left out
     eye = np.eye(n_sp)
-    p_eff = np.linalg.solve((eye[None] - d_sp.T[:, :, None] * p_in[None]).transpose(0, 2, 1),
-                            np.broadcast_to(p_in.T, (n, n_sp, n_sp))).transpose(0, 2, 1)  # fmt: skip
+    a_t = (eye[None] - d_sp.T[:, :, None] * p_in[None]).transpose(0, 2, 1)
+    p_eff = np.linalg.solve(a_t, np.broadcast_to(p_in.T, (n, n_sp, n_sp))).transpose(0, 2, 1)
     p_eff[:, np.arange(n_sp), np.arange(n_sp)] = 0.0
     a_src, b_tgt = np.nonzero(np.any(p_eff > 0.0, axis=0))
     w = np.ascontiguousarray(p_eff[:, a_src, b_tgt].T)

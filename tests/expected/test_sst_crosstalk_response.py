@@ -10,9 +10,9 @@ already: the null chi2/dof of a bright return with Table II crosstalk was 0.961 
 
 The check here is on the direction where the two models differ most: the generalised
 eigenvector of the two covariances (of the merged, differenced histogram) with the largest
-ratio, chosen from the models alone. Along it the Monte-Carlo's variance (about its own mean: the mean
-model's error does not enter) must be the response model's, within four of its standard
-errors, and not the edge model's.
+ratio, chosen from the models alone. Along it the Monte-Carlo's variance (about its own
+mean: the mean model's error does not enter) must be the response model's, within four
+of its standard errors, and not the edge model's (4.3 times it).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from scipy import linalg
 import detector
 import tdc as tdc_mod
 from detector.params import SpadParams
-from expected.architectures import BinGrid, expected_sst
+from expected.architectures import BinGrid
 from expected.macro_pixel import solve_macro_pixel
 from expected.noise import merge_matrix, sst_difference, sst_difference_covariance
 from expected.validation import gaussian_flux
@@ -59,7 +59,9 @@ def test_the_crosstalk_response_is_the_monte_carlos_covariance() -> None:
     for child in np.random.SeedSequence(5).spawn(REPLICAS):
         ev = detector.simulate(flux, SPAD, n_cycles=CYCLES, rng=np.random.default_rng(child),
                                threads=1)  # fmt: skip
-        z.append(proj @ sst_difference(tdc_mod.run_architectures(ev, TDC, ["sst"])["sst"].counts[0]))
+        z.append(
+            proj @ sst_difference(tdc_mod.run_architectures(ev, TDC, ["sst"])["sst"].counts[0])
+        )
     new = float(np.var(z, ddof=1))  # in units of the response model's variance
     old = new / float(lam[top])  # in the edge model's
     se = np.sqrt(2.0 / (REPLICAS - 1))  # of a Gaussian variance estimate, relative
