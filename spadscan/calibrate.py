@@ -947,7 +947,7 @@ def gof(models: Sequence[RunModel], f: Fit) -> dict[str, Any]:
     (docs/expected.md: null p-values uniform); Poisson for ``multi_event`` and
     ``coincidence``; ``sst``: the differenced histogram with its covariance
     (``sst_difference_covariance``, the chain method: null p-values uniform without
-    crosstalk, 2-3 % conservative with Table II crosstalk).
+    crosstalk, and with Table II crosstalk since the crosstalk response, s24).
     The statistic is summed over runs, plus the prior term of each fitted trace scale
     (:func:`trace_priors`, one degree of freedom each), and its degrees of freedom
     reduced by the free parameters.
