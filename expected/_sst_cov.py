@@ -37,6 +37,12 @@ macro-pixel without skew and -52 at a +-110 ps one (diagonal ~3900, 1000 cycles;
 positive without jitter); at 100 photons -0.84 at one of 12 skews (+0.08 without
 jitter). Not done (open, docs/calibration.md, Left for later).
 
+Crosstalk between two SPADs (``expected.noise``, ``crosstalk="response"``): the
+covariance of a SPAD's output with its own avalanches (term 2's columns, ``kav``; a
+restart for the samples after the avalanche, :func:`carrier_response`), a target's
+response to one more carrier (:func:`carrier_response`) and their product summed over
+the steps and links (:func:`response_pairs_cov`).
+
 The per-SPAD covariance is :math:`T_1 + T_2 - p_c(s) p_c(t)` with
 :math:`p_c` the chain's own read-out of the high probability at the samples,
 so that the covariance of far-apart samples goes to zero exactly (a column
