@@ -95,7 +95,7 @@ def main() -> None:
         "shift, the model of the un-jittered outputs), xt_none (no crosstalk pairs), "
         "xt_edge (the pairs of rising edges counted as two new pulses, s21-s23), "
         "half_step (mean and covariance on a chain of half the bin), cascades (mean and "
-        "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations), "
+        "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations, the default crosstalk response; s23 took the edge pairs), "
         "cascades_xt_none (those without the crosstalk pairs) []",
     )
     ap.add_argument("--sst-only", action="store_true", help="the SST statistics only")
@@ -182,7 +182,7 @@ def main() -> None:
                 from spadscan.calibrate import SST_CROSSTALK_ITERATIONS as K
 
                 sol3 = solve_macro_pixel(flux, spad, crosstalk_iterations=K)
-                xt = "none" if v == "cascades_xt_none" else "edge"
+                xt = "none" if v == "cascades_xt_none" else "response"
                 cov3 = sst_difference_covariance(sol3, tdc, grid, n, crosstalk=xt)
                 variants[v] = (sst_difference(n * expected_sst(sol3, tdc, grid)), cov3)
             elif v == "half_step":
