@@ -95,7 +95,8 @@ def main() -> None:
         "shift, the model of the un-jittered outputs), xt_none (no crosstalk pairs), "
         "xt_edge (the pairs of rising edges counted as two new pulses, s21-s23), "
         "half_step (mean and covariance on a chain of half the bin), cascades (mean and "
-        "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations, the default crosstalk response; s23 took the edge pairs), "
+        "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations, the "
+        "default crosstalk response; s23's took the edge pairs), "
         "cascades_xt_none (those without the crosstalk pairs) []",
     )
     ap.add_argument("--sst-only", action="store_true", help="the SST statistics only")
