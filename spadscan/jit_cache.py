@@ -72,7 +72,11 @@ SCAN_KERNELS = (
             "multi_event_hist",
             "or_rising_edges",
             "peak_rows",
-            "sst_level_hist",
+            # the SST level count with no skew (tdc._kernels.sst_level_hist, a Python
+            # dispatch: the skewed count and the saturation sweep compile when used)
+            "_runs_uniform",
+            "_runs_exact",
+            "_level_rows_unsaturated",
         )
     ),
 )
@@ -251,6 +255,7 @@ def _compile_tdc(
     data["cycle"] = np.repeat(np.arange(n_cycles), per_cycle)
     data["spad"] = rng.integers(0, layout.n_spad, data.shape[0])
     data["t_s"] = rng.random(data.shape[0]) * period_s
+    data["t_s"][0] = 0.0  # on a sample tie: the SST's exact count (_runs_exact) compiles too
     data["cause"] = rng.integers(0, 5, data.shape[0])
     data["pulse_width_s"] = params.spad.dead_time_s
     data = data[np.lexsort((data["t_s"], data["cycle"]))]

@@ -17,6 +17,8 @@ which the tests check at ties.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import njit
 
@@ -533,8 +535,7 @@ def _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: n
     return n_bad
 
 
-@njit(**KERNEL)
-def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover - numba
+def sst_sample_runs(ts, dur, period, offsets, plen, n_bins, *, _py=False):
     """The samples each SPAD pulse covers, relative to its own cycle.
 
     A pulse ``[ts, ts + dur)`` of cycle ``c`` covers the global samples
@@ -545,19 +546,22 @@ def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover
     bins from a sample instant and a bin edge, :func:`samples_before` elsewhere
     (and for the rare pulse that ends past the next cycle). ``offsets`` must lie
     in their own bins, ``p b <= o_p <= (p + 1) b`` (skew within +-b/2).
+
+    The choice of count (every phase at one fraction of its bin, one fraction per
+    phase, or none inside its bin) is made here, in Python, so that numba compiles
+    only the count a configuration uses (issue 15: the first run compiles nothing
+    it does not run). ``_py``: the kernels' interpreted ``py_func`` (the tests'
+    second path).
     """
     n = ts.shape[0]
     if n_bins > 2**29:
         raise ValueError("sst_sample_runs: too many bins for int32 sample indices")
     p = offsets.shape[0]
     inv_b = p / plen
-    thr = np.empty(p)  # where each phase samples inside its bin, as a fraction of the bin
-    uniform = True
-    inside = True
-    for j in range(p):
-        thr[j] = offsets[j] * inv_b - j
-        uniform &= abs(thr[j] - thr[0]) < 1e-12  # no skew: 1/2 up to rounding
-        inside &= -1e-12 <= thr[j] <= 1.0 + 1e-12
+    # where each phase samples inside its bin, as a fraction of the bin
+    thr = offsets * inv_b - np.arange(p)
+    uniform = bool(np.all(np.abs(thr - thr[0]) < 1e-12))  # no skew: 1/2 up to rounding
+    inside = bool(np.all((-1e-12 <= thr) & (thr <= 1.0 + 1e-12)))
     k0 = np.empty(n, np.int32)
     k1 = np.empty(n, np.int32)
     bad = np.empty(n, np.bool_)
@@ -565,21 +569,33 @@ def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover
         bad[:] = True
         n_bad = n
     elif uniform:
-        n_bad = _runs_uniform(ts, dur, period, thr[0], inv_b, n_bins, k0, k1, bad)
+        runs = _runs_uniform.py_func if _py else _runs_uniform
+        n_bad = runs(ts, dur, period, thr[0], inv_b, n_bins, k0, k1, bad)
     else:
-        n_bad = _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad)
+        runs = _runs_phased.py_func if _py else _runs_phased
+        n_bad = runs(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad)
     if n_bad:
-        for i in range(n):
-            if bad[i]:
-                te = ts[i] + dur[i]
-                shift = np.int64(np.floor(te / period))
-                te = te - shift * period
-                e = shift * n_bins + samples_before(te, offsets, plen, n_bins)
-                if e > 2**31 - 1:
-                    raise ValueError("sst_sample_runs: pulse longer than 2**31 samples")
-                k0[i] = samples_before(ts[i], offsets, plen, n_bins)
-                k1[i] = e
+        fix = _runs_exact.py_func if _py else _runs_exact
+        fix(ts, dur, period, offsets, plen, n_bins, bad, k0, k1)
     return k0, k1
+
+
+sst_sample_runs.py_func = functools.partial(sst_sample_runs, _py=True)  # type: ignore[attr-defined]
+
+
+@njit(**KERNEL)
+def _runs_exact(ts, dur, period, offsets, plen, n_bins, bad, k0, k1):  # pragma: no cover - numba
+    """:func:`samples_before` for the pulses flagged ``bad`` (the slow count, exact at ties)."""
+    for i in range(ts.shape[0]):
+        if bad[i]:
+            te = ts[i] + dur[i]
+            shift = np.int64(np.floor(te / period))
+            te = te - shift * period
+            e = shift * n_bins + samples_before(te, offsets, plen, n_bins)
+            if e > 2**31 - 1:
+                raise ValueError("sst_sample_runs: pulse longer than 2**31 samples")
+            k0[i] = samples_before(ts[i], offsets, plen, n_bins)
+            k1[i] = e
 
 
 @njit(**KERNEL)
@@ -731,10 +747,22 @@ def _level_swept(
         active[j_min] = active[n_act]
 
 
-@njit(**KERNEL)
 def sst_level_hist(
-    starts, cyc, ts, dur, period, n_cycles, offsets, plen, n_bins, max_level, carry, counts
-):  # pragma: no cover - numba
+    starts,
+    cyc,
+    ts,
+    dur,
+    period,
+    n_cycles,
+    offsets,
+    plen,
+    n_bins,
+    max_level,
+    carry,
+    counts,
+    *,
+    _py=False,
+):
     """SST level histogram: per sample, the number of SPADs high, saturated, summed over cycles.
 
     Each SPAD pulse ``[t, t + dur)`` covers a run of consecutive samples in the
@@ -753,24 +781,74 @@ def sst_level_hist(
     started in the previous chunk, 0 = none; on return, the ends of runs that
     go on past this chunk, in the next chunk's ``g``. The levels are added to
     ``counts`` (n_macro, n_bins) in place (and it is returned).
+
+    The sweep is compiled and run only for the macro-pixels that need it
+    (:func:`_level_rows`): the default scan has none (issue 15).
     """
-    k0, k1 = sst_sample_runs(ts, dur, period, offsets, plen, n_bins)
-    return _level_rows(starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, _NO_BINS)
+    k0, k1 = sst_sample_runs(ts, dur, period, offsets, plen, n_bins, _py=_py)
+    return _level_rows(
+        starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, _NO_BINS, _py=_py
+    )
+
+
+sst_level_hist.py_func = functools.partial(sst_level_hist, _py=True)  # type: ignore[attr-defined]
 
 
 _NO_BINS = np.empty(0, np.int64)
 """``slot_bin`` of :func:`_level_rows` when slot ``k`` is bin ``k`` (samples in order)."""
 
 
-@njit(**KERNEL)
 def _level_rows(
-    starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin
-):  # pragma: no cover - numba
+    starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin, *, _py=False
+):
     """The levels of the runs ``[k0, k1)`` added to ``counts`` (``n_bins`` slots a cycle).
 
     Slot ``j`` of a cycle is bin ``slot_bin[j]`` (bin ``j`` when ``slot_bin`` is empty;
     dropped when -1). Shared by :func:`sst_level_hist` and :func:`sst_level_hist_slots`.
+    Every macro-pixel first takes the unsaturated sum (:func:`_level_rows_unsaturated`);
+    those whose bound fails are swept (:func:`_level_rows_swept`), a kernel numba then
+    compiles only when some macro-pixel needs it. Each macro-pixel's row and carry are
+    its own, so the result is the one pass's, integer for integer.
     """
+    failed = np.empty(starts.shape[0] - 1, np.int64)
+    fast = _level_rows_unsaturated.py_func if _py else _level_rows_unsaturated
+    n_failed = fast(
+        starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin, failed
+    )
+    if n_failed:
+        swept = _level_rows_swept.py_func if _py else _level_rows_swept
+        swept(
+            failed[:n_failed], starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts,
+            slot_bin,
+        )  # fmt: skip
+    return counts
+
+
+@njit(**KERNEL)
+def _add_levels(diff, row, n_bins, slot_bin):  # pragma: no cover - numba
+    """Cumulate a macro-pixel's difference array into its ``row`` (clearing ``diff``)."""
+    acc = np.int64(0)
+    if slot_bin.shape[0] == 0:
+        for k in range(np.uint64(n_bins)):  # unsigned: no wrap-around checks
+            acc += diff[k]
+            diff[k] = 0
+            row[k] += acc
+    else:
+        for k in range(n_bins):
+            acc += diff[k]
+            diff[k] = 0
+            b = slot_bin[k]
+            if b >= 0:
+                row[b] += acc
+    diff[n_bins] = 0
+
+
+@njit(**KERNEL)
+def _level_rows_unsaturated(
+    starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin, failed
+):  # pragma: no cover - numba
+    """:func:`_level_unsaturated` on every macro-pixel; those it cannot prove unsaturated
+    are left untouched (row and carry) and listed in ``failed``. Returns their number."""
     n_macro = starts.shape[0] - 1
     cap = carry.shape[1]
     lim = min(max_level, cap)  # more than cap open runs is an error the sweep reports
@@ -779,8 +857,8 @@ def _level_rows(
         size *= 2
     ring = np.empty(size, np.int64)
     carry_out = np.empty(cap, np.int64)
-    active = np.empty(cap, np.int64)
     diff = np.zeros(n_bins + 1, np.int64)
+    n_failed = 0
     for m in range(n_macro):
         lo, hi = starts[m], starts[m + 1]
         ok, n_out = _level_unsaturated(
@@ -789,25 +867,27 @@ def _level_rows(
         if ok:
             for j in range(cap):
                 carry[m, j] = carry_out[j] if j < n_out else 0
+            _add_levels(diff, counts[m], n_bins, slot_bin)
         else:
             diff[:] = 0
-            _level_swept(lo, hi, cyc, k0, k1, n_cycles, n_bins, max_level, carry[m], diff, active)
-        acc = np.int64(0)
-        row = counts[m]
-        if slot_bin.shape[0] == 0:
-            for k in range(np.uint64(n_bins)):  # unsigned: no wrap-around checks
-                acc += diff[k]
-                diff[k] = 0
-                row[k] += acc
-        else:
-            for k in range(n_bins):
-                acc += diff[k]
-                diff[k] = 0
-                b = slot_bin[k]
-                if b >= 0:
-                    row[b] += acc
-        diff[n_bins] = 0
-    return counts
+            failed[n_failed] = m
+            n_failed += 1
+    return n_failed
+
+
+@njit(**KERNEL)
+def _level_rows_swept(
+    ms, starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin
+):  # pragma: no cover - numba
+    """:func:`_level_swept` on the macro-pixels ``ms``, into their rows and carries."""
+    active = np.empty(carry.shape[1], np.int64)
+    diff = np.zeros(n_bins + 1, np.int64)
+    for m in ms:
+        _level_swept(
+            starts[m], starts[m + 1], cyc, k0, k1, n_cycles, n_bins, max_level, carry[m], diff,
+            active,
+        )  # fmt: skip
+        _add_levels(diff, counts[m], n_bins, slot_bin)
 
 
 @njit(**KERNEL)
@@ -832,10 +912,9 @@ def sst_slot_runs(ts, dur, period, slots):  # pragma: no cover - numba
     return k0, k1
 
 
-@njit(**KERNEL)
 def sst_level_hist_slots(
-    starts, cyc, ts, dur, period, n_cycles, slots, slot_bin, max_level, carry, counts
-):  # pragma: no cover - numba
+    starts, cyc, ts, dur, period, n_cycles, slots, slot_bin, max_level, carry, counts, *, _py=False
+):
     """:func:`sst_level_hist` with the samples in any order (skews beyond half a bin).
 
     The runs are counted on the period's sorted instants ``slots`` (:func:`sst_slot_runs`),
@@ -844,10 +923,13 @@ def sst_level_hist_slots(
     the level of slot ``j`` is added to bin ``slot_bin[j]``. ``carry`` holds run ends in
     slots.
     """
-    k0, k1 = sst_slot_runs(ts, dur, period, slots)
+    k0, k1 = (sst_slot_runs.py_func if _py else sst_slot_runs)(ts, dur, period, slots)
     return _level_rows(
-        starts, cyc, k0, k1, n_cycles, slots.shape[0], max_level, carry, counts, slot_bin
+        starts, cyc, k0, k1, n_cycles, slots.shape[0], max_level, carry, counts, slot_bin, _py=_py
     )
+
+
+sst_level_hist_slots.py_func = functools.partial(sst_level_hist_slots, _py=True)  # type: ignore[attr-defined]
 
 
 @njit(**KERNEL, inline="always")
