@@ -1122,16 +1122,19 @@ def _run_sum_div(a, lo, hi, acc, div):  # pragma: no cover - numba
 
 
 @njit(**KERNEL)
-def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover - numba
+def peak_rows(values, cs, eff, eff_div, n_w, b, n_iter):  # pragma: no cover - numba
     """Peak search, flank background and iterated CMM of every macro-pixel row.
 
     The per-row work of :func:`tdc.depth._find_peak` (its docstring has the
     method), in one pass per row instead of full-length array passes:
-    ``values`` (n_macro, n) are the counts the centroid is taken on (int64, with
-    ``is_int``, or float64), the Poisson-equivalent counts are ``eff`` (same shape) or, when
-    ``eff`` is empty, ``values / eff_div``. Float prefix sums are sequential (as
-    ``np.cumsum``; integer ones are exact) and window sums pairwise (as
-    ``ndarray.sum``), so the results equal the numpy form bit for bit.
+    ``values`` (n_macro, n) are the counts the centroid is taken on: int64 counts with
+    ``cs`` None, or float64 with ``cs`` a scratch row of ``n + 1`` (their prefix sums). The
+    Poisson-equivalent counts are ``eff`` (same shape) or, when ``eff`` is None,
+    ``values / eff_div``. Float prefix sums are sequential (as ``np.cumsum``; integer ones
+    are exact) and window sums pairwise (as ``ndarray.sum``), so the results equal the
+    numpy form bit for bit. ``cs`` and ``eff`` choose their paths by being None or not,
+    which numba decides when it compiles (it prunes ``x is None`` branches on arguments),
+    so integer counts compile no float path and no per-row ``eff`` (issue 15).
 
     Returns ``(j0, n_f, bg, net, centroid, w_e, f_e)`` per row: first bin of the
     peak window, flank bins, background per bin, net signal of the final window
@@ -1146,7 +1149,6 @@ def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover
     cents = np.empty(n_macro)
     w_es = np.empty(n_macro)
     f_es = np.empty(n_macro)
-    cs = np.empty(n + 1)
     sums = np.empty(n - n_w + 1)
     margin = n_w // 2 + 2
     n_loc = n_w + 2 * margin
@@ -1156,10 +1158,9 @@ def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover
     prod = np.empty(n_loc)
     half = 0.5 * n_w * b
     c_max = n * b - half
-    own_eff = eff.shape[0] == n_macro
     for m in range(n_macro):
         row = values[m]
-        if is_int:
+        if cs is None:
             j0 = _window_peak_int(row, n_w)
         else:
             j0 = _window_peak_float(row, n_w, cs, sums)
@@ -1168,14 +1169,14 @@ def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover
         n_f = (j0 - lo) + (hi - j0 - n_w)
         # prefix sums at lo <= j0 <= j0 + n_w <= hi: of the counts (c_*) and of the
         # Poisson-equivalent counts (e_*), each accumulated in order as np.cumsum does
-        if is_int:
+        if cs is None:
             c_lo = _run_sum(row, np.int64(0), lo, row[0] - row[0])
             c_j0 = _run_sum(row, lo, j0, c_lo)
             c_jw = _run_sum(row, j0, j0 + n_w, c_j0)
             c_hi = _run_sum(row, j0 + n_w, hi, c_jw)
         else:
             c_lo, c_j0, c_jw, c_hi = cs[lo], cs[j0], cs[j0 + n_w], cs[hi]
-        if own_eff:
+        if eff is not None:
             er = eff[m]
             e_lo = _run_sum(er, np.int64(0), lo, 0.0)
             e_j0 = _run_sum(er, lo, j0, e_lo)

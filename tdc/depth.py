@@ -205,14 +205,16 @@ def _find_peak(
     """
     n = values.shape[1]
     n_w = _window_bins(hist, params)
+    cs = None  # integer counts: exact running sums, no scratch row
     if values.dtype != np.int64:
         values = np.ascontiguousarray(values, dtype=np.float64)
+        cs = np.empty(n + 1)  # the float counts' prefix sums
     else:
         values = np.ascontiguousarray(values)
-    eff_arr = _NO_EFF if eff is None else np.ascontiguousarray(eff, dtype=np.float64)
+    eff_arr = None if eff is None else np.ascontiguousarray(eff, dtype=np.float64)
     j0, n_f, bg, net, centroid, w_e, f_e = _kernels.peak_rows(
         values,
-        values.dtype == np.int64,
+        cs,
         eff_arr,
         float(eff_div),
         n_w,
@@ -240,9 +242,6 @@ def _find_peak(
         var = w_e + ratio**2 * f_e
         snr = np.where(var > 0, s_e / np.sqrt(np.where(var > 0, var, 1.0)), 0.0)
     return _Peak(j0=j0, n_w=n_w, bg=bg, net=net, centroid_s=centroid, valid=valid, snr=snr)
-
-
-_NO_EFF = np.zeros((0, 0))
 
 
 def _result(

@@ -91,17 +91,18 @@ def test_peak_rows_equals_the_numpy_form(histograms, name, kind):
     counts = h.counts.copy()
     counts[2] = 0  # an empty row: no peak, NaN centroid
     n_w = _window_bins(h, params)
+    cs = np.empty(counts.shape[1] + 1)  # float counts' prefix-sum row (None: integers)
     if kind == "counts":  # the cmm path: integer counts, eff = counts / L
-        values, eff, is_int, eff_arg, div = counts, None, True, np.zeros((0, 0)), h.counts_per_event
+        values, eff, cs, div = counts, None, None, h.counts_per_event
     elif kind == "coates":  # float values with their own Poisson-equivalent counts
         values = coates_correction(counts, h.n_cycles)
         eff = values * _armed(counts.astype(float), h.n_cycles) / h.n_cycles
-        is_int, eff_arg, div = False, eff, 1.0
+        div = 1.0
     else:  # float counts (a Histogram built by hand), eff = values / L
         values = counts.astype(np.float64) * 0.37
-        eff, is_int, eff_arg, div = None, False, np.zeros((0, 0)), h.counts_per_event
-    fast = _kernels.peak_rows(values, is_int, eff_arg, div, n_w, h.bin_s, 6)
-    slow = _kernels.peak_rows.py_func(values, is_int, eff_arg, div, n_w, h.bin_s, 6)
+        eff, div = None, h.counts_per_event
+    fast = _kernels.peak_rows(values, cs, eff, div, n_w, h.bin_s, 6)
+    slow = _kernels.peak_rows.py_func(values, cs, eff, div, n_w, h.bin_s, 6)
     vf = values.astype(np.float64)
     ref = _find_peak_numpy(h, vf, vf / div if eff is None else eff, params)
     for f, s, r in zip(fast, slow, ref, strict=True):
