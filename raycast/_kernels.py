@@ -163,41 +163,33 @@ def interact_rays(etype, params, o, d, t_hint):
     return status, point, direction
 
 
-@njit(**KERNEL)
 def trace_init(origins, directions, shift):
     """Result and state arrays of ``Instrument.trace`` for rays (origins, directions).
 
     Returns (res_o, res_d, res_tp, res_alive, res_spad, ids, o, d, tp, stage,
-    last, o32, d32): see :func:`trace_step`.
+    last, o32, d32): see :func:`trace_step`. Plain numpy, not a kernel: as a numba
+    kernel its dozen allocations compiled numba's ``np.ones`` / ``np.full`` / ... for
+    it alone, ~1.3 CPU-s of a first run (issue 15); the float32 copies round as the
+    kernel's stores did (``astype``: round to nearest).
     """
     n = origins.shape[0]
     # written where a ray leaves alive; left unset (and untouched by the OS) elsewhere
     res_o = np.empty((n, 3))
     res_d = np.empty((n, 3))
-    o = np.empty((n, 3))
-    d = np.empty((n, 3))
-    o32 = np.empty((n, 3), np.float32)
-    d32 = np.empty((n, 3), np.float32)
-    for i in range(n):
-        for k in range(3):
-            o[i, k] = origins[i, k]
-            d[i, k] = directions[i, k]
-            o32[i, k] = origins[i, k] - shift[k]
-            d32[i, k] = directions[i, k]
     return (
         res_o,
         res_d,
         np.ones(n),
         np.zeros(n, np.bool_),
         np.full(n, -1, np.int64),
-        np.arange(n),
-        o,
-        d,
+        np.arange(n, dtype=np.int64),
+        np.array(origins, np.float64, order="C"),
+        np.array(directions, np.float64, order="C"),
         np.ones(n),
         np.zeros(n, np.int64),
         np.full(n, -1, np.int64),
-        o32,
-        d32,
+        np.ascontiguousarray((origins - shift).astype(np.float32)),
+        np.ascontiguousarray(directions.astype(np.float32)),
     )
 
 

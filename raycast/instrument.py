@@ -448,9 +448,8 @@ def build_instrument(
 def _c_array(a: np.ndarray) -> np.ndarray:
     """``a`` as a writable C-contiguous float64 array (copied only when it is not one).
 
-    One array type for the kernels: a read-only or strided view (a broadcast
-    direction) would make numba compile ``trace_init`` a second time on a cold
-    cache (0.8 s) for the same arithmetic.
+    One array type for the tracer's arrays (``_kernels.trace_init``): a read-only or
+    strided view (a broadcast direction) is copied once here.
     """
     a = np.asarray(a, np.float64)
     if a.flags.c_contiguous and a.flags.writeable:

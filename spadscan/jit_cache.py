@@ -42,7 +42,6 @@ RAY_KERNELS = tuple(
         "landed_sums",
         "pupil_rays",
         "start_paths",
-        "trace_init",
         "trace_step",
     )
 )
