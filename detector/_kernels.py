@@ -591,9 +591,19 @@ def fold_signal(signal, row_spad, row_t0, dt, period, eta, n_spad):  # pragma: n
 @njit(**KERNEL)
 def _signal_time(s, lam, sig_ptr, sig_start, sig_rate, sig_cum):  # pragma: no cover - numba
     # Inverse of the integrated signal rate of SPAD s at lam (piecewise linear).
+    # j + 1: the first of sig_cum[lo:hi] above lam, as np.searchsorted(..., "right") on
+    # the sorted row (a bisection written out: numba's searchsorted and its NaN-ordered
+    # comparisons were ~0.4 CPU-s of a first run's compilation, issue 15; lam is finite)
     lo = sig_ptr[s]
-    hi = sig_ptr[s + 1]
-    j = lo + np.searchsorted(sig_cum[lo:hi], lam, side="right") - 1
+    a = lo
+    b = sig_ptr[s + 1]
+    while a < b:
+        mid = (a + b) >> 1
+        if sig_cum[mid] <= lam:
+            a = mid + 1
+        else:
+            b = mid
+    j = a - 1
     if j < lo:
         j = lo
     return sig_start[j] + (lam - sig_cum[j]) / sig_rate[j]

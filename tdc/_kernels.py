@@ -439,6 +439,22 @@ def multi_event_hist(
     return counts
 
 
+@njit(**KERNEL, inline="always")
+def _below(a, v):  # pragma: no cover - numba
+    """Entries of the sorted ``a`` strictly below ``v``: ``np.searchsorted(a, v, "left")``
+    for finite ``v``, a bisection written out (numba's searchsorted and its NaN-ordered
+    comparisons were ~0.45 CPU-s of a first run's compilation, issue 15)."""
+    lo = 0
+    hi = a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @njit(**KERNEL)
 def samples_before(ts, offsets, plen, n_bins):  # pragma: no cover - numba
     """Number of SST samples of one cycle strictly before ``ts``, at most ``n_bins``.
@@ -449,7 +465,7 @@ def samples_before(ts, offsets, plen, n_bins):  # pragma: no cover - numba
     p = offsets.shape[0]
     q = np.floor(ts / plen)
     r = ts - q * plen
-    k = np.int64(q) * p + np.searchsorted(offsets, r, side="left")
+    k = np.int64(q) * p + _below(offsets, r)
     if k < 0:
         return np.int64(0)
     if k > n_bins:
@@ -907,8 +923,8 @@ def sst_slot_runs(ts, dur, period, slots):  # pragma: no cover - numba
     for i in range(n):
         te = ts[i] + dur[i]
         shift = np.int64(np.floor(te / period))
-        k0[i] = np.searchsorted(slots, ts[i], side="left")
-        k1[i] = shift * n_s + np.searchsorted(slots, te - shift * period, side="left")
+        k0[i] = _below(slots, ts[i])
+        k1[i] = shift * n_s + _below(slots, te - shift * period)
     return k0, k1
 
 
@@ -974,7 +990,7 @@ def sst_edge_hist_slots(
                 counts[m, b0] += min(run, max_level)
         n_carry = 0
         for i in range(starts[m], starts[m + 1]):
-            g = cyc[i] * n_s + np.searchsorted(slots, ts[i], side="left")
+            g = cyc[i] * n_s + _below(slots, ts[i])
             stored, prev, run, n_carry = _edge_run(g, g_max, prev, run, n_carry)
             if stored:
                 b = slot_bin[g % n_s]
