@@ -321,21 +321,36 @@ def ndtri(p):  # pragma: no cover - numba
     return -val if q < 0.0 else val
 
 
-@njit(**KERNEL)
-def build_alias(weights):  # pragma: no cover - numba
+def build_alias(weights):
     """Walker/Vose alias table of a discrete distribution.
 
     ``weights`` (K,) are non-negative with sum > 0. Returns ``(q, alias)``: draw
     ``k`` uniform in 0..K-1 and ``f`` uniform in [0, 1); the outcome is ``k``
     if ``f < q[k]`` and ``alias[k]`` otherwise (M. D. Vose, IEEE Trans. Softw.
-    Eng. 17 (1991) 972).
+    Eng. 17 (1991) 972). The arrays are made here, filled by :func:`_alias_into`.
     """
     k_n = weights.shape[0]
-    scaled = weights * (k_n / weights.sum())
     q = np.zeros(k_n)
-    alias = np.arange(k_n)
+    alias = np.arange(k_n, dtype=np.int64)
     small = np.empty(k_n, np.int64)
     large = np.empty(k_n, np.int64)
+    _alias_into(weights, np.empty(k_n), q, alias, small, large)
+    return q, alias
+
+
+@njit(**KERNEL)
+def _alias_into(weights, scaled, q, alias, small, large):  # pragma: no cover - numba
+    """:func:`build_alias` into ``q`` (zeros) and ``alias`` (``0..K-1``), with scratch
+    ``scaled``, ``small``, ``large``. Allocates nothing and sums in a loop, as
+    ``weights.sum()`` does in numba (sequentially from 0): numba's array
+    allocations and ``sum`` compiled for this kernel alone (issue 15: the first run)."""
+    k_n = weights.shape[0]
+    total = 0.0
+    for k in range(k_n):
+        total += weights[k]
+    f = k_n / total
+    for k in range(k_n):
+        scaled[k] = weights[k] * f
     ns = 0
     nl = 0
     for k in range(k_n):
@@ -360,7 +375,6 @@ def build_alias(weights):  # pragma: no cover - numba
         q[large[i]] = 1.0
     for i in range(ns):  # only round-off leftovers
         q[small[i]] = 1.0
-    return q, alias
 
 
 @njit(**KERNEL)
@@ -679,26 +693,46 @@ def _inv(x):  # pragma: no cover - numba
     return 1.0 / x if x > 0.0 else 0.0
 
 
-@njit(**KERNEL)
-def source_table(background_cps, eta, dcr_cps, stage):  # pragma: no cover - numba
+def source_table(background_cps, eta, dcr_cps, stage):
     """The table of :func:`background_batch` for one array (layout ``SRC_*``).
 
     The carriers of SPAD ``i`` not from the signal come at the rate
     ``eta * background_cps[i] + dcr_cps[i]``, dark with probability
     ``dcr / rate``; ``stage`` is the stage table (layout ``STG_*``). Returns
     ``(src, alias, total)``: the flat table, the alias of every SPAD (Walker /
-    Vose, :func:`build_alias`) and the total rate [1/s].
+    Vose, :func:`build_alias`) and the total rate [1/s]. The arrays are made
+    here and filled by :func:`_fill_source_table` (a kernel that allocates
+    nothing: issue 15).
     """
     n = background_cps.shape[0]
     rates = np.empty(n)
+    q = np.zeros(n)
+    alias = np.arange(n, dtype=np.int64)
+    src = np.zeros(n * SRC_W)
+    small = np.empty(n, np.int64)
+    large = np.empty(n, np.int64)
+    total = _fill_source_table(
+        background_cps, eta, dcr_cps, stage, rates, np.empty(n), q, alias, small, large, src
+    )
+    return src, alias.astype(np.uint32), total
+
+
+@njit(**KERNEL)
+def _fill_source_table(
+    background_cps, eta, dcr_cps, stage, rates, scaled, q, alias, small, large, src
+):  # pragma: no cover - numba
+    """:func:`source_table` into its arrays (``q`` zeros, ``alias`` ``0..n-1``, ``src``
+    zeros; ``rates``, ``scaled``, ``small``, ``large`` scratch); returns the total rate."""
+    n = background_cps.shape[0]
+    total = 0.0
     for i in range(n):
         rates[i] = eta * background_cps[i] + dcr_cps[i]
-    total = rates.sum()
+        total += rates[i]  # as rates.sum(): in order from 0
     if total > 0.0:
-        q, alias = build_alias(rates)
+        _alias_into(rates, scaled, q, alias, small, large)
     else:
-        q, alias = np.ones(n), np.arange(n)
-    src = np.zeros(n * SRC_W)
+        for i in range(n):
+            q[i] = 1.0
     for i in range(n):
         b = i * SRC_W
         p_dark = dcr_cps[i] / rates[i] if rates[i] > 0.0 else 0.0
@@ -711,7 +745,7 @@ def source_table(background_cps, eta, dcr_cps, stage):  # pragma: no cover - num
         src[b + SRC_PRE_ALL] = stage[i * STG_W + STG_PRE + N_STAGES]
         src[b + SRC_INV_PRE_ALL] = stage[i * STG_W + STG_INV_Q + N_STAGES]
         src[b + SRC_INV_PRE_ALL + 1] = 1.0
-    return src, alias.astype(np.uint32), total
+    return total
 
 
 @njit(**KERNEL)

@@ -48,7 +48,7 @@ RAY_KERNELS = tuple(
 SPAD_KERNELS = (
     *(
         f"detector._kernels.{k}"
-        for k in ("advance", "background_batch", "jitter_block", "source_table")
+        for k in ("advance", "background_batch", "jitter_block", "_fill_source_table")
     ),
     "detector._sfc64.fill",
 )  # laser off (spadscan spad); a laser's pulse adds fold_signal

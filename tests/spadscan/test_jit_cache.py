@@ -76,7 +76,7 @@ def test_the_detector_helper_compiles_what_a_column_calls():
         ctx = ScanContext.build(config, load_scene("street", threads=1))
         jit_cache._compile_detector(0, ctx.chain_params.spad, ctx.instrument.layout,
                                     1.0 / config.laser.rep_rate_hz)
-        names = ("source_table", "fold_signal", "background_batch", "jitter_block", "advance")
+        names = ("_fill_source_table", "fold_signal", "background_batch", "jitter_block", "advance")
         from detector import _sfc64
         kernels = {n: getattr(K, n) for n in names} | {"fill": _sfc64.fill}
         assert all(len(k.signatures) == 1 for k in kernels.values()), "helper missed one"
