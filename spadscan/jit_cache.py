@@ -267,12 +267,15 @@ def compile_tdc_ahead(params: Any, names: tuple[str, ...], layout: Any, period_s
     stage (trace, flux, SPADs, then the TDCs: about 40 % of the compile time);
     meanwhile this helper compiles the TDCs on the other core and writes them
     to the cache, so the parent loads them when it gets there. Returns the
-    process (join it), or None where forking is not available. Any failure of
+    process (join it), or None where forking is not available or this process
+    is daemonic (a dask worker's: it may not start children). Any failure of
     the helper costs nothing but the time it saves: the parent compiles then.
     """
     import multiprocessing as mp
     import os
 
+    if mp.current_process().daemon:  # a dask worker, say: it may start no children
+        return None
     try:
         ctx = mp.get_context("fork")
     except ValueError:
@@ -319,11 +322,14 @@ def compile_detector_ahead(spad: Any, layout: Any, period_s: float) -> Any:
     The companion of :func:`compile_tdc_ahead`: while the parent compiles the
     tracer and the optics for its first column, this helper compiles the SPAD
     Monte-Carlo (~15 s of the ~50 s) so that the parent loads it from the cache
-    when its column gets there. Returns the process, or None without fork.
+    when its column gets there. Returns the process, or None without fork or
+    in a daemonic process.
     """
     import multiprocessing as mp
     import os
 
+    if mp.current_process().daemon:  # as in compile_tdc_ahead
+        return None
     try:
         ctx = mp.get_context("fork")
     except ValueError:
@@ -345,7 +351,8 @@ def compile_scan_ahead(config: Any, architectures: tuple[str, ...]) -> list[Any]
     core compiles from the command's first second on (issue 15). The layout is the
     receiver's SPAD grid as ``raycast.instrument.build_instrument`` makes it; the
     kernels' argument types do not depend on its sizes. Returns the started
-    processes (none where forking is not available).
+    processes (none where forking is not available or in a daemonic process,
+    such as a sweep's dask worker, which then compiles in its own column).
     """
     from raycast.sensor import SensorLayout
     from spadscan.chain import ChainParams

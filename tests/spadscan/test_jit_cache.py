@@ -278,3 +278,29 @@ def test_the_program_collects_garbage_less_often():
     from spadscan.cli import GC_THRESHOLD
 
     assert before == [700, 10, 10] and during == list(GC_THRESHOLD)
+
+
+def _helpers_in_a_daemon(queue) -> None:
+    from spadscan.config import load_config, resolve_config
+    from spadscan.jit_cache import compile_scan_ahead
+
+    try:
+        queue.put(len(compile_scan_ahead(resolve_config(load_config("automotive")), ("sst",))))
+    except BaseException as e:  # the parent reports it
+        queue.put(repr(e))
+
+
+def test_a_daemonic_process_starts_no_compile_helpers():
+    """A sweep's dask worker is a daemonic process, which may not start children: a cold
+    scan there compiles in its own column instead of failing to fork its helpers (a
+    frame sweep on an empty cache did: 'daemonic processes are not allowed to have
+    children')."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_helpers_in_a_daemon, args=(queue,), daemon=True)
+    proc.start()
+    got = queue.get(timeout=120)
+    proc.join(60)
+    assert got == 0 and proc.exitcode == 0
