@@ -361,7 +361,7 @@ def test_group_edges_puts_nearly_sorted_events_in_place(width):
     key = (d["cycle"] + shift) * PERIOD + (d["t_s"] - shift * PERIOD)
     assert np.any(np.diff(key) < 0)  # the input really is out of order
     got = _kernels.group_edges(
-        d["cycle"].astype(np.int64),
+        d["cycle"],
         d["spad"],
         d["t_s"],
         d["pulse_width_s"],
@@ -410,7 +410,7 @@ def test_group_edges_equals_the_sorting_path(width):
     # out of order: the kernel says so, prepare takes the sorting path
     shuffled = d[rng.permutation(d.size)]
     assert _kernels.group_edges(
-        shuffled["cycle"].astype(np.int64), shuffled["spad"], shuffled["t_s"],
+        shuffled["cycle"], shuffled["spad"], shuffled["t_s"],
         shuffled["pulse_width_s"], 2, PERIOD, ev.layout.macro_of_spad.astype(np.int64), 2,
         np.empty((d.size, 4), np.int64),
     )[0] == 1  # fmt: skip
@@ -436,12 +436,12 @@ def test_group_edges_scratch_rows_carry_nothing_between_calls():
     ev = _events(23, width=5e-9)
     d = ev.data
     macro = ev.layout.macro_of_spad.astype(np.int64)
-    args = (d["cycle"].astype(np.int64), d["spad"], d["t_s"], d["pulse_width_s"], 0, PERIOD,
+    args = (d["cycle"], d["spad"], d["t_s"], d["pulse_width_s"], 0, PERIOD,
             macro, ev.layout.n_macro)  # fmt: skip
     used = np.random.default_rng(5).integers(-(2**62), 2**62, (3 * d.size, 4))
     other = _events(24, n_cycles=80, width=5e-9).data
     _kernels.group_edges(
-        other["cycle"].astype(np.int64), other["spad"], other["t_s"], other["pulse_width_s"],
+        other["cycle"], other["spad"], other["t_s"], other["pulse_width_s"],
         0, PERIOD, macro, ev.layout.n_macro, used,
     )  # fmt: skip
     got = _kernels.group_edges(*args, used)
