@@ -1,8 +1,48 @@
-"""Shared pytest setup: ``--run-slow`` opts in to tests marked ``slow``."""
+"""Shared pytest setup: ``--run-slow`` opts in to tests marked ``slow``; under
+pytest-xdist, numba's cache saves are serialised across the workers."""
 
 from __future__ import annotations
 
+import fcntl
+import functools
+import os
+import tempfile
+
 import pytest
+
+
+def _serialise_numba_cache_saves() -> None:
+    """Make numba's cache save (index, then data file) one step across processes.
+
+    ``IndexDataCacheFile.save`` reads the index, picks the first free data-file
+    name, writes the index, then the data. Two workers saving *different*
+    signatures of one function at once can both pick the same name, and in one
+    ordering the index maps the later signature to the other's machine code
+    (numba issues #4807, #10128). The suite's two workers compile cold kernels at
+    the same time, so the save holds an exclusive lock; a save takes milliseconds.
+    """
+    from numba.core import caching
+
+    save = caching.IndexDataCacheFile.save
+    if getattr(save, "_spadscan_locked", False):
+        return
+    lock_path = os.path.join(tempfile.gettempdir(), f"spadscan-numba-cache-{os.getuid()}.lock")
+
+    @functools.wraps(save)
+    def locked_save(self, key, data):  # type: ignore[no-untyped-def]
+        with open(lock_path, "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                return save(self, key, data)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+
+    locked_save._spadscan_locked = True  # type: ignore[attr-defined]
+    caching.IndexDataCacheFile.save = locked_save  # type: ignore[method-assign]
+
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    _serialise_numba_cache_saves()
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
