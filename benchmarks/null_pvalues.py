@@ -93,8 +93,10 @@ def main() -> None:
         default="",
         help="SST covariance variants, comma-separated: no_jitter (term 1 without its jitter "
         "shift, the model of the un-jittered outputs), xt_none (no crosstalk pairs), "
+        "xt_edge (the pairs of rising edges counted as two new pulses, s21-s23), "
         "half_step (mean and covariance on a chain of half the bin), cascades (mean and "
-        "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations), "
+        "covariance with calibrate's SST_CROSSTALK_ITERATIONS crosstalk generations, the "
+        "default crosstalk response; s23's took the edge pairs), "
         "cascades_xt_none (those without the crosstalk pairs) []",
     )
     ap.add_argument("--sst-only", action="store_true", help="the SST statistics only")
@@ -171,6 +173,9 @@ def main() -> None:
             if v == "no_jitter":
                 flat = dataclasses.replace(spad, jitter_fwhm_s=0.0)
                 variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n, spad=flat))
+            elif v == "xt_edge":  # the s21-s23 pairing: rising edges as two new pulses
+                variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n,
+                                                                crosstalk="edge"))  # fmt: skip
             elif v == "xt_none":
                 variants[v] = (sst_d, sst_difference_covariance(sol, tdc, grid, n,
                                                                 crosstalk="none"))  # fmt: skip
@@ -178,7 +183,7 @@ def main() -> None:
                 from spadscan.calibrate import SST_CROSSTALK_ITERATIONS as K
 
                 sol3 = solve_macro_pixel(flux, spad, crosstalk_iterations=K)
-                xt = "none" if v == "cascades_xt_none" else "edge"
+                xt = "none" if v == "cascades_xt_none" else "response"
                 cov3 = sst_difference_covariance(sol3, tdc, grid, n, crosstalk=xt)
                 variants[v] = (sst_difference(n * expected_sst(sol3, tdc, grid)), cov3)
             elif v == "half_step":

@@ -34,6 +34,7 @@ residual, referred to :math:`\chi^2_{n}` (Gaussian limit of the counts).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -110,7 +111,7 @@ def sst_difference_covariance(
     n_cycles: int,
     *,
     method: str = "chain",
-    crosstalk: str = "edge",
+    crosstalk: str = "response",
     spad: SpadParams | None = None,
 ) -> np.ndarray:
     r"""Covariance of :func:`sst_difference` of the SST level histogram.
@@ -218,7 +219,7 @@ def sst_level_covariance(
     spad: SpadParams | None = None,
     n_lag: int = 1,
     tol: float = 1e-6,
-    crosstalk: str = "edge",
+    crosstalk: str = "response",
 ) -> np.ndarray:
     r"""Covariance of the SST level histogram over ``n_cycles`` free-running cycles, from the
     two-time joint probabilities of each SPAD's output (``expected._sst_cov``).
@@ -240,20 +241,38 @@ def sst_level_covariance(
     :math:`\min(S, L)` is the exact one of the bivariate Poisson-binomial of the
     SPADs' 2 x 2 joint tables (``_sst_cov.saturated_pair_cov``). Jitter: a common shift
     of both samples in term 1 (exact for one pulse), none in term 2 (first order).
-    Crosstalk (first order, SPADs otherwise independent): a source's pulse and the
-    pulse it fires on a neighbour ``d`` later are added as a covariance between the two
-    (``_sst_cov.crosstalk_pairs_cov``, pairs from ``sol.crosstalk_pairs``), both taken as
-    new pulses of width :math:`h`. So the pairs counted are those that open a pulse on
-    both SPADs, a rising edge of each (``crosstalk="edge"``, :math:`x_{ab}(k) = p_{ab}\,
-    e_a(k-d)\,e_b(k)/R_b(k)`, :math:`e` the rising edges, :math:`R` the carriers): a
-    passive SPAD's avalanche while it is still high (a re-trigger during the recharge)
-    starts no pulse, it lengthens the one it is in. ``crosstalk="avalanche"``, every
-    avalanche of both (the s20 model), counted those too: on a bright passive return
-    with Table II crosstalk (40 photons, dark) it put the whitened Monte-Carlo chi2/dof at
-    0.948 +- 0.005, the edges at 0.973 (crosstalk left out: 1.040; docs/expected.md
-    section 4). Left out, and measured there: the target's own pulse that the crosstalk
-    pulse pre-empts (it would have fired soon after; the dead time after it), the
-    lengthened pulses' ends, their joint saturation.
+    Crosstalk (``crosstalk="response"``, the default; first order in the link, the
+    SPADs otherwise independent): an avalanche of ``a`` sends ``b`` one more carrier with
+    probability :math:`p_{ab}`, ``d`` later, so :math:`E[X_b(t) \mid N_a] = p_b(t) +
+    p_{ab} \sum_u N_a(u)\,G_b(t; u + d)` and
+
+    .. math:: \mathrm{Cov}(X_a(s), X_b(t)) = p_{ab} \sum_u \mathrm{Cov}(X_a(s), N_a(u))
+              \, G_b(t; u + d),
+
+    :math:`N_a(u)` the avalanche of ``a`` in step ``u`` (its covariance with the output
+    from the same chain columns as term 2, and from a restart in step ``u`` for the
+    samples after it) and :math:`G_b(t; u)` the change of ``b``'s level at ``t`` by one
+    more carrier in step ``u`` (``_sst_cov.carrier_response``: the carrier triggers from
+    ``b``'s state; the restarted SPAD minus the one it replaces, both propagated by the
+    chain). This carries what counting pairs as two new pulses left out: the source's
+    pulse is negative before and after its own avalanche (the SPAD was ready, then
+    dead), and a target already high, or about to fire on its own, gains little. With
+    the cascades (a fired neighbour fires its own, prompt: :math:`P (I - D_u P)^{-1}`,
+    :math:`D_u` the target's trigger probability) and the siblings (two neighbours of
+    one avalanche) of the macro-pixel's own SPADs (``_response_pairs``). The responses
+    are followed ``PAIRS_BAND_STEPS`` past the pulse width and tapered; no jitter
+    (independent between the two SPADs), no saturation. Null chi2/dof on 200 replicas
+    (``benchmarks/null_pvalues.py``, Table II): bright passive return 0.995 +- 0.011, 10
+    klux 1.008 +- 0.006 (1.002 with calibrate's cascaded mean), 1.000 with the crosstalk
+    off (docs/calibration.md, s24). For the paralyzable model (its restarts fire no
+    neighbour) the edge pairs below are taken instead.
+    ``crosstalk="edge"`` (s21-s23): a source's pulse and the pulse it fires on a neighbour
+    ``d`` later added as two new pulses of width :math:`h`
+    (``_sst_cov.crosstalk_pairs_cov``), for the pairs that open a pulse on both SPADs, a
+    rising edge of each (:math:`x_{ab}(k) = p_{ab}\,e_a(k-d)\,e_b(k)/R_b(k)`, :math:`e`
+    the rising edges, :math:`R` the carriers): null chi2/dof 0.961 +- 0.011 and 0.978 +-
+    0.006 on the same replicas (too large a covariance where the outputs are likely high
+    already). ``crosstalk="avalanche"``, every avalanche of both (the s20 model): 0.934.
 
     Parameters
     ----------
@@ -270,9 +289,10 @@ def sst_level_covariance(
     tol : float
         A column's state is taken as relaxed when it is within ``tol`` (relative) of its
         mass times the unconditional state.
-    crosstalk : {"edge", "avalanche", "none"}
-        Which crosstalk pairs open a pulse on both SPADs (above): rising edges (default),
-        every avalanche, or none (the pairs' covariance left out, for comparison).
+    crosstalk : {"response", "edge", "avalanche", "none"}
+        The crosstalk pairs' covariance (above): the response to one more carrier
+        (default), pairs of rising edges or of avalanches as new pulses, or none (left
+        out, for comparison).
 
     Returns
     -------
@@ -305,17 +325,36 @@ def sst_level_covariance(
     keep = bool(np.any(sat))
     p11_rows: list[np.ndarray] = []
     marg: list[np.ndarray] = []
+    if crosstalk not in ("response", "edge", "avalanche", "none"):
+        raise ValueError(f"crosstalk {crosstalk!r}: 'response', 'edge', 'avalanche' or 'none'")
+    if crosstalk == "response" and t.paralyzable:
+        crosstalk = "edge"  # its restarts fire no neighbour: the response is not modelled
+    response = crosstalk == "response" and sol.crosstalk_pairs("edge")[0].size > 0
+    band = min(int(np.ceil(hc)) + PAIRS_BAND_STEPS, sol.n_steps - 1)
+    taper = max(band // 3, 1)
     cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    classes: dict[bytes, int] = {}
+    cls = np.empty(sol.n_spad, np.int64)
+    resp: list[tuple[np.ndarray, ...]] = []  # per class: kav, KB, G, D, nu
+    first = np.zeros(0, np.int64)
     for i in range(sol.n_spad):
         rk = np.ascontiguousarray(sol.carriers[i], dtype=np.float64)
         key = rk.tobytes()
         if key not in cache:
             u0, tail0 = sol.solutions[i].state
+            u0, tail0 = np.ascontiguousarray(u0), np.ascontiguousarray(tail0)
+            kav = np.zeros((ns, band + 1) if response else (0, 0))
             t2, p_c, _ = _sst_cov.term2(
                 rk, t.cl, t.ea, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
-                t.tail_cin, np.ascontiguousarray(u0), np.ascontiguousarray(tail0), s, hc,
-                n_lag, tol,
+                t.tail_cin, u0, tail0, s, hc, n_lag, tol, kav, band, taper,
             )  # fmt: skip
+            if response:
+                g_r, kb, first, d_trig, nu = _sst_cov.carrier_response(
+                    rk, t.cl, t.ea, t.ap_rate, t.ap_rho, t.ap_cin, t.tail_kappa, t.tail_rho,
+                    t.tail_cin, u0, tail0, s, hc, band, taper, tol,
+                )  # fmt: skip
+                resp.append((kav, kb, g_r, d_trig, nu))
+            classes[key] = len(classes)
             aval = np.ascontiguousarray(sol.solutions[i].avalanche)
             log_s = _sst_cov.diag_log_survival(rk, t.cl, t.ea, depth)
             joint = np.empty_like(t2)
@@ -323,6 +362,7 @@ def sst_level_covariance(
                 t1 = _sst_cov.term1(s, c, aval, log_s, rk, t.cl, t.ea, hc, shifts, weights)
                 joint[c] = t1 + t2[c]
             cache[key] = (joint, p_c)
+        cls[i] = classes[key]
         joint, p_c = cache[key]
         pp = np.outer(p_c, p_c)
         c0 = np.where(later, joint[0] - pp, 0.0)
@@ -337,12 +377,16 @@ def sst_level_covariance(
             marg.append(np.diag(joint[0]).copy())
     if keep:
         _saturate(c_lag, np.stack(p11_rows), np.stack(marg), sat, p.max_level)
-    # crosstalk: a source's pulse and its target's, ~simultaneous (first order, unsaturated):
-    # the pairs that open a pulse on both, a rising edge of each (a passive SPAD's
-    # re-trigger while high only lengthens its pulse)
-    if crosstalk not in ("edge", "avalanche", "none"):
-        raise ValueError(f"crosstalk {crosstalk!r}: 'edge', 'avalanche' or 'none'")
-    x = sol.crosstalk_pairs(crosstalk)[2] if crosstalk != "none" else np.zeros((0, 0))
+    # crosstalk (first order in the link, unsaturated): the response to one more carrier,
+    # or the pairs as new pulses (edge, avalanche)
+    if response:
+        mx = _response_pairs(sol, s, first, band, taper, cls, resp, n_lag)
+        blk = [mx[:, c * ns : (c + 1) * ns] for c in range(2 * n_lag + 1)]
+        c_lag[0] += blk[n_lag] + blk[n_lag].T
+        for c in range(1, n_lag + 1):
+            c_lag[c] += blk[n_lag + c] + blk[n_lag - c].T
+    x = (sol.crosstalk_pairs(crosstalk)[2] if crosstalk in ("edge", "avalanche")
+         else np.zeros((0, 0)))  # fmt: skip
     if x.shape[0]:
         x_tot = np.ascontiguousarray(x.sum(axis=0))
         d = sol.crosstalk_delay_s / dt
@@ -360,6 +404,81 @@ def sst_level_covariance(
     inv = np.empty_like(order)
     inv[order] = np.arange(ns)
     return total[np.ix_(inv, inv)]
+
+
+def _response_pairs(
+    sol: MacroPixelSolution,
+    s: np.ndarray,
+    first: np.ndarray,
+    band: int,
+    taper: int,
+    cls: np.ndarray,
+    resp: Sequence[tuple[np.ndarray, ...]],
+    n_lag: int,
+) -> np.ndarray:
+    r"""The crosstalk pairs' covariance ``M`` of :func:`sst_level_covariance`
+    (``_sst_cov.response_pairs_cov``; the covariance is ``M + M^T`` by lag).
+
+    Per class of SPAD ``resp`` holds ``(kav, KB, G, D, nu)`` (``_sst_cov.term2``,
+    ``_sst_cov.carrier_response``). Two terms, both over the macro-pixel's own SPADs:
+
+    - a source's output and the carriers its avalanche sends, with the cascades
+      (prompt: a fired neighbour fires its own, in the same step): the carriers that
+      reach ``b`` from an avalanche of ``a`` in step ``u`` are
+      :math:`[P (I - \mathrm{diag}(D_u) P)^{-1}]_{ab}`, :math:`P` the crosstalk
+      probabilities (:math:`P + P D P + \dots`, the geometric series of the generations);
+    - two neighbours of one source (siblings): :math:`\mathrm{Cov}(X_c(s), X_b(t)) =
+      \sum_u \sum_a \nu_a(u)\,p_{ac} p_{ab}\,G_c(s; u) G_b(t; u)` (one avalanche's
+      carriers to both; its covariance with itself is :math:`\nu_a`).
+    """
+    ns = s.size
+    n = sol.n_steps
+    p_in = np.asarray(sol.crosstalk_in, dtype=np.float64)
+    n_sp = p_in.shape[0]
+    r_max = max(r[2].shape[1] for r in resp)
+    kav, kb, g_r = (np.zeros((len(resp), *shape)) for shape in
+                    ((ns, band + 1), (n, r_max), (n, r_max)))  # fmt: skip
+    for c_i, arrs in enumerate(resp):
+        for dst, arr in zip((kav, kb, g_r), arrs[:3], strict=True):
+            dst[c_i, :, : arr.shape[1]] = arr
+    d_sp = np.stack([resp[c][3] for c in cls])  # (n_sp, n): a carrier's trigger probability
+    nu_sp = np.stack([resp[c][4] for c in cls])
+    # the cascades: P (I - D_u P)^-1 for every step, the source's own echo left out
+    eye = np.eye(n_sp)
+    a_t = (eye[None] - d_sp.T[:, :, None] * p_in[None]).transpose(0, 2, 1)
+    p_eff = np.linalg.solve(a_t, np.broadcast_to(p_in.T, (n, n_sp, n_sp))).transpose(0, 2, 1)
+    p_eff[:, np.arange(n_sp), np.arange(n_sp)] = 0.0
+    a_src, b_tgt = np.nonzero(np.any(p_eff > 0.0, axis=0))
+    w = np.ascontiguousarray(p_eff[:, a_src, b_tgt].T)
+    delay = sol.crosstalk_delay_s / sol.dt_s
+    mx = _sst_cov.response_pairs_cov(
+        s, n, first, band, taper, cls[a_src], cls[b_tgt], w, kav, kb, g_r, delay, n_lag
+    )
+    # siblings: the source kernel is G_c (no avalanche of c's own: kav only its own step)
+    w_sib = np.einsum("au,ac,ab->cbu", nu_sp, p_in, p_in)
+    w_sib[np.arange(n_sp), np.arange(n_sp)] = 0.0
+    c_sib, b_sib = np.nonzero(np.any(w_sib > 0.0, axis=2))
+    if c_sib.size:
+        g_own = np.zeros_like(kav)
+        steps = np.floor(s).astype(np.int64)
+        g_own[:, np.arange(ns), 0] = g_r[:, steps, np.arange(ns) - first[steps]]
+        # the pairs come in both orders and M + M^T counts each twice: half the weight
+        w2 = np.ascontiguousarray(0.5 * w_sib[c_sib, b_sib])
+        mx += _sst_cov.response_pairs_cov(
+            s, n, first, band, taper, cls[c_sib], cls[b_sib], w2, g_own, g_r, g_r, delay,
+            n_lag,
+        )  # fmt: skip
+    return mx
+
+
+PAIRS_BAND_STEPS = 28
+"""Chain steps beyond the output-high time over which the crosstalk responses
+(``crosstalk="response"``) are followed, the last third tapered (``_sst_cov._taper``).
+Their sharp parts are a pulse's two ends; what follows (the recharge, the relaxation to
+the unconditional state, cycles long at 10 klux) is smooth and the differenced histogram
+does not see it: on the 200 replicas of ``benchmarks/null_pvalues.py`` the null chi2/dof
+is the same to 1e-4 with 28 and with 166 steps (Table II, bright return and 10 klux;
+the covariance 40 % cheaper)."""
 
 
 def periodic_interp_levels(sol: MacroPixelSolution, times_s: np.ndarray) -> np.ndarray:

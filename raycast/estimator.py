@@ -52,9 +52,11 @@ rays by Fermat's principle and drop out.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -83,8 +85,10 @@ __all__ = [
 
 Beam = GaussianBeam | LineBeam | FlashBeam
 
-# Shadow and continuation rays start this far off the surface [m].
+# Shadow and continuation rays start this far off the surface [m], or in a large scene
+# this many float32 epsilons of its half-extent (_surface_offset_m), whichever is larger.
 _SURFACE_OFFSET_M = 1e-6
+_OFFSET_EPSILONS = 4.0
 # Receiver rays per chunk of work (fixed, so results do not depend on threads).
 _CHUNK_RAYS = 16_384
 # Receiver rays enter the instrument from this far in front of the pupil [m].
@@ -136,6 +140,39 @@ class Tally:
         if not self.spad:
             return np.zeros(0, np.int32), np.zeros(0), np.zeros(0)
         return np.concatenate(self.spad), np.concatenate(self.delay), np.concatenate(self.energy)
+
+
+def _surface_offset_m(scene: Scene) -> float:
+    r"""How far off a surface shadow and continuation rays start in ``scene`` [m].
+
+    Embree takes float32 coordinates relative to the scene's centre
+    (:class:`raycast._embree.EmbreeScene`), so a point at local coordinate
+    :math:`|x| \le R` (``half_extent_m``) is rounded by up to half an ulp,
+    :math:`\epsilon R / 2` per axis with :math:`\epsilon = 2^{-23}`, and so are the
+    triangle's vertices: the start of a ray lies within :math:`\sqrt 3\,\epsilon R`
+    of where it was put, relative to the rounded plane. An offset smaller than that
+    lets the ray start behind its own face and hit it again at
+    :math:`t \approx 0` (a shadow ray then finds the surface unlit, a mirror's
+    reflection sees the mirror). The offset is therefore scaled with the scene's
+    extent, as error bounds on ray origins prescribe (M. Pharr, W. Jakob and
+    G. Humphreys, *Physically Based Rendering*, 3rd ed., Morgan Kaufmann 2016,
+    sec. 3.9; C. Waechter and N. Binder, "A fast and robust method for avoiding
+    self-intersection", *Ray Tracing Gems*, Apress 2019, ch. 6):
+    :math:`\max(10^{-6}\,\text{m},\ 4 \epsilon R)`, about 2.3 times the bound.
+    At the street's :math:`R \approx 97` m that is 46 um, where 1 um let ~47 % of the
+    rays from the end wall back towards the sensor hit the wall again.
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> from raycast.brdf import lambertian
+    >>> from raycast.scene import Scene, SceneObject
+    >>> box = SceneObject("b", trimesh.creation.box((200.0, 1.0, 1.0)), lambertian(0.5))
+    >>> round(_surface_offset_m(Scene((box,))) / (4 * 2.0**-23 * 100.0), 12)
+    1.0
+    """
+    eps = float(np.finfo(np.float32).eps)
+    return max(_SURFACE_OFFSET_M, _OFFSET_EPSILONS * eps * scene.embree.half_extent_m)
 
 
 def _pupil_start(o: np.ndarray, d: np.ndarray, instrument: Instrument) -> np.ndarray:
@@ -257,7 +294,7 @@ def _backward(
                 per_ray_bg,
                 *faces,
                 *beam_args,
-                _SURFACE_OFFSET_M,
+                _surface_offset_m(scene),
                 shift,
             )
         )
@@ -381,7 +418,9 @@ class BackgroundQuadrature:
     ``half_m`` the half-size of the gridded image (sensor x, y) [m]. ``cells``
     holds, for each level (0: cells of one pitch, ``levels``: the finest), the
     weight its cells' rays bring to each SPAD, as (indptr, spad, weight) over
-    the level's cells in row-major order (compressed sparse rows).
+    the level's cells in row-major order (compressed sparse rows). ``rep`` holds,
+    for each level, the finest cell (a, b) whose ray stands for each of its cells
+    in :func:`adaptive_background` (:func:`_representatives`).
     """
 
     q: np.ndarray
@@ -392,6 +431,22 @@ class BackgroundQuadrature:
     half_m: np.ndarray
     n_spad: int
     cells: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+    rep: tuple[tuple[np.ndarray, np.ndarray], ...]
+
+    @cached_property
+    def rep_lookup(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """Per level: each cell's representative as a flat index into the rays, and
+        whether it is its parent's (False at level 0)."""
+        ky = self.q.shape[1]
+        out = []
+        for lv, (a, b) in enumerate(self.rep):
+            if lv == 0:
+                kept = np.zeros(a.shape, bool)
+            else:
+                pa, pb = (np.repeat(np.repeat(x, 2, 0), 2, 1) for x in self.rep[lv - 1])
+                kept = (a == pa) & (b == pb)
+            out.append((a * ky + b, kept))
+        return tuple(out)
 
     @property
     def geometry(self) -> np.ndarray:
@@ -460,6 +515,63 @@ def _scrambled_net(m: int, n_sets: int, rng: np.random.Generator) -> np.ndarray:
     return (digits + rng.random((n_sets, n, 2))) / n
 
 
+def _representatives(
+    levels: int, px: int, py: int, rng: np.random.Generator
+) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    r"""Per level, the finest cell whose ray stands for each cell of a quadtree over
+    ``px`` x ``py`` pitch cells of :math:`2^{levels}` finest cells a side.
+
+    The finest cells of a pitch cell are ranked by a digitally shifted Sobol
+    (0, 2)-sequence in base 2 (the van der Corput sequence and the second Sobol
+    coordinate, whose generator matrix is Pascal's triangle mod 2: I. M. Sobol',
+    USSR Comput. Math. Math. Phys. 7, 86, 1967; Niederreiter 1992, ch. 4), each
+    coordinate's digits XOR-ed with random bits per pitch cell; a cell's
+    representative is its finest cell of lowest rank. The first :math:`4^k` points of
+    a (0, 2)-sequence are a (0, 2k, 2)-net, and a digital shift keeps that, so each
+    of a cell's four children holds one of the ranks up to its parent's next four:
+    the child that holds the parent's representative keeps it (its ray is traced
+    once), and a pitch cell's representative is uniform over it. The quadtree's
+    coarse rays are then jittered over each cell, not all in its corner: a feature
+    thinner than a pitch that runs along a row or a column of the array, between
+    rays one pitch apart, is no longer missed in every cell it crosses.
+
+    Examples
+    --------
+    >>> rep = _representatives(2, 1, 1, np.random.default_rng(0))
+    >>> [r[0].shape for r in rep]  # one pitch cell: 1, 2 x 2 and 4 x 4 cells
+    [(1, 1), (2, 2), (4, 4)]
+    >>> a0, b0 = int(rep[0][0][0, 0]), int(rep[0][1][0, 0])
+    >>> bool(rep[1][0][a0 // 2, b0 // 2] == a0 and rep[1][1][a0 // 2, b0 // 2] == b0)
+    True
+    """
+    r = 1 << levels
+    m = 2 * levels
+    i = np.arange(1 << m)
+    digits = (i[:, None] >> np.arange(m)) & 1  # a_k of i = sum a_k 2^k
+    pascal = np.array([[math.comb(k, j) % 2 for k in range(m)] for j in range(m)])
+    weights = 1 << (levels - 1 - np.arange(levels))
+    # the first ``levels`` digits of x (the radical inverse) and y: the point's finest cell
+    u = digits[:, :levels] @ weights
+    v = ((digits @ pascal.T) % 2)[:, :levels] @ weights
+    shift = rng.integers(0, r, size=(2, px, py))
+    ranks = np.empty((px, r, py, r), np.int64)
+    ca, cb = np.indices((px, py))
+    for k in range(1 << m):
+        ranks[ca, u[k] ^ shift[0], cb, v[k] ^ shift[1]] = k
+    out = []
+    for lv in range(levels + 1):
+        s = r >> lv
+        nx, ny = px * r // s, py * r // s
+        block = ranks.reshape(nx, s, ny, s).transpose(0, 2, 1, 3).reshape(nx, ny, s * s)
+        k = np.argmin(block, axis=2)
+        a = np.arange(nx)[:, None] * s + k // s
+        b = np.arange(ny)[None, :] * s + k % s
+        for x in (a, b):
+            x.flags.writeable = False
+        out.append((a, b))
+    return tuple(out)
+
+
 def background_quadrature(
     instrument: Instrument, levels: int = _BACKGROUND_LEVELS, seed: int = _BACKGROUND_SEED
 ) -> BackgroundQuadrature:
@@ -521,8 +633,11 @@ def background_quadrature(
         a.flags.writeable = False
     n_spad = layout.n_spad
     cells = tuple(_cell_sums(spad, weight, kx, ky, r >> lv, n_spad) for lv in range(levels + 1))
+    # the representatives' digital shifts come from a generator of their own, so that
+    # the quadrature's rays are those of the same seed before they were added
+    rep = _representatives(levels, px, py, np.random.default_rng([seed, 1]))
     quadrature = BackgroundQuadrature(
-        q.reshape(kx, ky, 3), d.reshape(kx, ky, 3), spad, weight, r, half, n_spad, cells
+        q.reshape(kx, ky, 3), d.reshape(kx, ky, 3), spad, weight, r, half, n_spad, cells, rep
     )
     instrument.__dict__[key] = quadrature
     return quadrature
@@ -574,6 +689,7 @@ def _radiance_walk(
     embree = scene.embree
     shift = embree.origin_m
     faces = scene.packed_faces
+    offset = _surface_offset_m(scene)
     o = np.ascontiguousarray(q, dtype=np.float64)
     d = np.ascontiguousarray(d, dtype=np.float64)
     o32 = np.ascontiguousarray(o - shift, dtype=np.float32)
@@ -587,7 +703,7 @@ def _radiance_walk(
         if on_hit is not None:
             on_hit(bounce, ray, geom, prim, t, d)
         ray, o, d, o32, d32 = _kernels.background_bounce(
-            geom, prim, o, d, ray, weight, out, *faces, _SURFACE_OFFSET_M, shift
+            geom, prim, o, d, ray, weight, out, *faces, offset, shift
         )
     return out
 
@@ -621,7 +737,10 @@ def adaptive_background(
     differs from one of its 8 neighbours', or from that of a ``probe`` inside
     it, is a candidate, :math:`\Delta_c` its largest difference. Where an
     edge crosses a cell that is not split, taking the factor of its one ray
-    (a point uniform on the cell) for the whole cell has the variance
+    (its representative, a point uniform on the cell: :func:`_representatives`;
+    until session 24 every cell's ray lay in its corner finest cell, which biased
+    the cells left unsplit at an edge by up to their width) for the whole cell
+    has the variance
     :math:`(w_c\Delta_c)^2 p(1-p) \le (w_c \Delta_c)^2/4`, :math:`p` the
     cell's share on one side and :math:`w_c` its weight; a SPAD's
     candidates are split into 2 x 2 (three new rays traced, the fourth keeps
@@ -703,10 +822,10 @@ def _adaptive_background(
         level, own_ray,
     )  # fmt: skip
     ta, tb = np.nonzero(own_ray)
-    level[ta, tb] = _radiance_factor(
-        scene, quad.q[ta * step, tb * step], quad.d[ta * step, tb * step], pose, max_bounces,
-        beam_args,
-    )  # fmt: skip
+    lookup = quad.rep_lookup
+    q_rays, d_rays = quad.q.reshape(-1, 3), quad.d.reshape(-1, 3)
+    r = lookup[0][0][ta, tb]
+    level[ta, tb] = _radiance_factor(scene, q_rays[r], d_rays[r], pose, max_bounces, beam_args)
     ia, ib = np.indices((nx0, ny0)).reshape(2, -1)
     own = level.ravel()
     depth = 0
@@ -723,17 +842,16 @@ def _adaptive_background(
         ia = (2 * ia[:, None] + np.array([0, 0, 1, 1])).ravel()
         ib = (2 * ib[:, None] + np.array([0, 1, 0, 1])).ravel()
         own = np.repeat(parent, 4)
-        # the (even, even) child's ray is the parent's: traced already unless the
-        # parent (a pitch cell) took a probe's factor
-        new = ((ia % 2) + (ib % 2)) > 0
+        # the child that holds the parent's representative (_representatives) has the
+        # parent's ray: traced already unless the parent (a pitch cell) took a probe's factor
+        flat, kept = lookup[depth + 1]
+        new = ~kept[ia, ib]
         if depth == 0:
             new |= ~own_ray[ia // 2, ib // 2]
         step //= 2
         depth += 1
-        own[new] = _radiance_factor(
-            scene, quad.q[ia[new] * step, ib[new] * step], quad.d[ia[new] * step, ib[new] * step],
-            pose, max_bounces, beam_args,
-        )  # fmt: skip
+        r = flat[ia[new], ib[new]]
+        own[new] = _radiance_factor(scene, q_rays[r], d_rays[r], pose, max_bounces, beam_args)
         if step > 1:
             nx, ny = level.shape
             level = np.broadcast_to(level[:, None, :, None], (nx, 2, ny, 2)).reshape(2 * nx, 2 * ny)
@@ -833,7 +951,7 @@ def _forward(
         path[idx] += hits.t[sel]
         normal = hits.normal[sel]
         d = reflect(d[sel], normal)
-        o = hits.point[sel] + _SURFACE_OFFSET_M * normal
+        o = hits.point[sel] + _surface_offset_m(scene) * normal
     return spad_hit, energy
 
 

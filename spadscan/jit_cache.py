@@ -42,14 +42,13 @@ RAY_KERNELS = tuple(
         "landed_sums",
         "pupil_rays",
         "start_paths",
-        "trace_init",
         "trace_step",
     )
 )
 SPAD_KERNELS = (
     *(
         f"detector._kernels.{k}"
-        for k in ("advance", "background_batch", "jitter_block", "source_table")
+        for k in ("advance", "background_batch", "jitter_block", "_fill_source_table")
     ),
     "detector._sfc64.fill",
 )  # laser off (spadscan spad); a laser's pulse adds fold_signal
@@ -72,7 +71,11 @@ SCAN_KERNELS = (
             "multi_event_hist",
             "or_rising_edges",
             "peak_rows",
-            "sst_level_hist",
+            # the SST level count with no skew (tdc._kernels.sst_level_hist, a Python
+            # dispatch: the skewed count and the saturation sweep compile when used)
+            "_runs_uniform",
+            "_runs_exact",
+            "_level_rows_unsaturated",
         )
     ),
 )
@@ -251,6 +254,7 @@ def _compile_tdc(
     data["cycle"] = np.repeat(np.arange(n_cycles), per_cycle)
     data["spad"] = rng.integers(0, layout.n_spad, data.shape[0])
     data["t_s"] = rng.random(data.shape[0]) * period_s
+    data["t_s"][0] = 0.0  # on a sample tie: the SST's exact count (_runs_exact) compiles too
     data["cause"] = rng.integers(0, 5, data.shape[0])
     data["pulse_width_s"] = params.spad.dead_time_s
     data = data[np.lexsort((data["t_s"], data["cycle"]))]
@@ -267,12 +271,15 @@ def compile_tdc_ahead(params: Any, names: tuple[str, ...], layout: Any, period_s
     stage (trace, flux, SPADs, then the TDCs: about 40 % of the compile time);
     meanwhile this helper compiles the TDCs on the other core and writes them
     to the cache, so the parent loads them when it gets there. Returns the
-    process (join it), or None where forking is not available. Any failure of
+    process (join it), or None where forking is not available or this process
+    is daemonic (a dask worker's: it may not start children). Any failure of
     the helper costs nothing but the time it saves: the parent compiles then.
     """
     import multiprocessing as mp
     import os
 
+    if mp.current_process().daemon:  # a dask worker, say: it may start no children
+        return None
     try:
         ctx = mp.get_context("fork")
     except ValueError:
@@ -319,11 +326,14 @@ def compile_detector_ahead(spad: Any, layout: Any, period_s: float) -> Any:
     The companion of :func:`compile_tdc_ahead`: while the parent compiles the
     tracer and the optics for its first column, this helper compiles the SPAD
     Monte-Carlo (~15 s of the ~50 s) so that the parent loads it from the cache
-    when its column gets there. Returns the process, or None without fork.
+    when its column gets there. Returns the process, or None without fork or
+    in a daemonic process.
     """
     import multiprocessing as mp
     import os
 
+    if mp.current_process().daemon:  # as in compile_tdc_ahead
+        return None
     try:
         ctx = mp.get_context("fork")
     except ValueError:
@@ -345,7 +355,8 @@ def compile_scan_ahead(config: Any, architectures: tuple[str, ...]) -> list[Any]
     core compiles from the command's first second on (issue 15). The layout is the
     receiver's SPAD grid as ``raycast.instrument.build_instrument`` makes it; the
     kernels' argument types do not depend on its sizes. Returns the started
-    processes (none where forking is not available).
+    processes (none where forking is not available or in a daemonic process,
+    such as a sweep's dask worker, which then compiles in its own column).
     """
     from raycast.sensor import SensorLayout
     from spadscan.chain import ChainParams

@@ -17,6 +17,8 @@ which the tests check at ties.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import njit
 
@@ -437,6 +439,22 @@ def multi_event_hist(
     return counts
 
 
+@njit(**KERNEL, inline="always")
+def _below(a, v):  # pragma: no cover - numba
+    """Entries of the sorted ``a`` strictly below ``v``: ``np.searchsorted(a, v, "left")``
+    for finite ``v``, a bisection written out (numba's searchsorted and its NaN-ordered
+    comparisons were ~0.45 CPU-s of a first run's compilation, issue 15)."""
+    lo = 0
+    hi = a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @njit(**KERNEL)
 def samples_before(ts, offsets, plen, n_bins):  # pragma: no cover - numba
     """Number of SST samples of one cycle strictly before ``ts``, at most ``n_bins``.
@@ -447,7 +465,7 @@ def samples_before(ts, offsets, plen, n_bins):  # pragma: no cover - numba
     p = offsets.shape[0]
     q = np.floor(ts / plen)
     r = ts - q * plen
-    k = np.int64(q) * p + np.searchsorted(offsets, r, side="left")
+    k = np.int64(q) * p + _below(offsets, r)
     if k < 0:
         return np.int64(0)
     if k > n_bins:
@@ -533,8 +551,7 @@ def _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad):  # pragma: n
     return n_bad
 
 
-@njit(**KERNEL)
-def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover - numba
+def sst_sample_runs(ts, dur, period, offsets, plen, n_bins, *, _py=False):
     """The samples each SPAD pulse covers, relative to its own cycle.
 
     A pulse ``[ts, ts + dur)`` of cycle ``c`` covers the global samples
@@ -545,19 +562,22 @@ def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover
     bins from a sample instant and a bin edge, :func:`samples_before` elsewhere
     (and for the rare pulse that ends past the next cycle). ``offsets`` must lie
     in their own bins, ``p b <= o_p <= (p + 1) b`` (skew within +-b/2).
+
+    The choice of count (every phase at one fraction of its bin, one fraction per
+    phase, or none inside its bin) is made here, in Python, so that numba compiles
+    only the count a configuration uses (issue 15: the first run compiles nothing
+    it does not run). ``_py``: the kernels' interpreted ``py_func`` (the tests'
+    second path).
     """
     n = ts.shape[0]
     if n_bins > 2**29:
         raise ValueError("sst_sample_runs: too many bins for int32 sample indices")
     p = offsets.shape[0]
     inv_b = p / plen
-    thr = np.empty(p)  # where each phase samples inside its bin, as a fraction of the bin
-    uniform = True
-    inside = True
-    for j in range(p):
-        thr[j] = offsets[j] * inv_b - j
-        uniform &= abs(thr[j] - thr[0]) < 1e-12  # no skew: 1/2 up to rounding
-        inside &= -1e-12 <= thr[j] <= 1.0 + 1e-12
+    # where each phase samples inside its bin, as a fraction of the bin
+    thr = offsets * inv_b - np.arange(p)
+    uniform = bool(np.all(np.abs(thr - thr[0]) < 1e-12))  # no skew: 1/2 up to rounding
+    inside = bool(np.all((-1e-12 <= thr) & (thr <= 1.0 + 1e-12)))
     k0 = np.empty(n, np.int32)
     k1 = np.empty(n, np.int32)
     bad = np.empty(n, np.bool_)
@@ -565,21 +585,33 @@ def sst_sample_runs(ts, dur, period, offsets, plen, n_bins):  # pragma: no cover
         bad[:] = True
         n_bad = n
     elif uniform:
-        n_bad = _runs_uniform(ts, dur, period, thr[0], inv_b, n_bins, k0, k1, bad)
+        runs = _runs_uniform.py_func if _py else _runs_uniform
+        n_bad = runs(ts, dur, period, thr[0], inv_b, n_bins, k0, k1, bad)
     else:
-        n_bad = _runs_phased(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad)
+        runs = _runs_phased.py_func if _py else _runs_phased
+        n_bad = runs(ts, dur, period, thr, inv_b, n_bins, k0, k1, bad)
     if n_bad:
-        for i in range(n):
-            if bad[i]:
-                te = ts[i] + dur[i]
-                shift = np.int64(np.floor(te / period))
-                te = te - shift * period
-                e = shift * n_bins + samples_before(te, offsets, plen, n_bins)
-                if e > 2**31 - 1:
-                    raise ValueError("sst_sample_runs: pulse longer than 2**31 samples")
-                k0[i] = samples_before(ts[i], offsets, plen, n_bins)
-                k1[i] = e
+        fix = _runs_exact.py_func if _py else _runs_exact
+        fix(ts, dur, period, offsets, plen, n_bins, bad, k0, k1)
     return k0, k1
+
+
+sst_sample_runs.py_func = functools.partial(sst_sample_runs, _py=True)  # type: ignore[attr-defined]
+
+
+@njit(**KERNEL)
+def _runs_exact(ts, dur, period, offsets, plen, n_bins, bad, k0, k1):  # pragma: no cover - numba
+    """:func:`samples_before` for the pulses flagged ``bad`` (the slow count, exact at ties)."""
+    for i in range(ts.shape[0]):
+        if bad[i]:
+            te = ts[i] + dur[i]
+            shift = np.int64(np.floor(te / period))
+            te = te - shift * period
+            e = shift * n_bins + samples_before(te, offsets, plen, n_bins)
+            if e > 2**31 - 1:
+                raise ValueError("sst_sample_runs: pulse longer than 2**31 samples")
+            k0[i] = samples_before(ts[i], offsets, plen, n_bins)
+            k1[i] = e
 
 
 @njit(**KERNEL)
@@ -731,10 +763,22 @@ def _level_swept(
         active[j_min] = active[n_act]
 
 
-@njit(**KERNEL)
 def sst_level_hist(
-    starts, cyc, ts, dur, period, n_cycles, offsets, plen, n_bins, max_level, carry, counts
-):  # pragma: no cover - numba
+    starts,
+    cyc,
+    ts,
+    dur,
+    period,
+    n_cycles,
+    offsets,
+    plen,
+    n_bins,
+    max_level,
+    carry,
+    counts,
+    *,
+    _py=False,
+):
     """SST level histogram: per sample, the number of SPADs high, saturated, summed over cycles.
 
     Each SPAD pulse ``[t, t + dur)`` covers a run of consecutive samples in the
@@ -753,24 +797,74 @@ def sst_level_hist(
     started in the previous chunk, 0 = none; on return, the ends of runs that
     go on past this chunk, in the next chunk's ``g``. The levels are added to
     ``counts`` (n_macro, n_bins) in place (and it is returned).
+
+    The sweep is compiled and run only for the macro-pixels that need it
+    (:func:`_level_rows`): the default scan has none (issue 15).
     """
-    k0, k1 = sst_sample_runs(ts, dur, period, offsets, plen, n_bins)
-    return _level_rows(starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, _NO_BINS)
+    k0, k1 = sst_sample_runs(ts, dur, period, offsets, plen, n_bins, _py=_py)
+    return _level_rows(
+        starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, _NO_BINS, _py=_py
+    )
+
+
+sst_level_hist.py_func = functools.partial(sst_level_hist, _py=True)  # type: ignore[attr-defined]
 
 
 _NO_BINS = np.empty(0, np.int64)
 """``slot_bin`` of :func:`_level_rows` when slot ``k`` is bin ``k`` (samples in order)."""
 
 
-@njit(**KERNEL)
 def _level_rows(
-    starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin
-):  # pragma: no cover - numba
+    starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin, *, _py=False
+):
     """The levels of the runs ``[k0, k1)`` added to ``counts`` (``n_bins`` slots a cycle).
 
     Slot ``j`` of a cycle is bin ``slot_bin[j]`` (bin ``j`` when ``slot_bin`` is empty;
     dropped when -1). Shared by :func:`sst_level_hist` and :func:`sst_level_hist_slots`.
+    Every macro-pixel first takes the unsaturated sum (:func:`_level_rows_unsaturated`);
+    those whose bound fails are swept (:func:`_level_rows_swept`), a kernel numba then
+    compiles only when some macro-pixel needs it. Each macro-pixel's row and carry are
+    its own, so the result is the one pass's, integer for integer.
     """
+    failed = np.empty(starts.shape[0] - 1, np.int64)
+    fast = _level_rows_unsaturated.py_func if _py else _level_rows_unsaturated
+    n_failed = fast(
+        starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin, failed
+    )
+    if n_failed:
+        swept = _level_rows_swept.py_func if _py else _level_rows_swept
+        swept(
+            failed[:n_failed], starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts,
+            slot_bin,
+        )  # fmt: skip
+    return counts
+
+
+@njit(**KERNEL)
+def _add_levels(diff, row, n_bins, slot_bin):  # pragma: no cover - numba
+    """Cumulate a macro-pixel's difference array into its ``row`` (clearing ``diff``)."""
+    acc = np.int64(0)
+    if slot_bin.shape[0] == 0:
+        for k in range(np.uint64(n_bins)):  # unsigned: no wrap-around checks
+            acc += diff[k]
+            diff[k] = 0
+            row[k] += acc
+    else:
+        for k in range(n_bins):
+            acc += diff[k]
+            diff[k] = 0
+            b = slot_bin[k]
+            if b >= 0:
+                row[b] += acc
+    diff[n_bins] = 0
+
+
+@njit(**KERNEL)
+def _level_rows_unsaturated(
+    starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin, failed
+):  # pragma: no cover - numba
+    """:func:`_level_unsaturated` on every macro-pixel; those it cannot prove unsaturated
+    are left untouched (row and carry) and listed in ``failed``. Returns their number."""
     n_macro = starts.shape[0] - 1
     cap = carry.shape[1]
     lim = min(max_level, cap)  # more than cap open runs is an error the sweep reports
@@ -779,8 +873,8 @@ def _level_rows(
         size *= 2
     ring = np.empty(size, np.int64)
     carry_out = np.empty(cap, np.int64)
-    active = np.empty(cap, np.int64)
     diff = np.zeros(n_bins + 1, np.int64)
+    n_failed = 0
     for m in range(n_macro):
         lo, hi = starts[m], starts[m + 1]
         ok, n_out = _level_unsaturated(
@@ -789,25 +883,27 @@ def _level_rows(
         if ok:
             for j in range(cap):
                 carry[m, j] = carry_out[j] if j < n_out else 0
+            _add_levels(diff, counts[m], n_bins, slot_bin)
         else:
             diff[:] = 0
-            _level_swept(lo, hi, cyc, k0, k1, n_cycles, n_bins, max_level, carry[m], diff, active)
-        acc = np.int64(0)
-        row = counts[m]
-        if slot_bin.shape[0] == 0:
-            for k in range(np.uint64(n_bins)):  # unsigned: no wrap-around checks
-                acc += diff[k]
-                diff[k] = 0
-                row[k] += acc
-        else:
-            for k in range(n_bins):
-                acc += diff[k]
-                diff[k] = 0
-                b = slot_bin[k]
-                if b >= 0:
-                    row[b] += acc
-        diff[n_bins] = 0
-    return counts
+            failed[n_failed] = m
+            n_failed += 1
+    return n_failed
+
+
+@njit(**KERNEL)
+def _level_rows_swept(
+    ms, starts, cyc, k0, k1, n_cycles, n_bins, max_level, carry, counts, slot_bin
+):  # pragma: no cover - numba
+    """:func:`_level_swept` on the macro-pixels ``ms``, into their rows and carries."""
+    active = np.empty(carry.shape[1], np.int64)
+    diff = np.zeros(n_bins + 1, np.int64)
+    for m in ms:
+        _level_swept(
+            starts[m], starts[m + 1], cyc, k0, k1, n_cycles, n_bins, max_level, carry[m], diff,
+            active,
+        )  # fmt: skip
+        _add_levels(diff, counts[m], n_bins, slot_bin)
 
 
 @njit(**KERNEL)
@@ -827,15 +923,14 @@ def sst_slot_runs(ts, dur, period, slots):  # pragma: no cover - numba
     for i in range(n):
         te = ts[i] + dur[i]
         shift = np.int64(np.floor(te / period))
-        k0[i] = np.searchsorted(slots, ts[i], side="left")
-        k1[i] = shift * n_s + np.searchsorted(slots, te - shift * period, side="left")
+        k0[i] = _below(slots, ts[i])
+        k1[i] = shift * n_s + _below(slots, te - shift * period)
     return k0, k1
 
 
-@njit(**KERNEL)
 def sst_level_hist_slots(
-    starts, cyc, ts, dur, period, n_cycles, slots, slot_bin, max_level, carry, counts
-):  # pragma: no cover - numba
+    starts, cyc, ts, dur, period, n_cycles, slots, slot_bin, max_level, carry, counts, *, _py=False
+):
     """:func:`sst_level_hist` with the samples in any order (skews beyond half a bin).
 
     The runs are counted on the period's sorted instants ``slots`` (:func:`sst_slot_runs`),
@@ -844,10 +939,13 @@ def sst_level_hist_slots(
     the level of slot ``j`` is added to bin ``slot_bin[j]``. ``carry`` holds run ends in
     slots.
     """
-    k0, k1 = sst_slot_runs(ts, dur, period, slots)
+    k0, k1 = (sst_slot_runs.py_func if _py else sst_slot_runs)(ts, dur, period, slots)
     return _level_rows(
-        starts, cyc, k0, k1, n_cycles, slots.shape[0], max_level, carry, counts, slot_bin
+        starts, cyc, k0, k1, n_cycles, slots.shape[0], max_level, carry, counts, slot_bin, _py=_py
     )
+
+
+sst_level_hist_slots.py_func = functools.partial(sst_level_hist_slots, _py=True)  # type: ignore[attr-defined]
 
 
 @njit(**KERNEL, inline="always")
@@ -892,7 +990,7 @@ def sst_edge_hist_slots(
                 counts[m, b0] += min(run, max_level)
         n_carry = 0
         for i in range(starts[m], starts[m + 1]):
-            g = cyc[i] * n_s + np.searchsorted(slots, ts[i], side="left")
+            g = cyc[i] * n_s + _below(slots, ts[i])
             stored, prev, run, n_carry = _edge_run(g, g_max, prev, run, n_carry)
             if stored:
                 b = slot_bin[g % n_s]
@@ -1040,16 +1138,19 @@ def _run_sum_div(a, lo, hi, acc, div):  # pragma: no cover - numba
 
 
 @njit(**KERNEL)
-def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover - numba
+def peak_rows(values, cs, eff, eff_div, n_w, b, n_iter):  # pragma: no cover - numba
     """Peak search, flank background and iterated CMM of every macro-pixel row.
 
     The per-row work of :func:`tdc.depth._find_peak` (its docstring has the
     method), in one pass per row instead of full-length array passes:
-    ``values`` (n_macro, n) are the counts the centroid is taken on (int64, with
-    ``is_int``, or float64), the Poisson-equivalent counts are ``eff`` (same shape) or, when
-    ``eff`` is empty, ``values / eff_div``. Float prefix sums are sequential (as
-    ``np.cumsum``; integer ones are exact) and window sums pairwise (as
-    ``ndarray.sum``), so the results equal the numpy form bit for bit.
+    ``values`` (n_macro, n) are the counts the centroid is taken on: int64 counts with
+    ``cs`` None, or float64 with ``cs`` a scratch row of ``n + 1`` (their prefix sums). The
+    Poisson-equivalent counts are ``eff`` (same shape) or, when ``eff`` is None,
+    ``values / eff_div``. Float prefix sums are sequential (as ``np.cumsum``; integer ones
+    are exact) and window sums pairwise (as ``ndarray.sum``), so the results equal the
+    numpy form bit for bit. ``cs`` and ``eff`` choose their paths by being None or not,
+    which numba decides when it compiles (it prunes ``x is None`` branches on arguments),
+    so integer counts compile no float path and no per-row ``eff`` (issue 15).
 
     Returns ``(j0, n_f, bg, net, centroid, w_e, f_e)`` per row: first bin of the
     peak window, flank bins, background per bin, net signal of the final window
@@ -1064,7 +1165,6 @@ def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover
     cents = np.empty(n_macro)
     w_es = np.empty(n_macro)
     f_es = np.empty(n_macro)
-    cs = np.empty(n + 1)
     sums = np.empty(n - n_w + 1)
     margin = n_w // 2 + 2
     n_loc = n_w + 2 * margin
@@ -1074,10 +1174,9 @@ def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover
     prod = np.empty(n_loc)
     half = 0.5 * n_w * b
     c_max = n * b - half
-    own_eff = eff.shape[0] == n_macro
     for m in range(n_macro):
         row = values[m]
-        if is_int:
+        if cs is None:
             j0 = _window_peak_int(row, n_w)
         else:
             j0 = _window_peak_float(row, n_w, cs, sums)
@@ -1086,14 +1185,14 @@ def peak_rows(values, is_int, eff, eff_div, n_w, b, n_iter):  # pragma: no cover
         n_f = (j0 - lo) + (hi - j0 - n_w)
         # prefix sums at lo <= j0 <= j0 + n_w <= hi: of the counts (c_*) and of the
         # Poisson-equivalent counts (e_*), each accumulated in order as np.cumsum does
-        if is_int:
+        if cs is None:
             c_lo = _run_sum(row, np.int64(0), lo, row[0] - row[0])
             c_j0 = _run_sum(row, lo, j0, c_lo)
             c_jw = _run_sum(row, j0, j0 + n_w, c_j0)
             c_hi = _run_sum(row, j0 + n_w, hi, c_jw)
         else:
             c_lo, c_j0, c_jw, c_hi = cs[lo], cs[j0], cs[j0 + n_w], cs[hi]
-        if own_eff:
+        if eff is not None:
             er = eff[m]
             e_lo = _run_sum(er, np.int64(0), lo, 0.0)
             e_j0 = _run_sum(er, lo, j0, e_lo)
