@@ -11,7 +11,9 @@ code 130 (the finished work kept, temporaries removed); warnings print as one
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -136,6 +138,27 @@ def _terminate(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def _redeliver_interrupts(unraisable: Any, previous: Any = sys.__unraisablehook__) -> None:
+    """``sys.unraisablehook`` for a run: a Ctrl-C that landed in a ctypes callback comes back.
+
+    A signal's ``KeyboardInterrupt`` raised inside a callback from C (numba's object-cache
+    hooks, which llvmlite calls as each kernel is loaded or compiled, most of a run's
+    first seconds) cannot leave it: ctypes prints it as "Exception ignored on calling
+    ctypes callback function" with a traceback, and the run goes on. Here its signal is
+    sent again a millisecond later (SIGINT, or SIGTERM where SIGINT is ignored), so the
+    ``KeyboardInterrupt`` comes outside the callback (a later callback sends it on again);
+    every other
+    unraisable exception goes to ``previous``, the hook that was there before.
+    """
+    if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if callable(signal.getsignal(sig)):
+                # from another thread: raised here, the handler would run in this hook
+                threading.Timer(0.001, os.kill, (os.getpid(), sig)).start()
+                return
+    previous(unraisable)
+
+
 # Imported while Ctrl-C is held back: trimesh wraps whatever an optional import of
 # its own raises, KeyboardInterrupt included, in a placeholder (~140 `except
 # BaseException` sites), so a Ctrl-C during its import (~0.6 s, in the first ~2 s of
@@ -200,6 +223,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     sigterm_ours = main_thread and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN
     previous = signal.signal(signal.SIGTERM, _terminate) if sigterm_ours else None
+    unraisable_hook = sys.unraisablehook
+    sys.unraisablehook = functools.partial(_redeliver_interrupts, previous=unraisable_hook)
     try:
         words = sys.argv[1:] if argv is None else list(argv)
         command = command_in(words)
@@ -216,6 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("spadscan: interrupted", file=sys.stderr)
         return 130
     finally:
+        sys.unraisablehook = unraisable_hook
         if previous is not None:  # a caller's own handler comes back (tests call main)
             signal.signal(signal.SIGTERM, previous)
 

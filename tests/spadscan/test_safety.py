@@ -351,6 +351,32 @@ def test_sigint_while_starting_is_one_line(delay_s: float) -> None:
     assert code == 130 and err.strip() == "spadscan: interrupted", (code, err)
 
 
+def test_a_ctrl_c_inside_a_ctypes_callback_is_raised_after_it(capsys) -> None:
+    """numba's cache hooks are ctypes callbacks, run as each kernel loads (the run's first
+    seconds): a ``KeyboardInterrupt`` raised in one cannot leave it and was printed as
+    "Exception ignored ... Traceback" while the run went on (seen once at load 15)."""
+    import ctypes
+    import functools
+
+    from spadscan import cli
+
+    def hook_of_numba() -> None:
+        raise KeyboardInterrupt  # as the SIGINT handler does, wherever Python runs
+
+    callback = ctypes.CFUNCTYPE(None)(hook_of_numba)
+    before = sys.unraisablehook, signal.getsignal(signal.SIGINT)
+    sys.unraisablehook = functools.partial(cli._redeliver_interrupts, previous=before[0])
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # an xdist worker may ignore it
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            callback()
+            time.sleep(10)  # the signal comes again and its handler raises in here
+    finally:
+        sys.unraisablehook = before[0]
+        signal.signal(signal.SIGINT, before[1])
+    assert "Traceback" not in capsys.readouterr().err
+
+
 SLOW_SCAN = [
     "scan",
     "--set",
