@@ -594,6 +594,25 @@ class RunModel:
                 sol_key.append((name, tuple(sorted((k, repr(x)) for k, x in values.items()))))
         grid = _grid(self)
         sk = ("sol", tuple(sol_key))
+        # the histogram of a solution at these TDC values (the phase skew moves bins only):
+        # one solution's histogram is asked for many times over (every Jacobian column of a
+        # trace scale re-reads the other runs at the same point, the leave-one-out's
+        # cross terms), and for ``multi_event`` it costs ~3 x the solution
+        # (docs/calibration.md, Speed, s24)
+        hk = (
+            sk,
+            tuple((n, tuple(sorted((k, repr(x)) for k, x in v.items()))) for n, v in effects),
+            grid,
+            self.n_cycles,
+            self.run.architecture,
+        )
+        hist = self.cache.get("hist")
+        if sk in self.cache and hist is not None and hk in hist:
+            mu_n, var_n = hist[hk]
+            self.cache["last_sol"] = (self.cache[sk], tdc)
+            if var_n is not None:
+                self.cache["sst_var"] = var_n
+            return mu_n.copy()
         if sk not in self.cache:
             if len(self.cache) > 48:
                 keep = {k: self.cache[k] for k in ("flux",) if k in self.cache}
@@ -612,10 +631,17 @@ class RunModel:
         sol = self.cache[sk]
         self.cache["last_sol"] = (sol, tdc)
         mu = EXPECTED_ARCHITECTURES[self.run.architecture](sol, tdc, grid)
+        var_n = None
         if self.run.architecture == "sst":
             var = sst_moments(sol, tdc, grid)[1]
-            self.cache["sst_var"] = self.n_cycles * np.maximum(var, 1e-12)
-        return self.n_cycles * np.asarray(mu, dtype=np.float64)
+            var_n = self.n_cycles * np.maximum(var, 1e-12)
+            self.cache["sst_var"] = var_n
+        mu_n = self.n_cycles * np.asarray(mu, dtype=np.float64)
+        hist = self.cache.setdefault("hist", {})
+        if len(hist) > 256:  # a long phase-skew fit: many TDC values on one solution
+            hist.clear()
+        hist[hk] = (mu_n.copy(), var_n)
+        return mu_n
 
 
 def _rows_read_by(f: Any, macro: int) -> Any:
@@ -1312,39 +1338,70 @@ def refit_joint(
     and free) is refitted, and the best delta IC kept: the screen's choice of the model
     was made at the baseline's nuisances, which the wrong model's misfit has pulled
     (a paralyzable file at 100 klux screened best as non-paralyzable with the trace
-    scales free; the joint fits tell them apart by 160).
+    scales free; the joint fits tell them apart by 160). The same as
+    :func:`pick_joint` of :func:`refit_variant` over :func:`joint_variants`, which
+    :func:`calibrate` spreads over its workers one variant at a time.
     """
-    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
+    fits = [refit_variant(c, models, base, e, progress) for e in joint_variants(c, models, base)]
+    return pick_joint(c, models, base, fits)
+
+
+def joint_variants(
+    c: CandidateResult, models: Sequence[RunModel], base: Fit
+) -> list[tuple[tuple[str, dict[str, Any]], ...]]:
+    """The effects of each joint refit of ``c`` (:func:`refit_joint`): the screened
+    effect; for ``dead_time_model`` each other model, held and free."""
+    if c.effect != "dead_time_model":
+        return [c.fit.effects]
+    spad = models[0].config.spad
+    return [
+        (*base.effects, (c.effect, v))
+        for model in DEAD_TIME_MODELS
+        if model != spad.dead_time_model
+        for v in (
+            {"model": model, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)},
+            {"model": model, "dead_time_s": spad.dead_time_s},
+        )
+    ]
+
+
+def refit_variant(
+    c: CandidateResult,
+    models: Sequence[RunModel],
+    base: Fit,
+    effects: tuple[tuple[str, dict[str, Any]], ...],
+    progress: Callable[[], Any] | None = None,
+) -> Fit:
+    """One joint refit of :func:`refit_joint`: ``effects`` with the nuisances free, from
+    the screen's values (another variant: from the screen's nuisances); a refit of the
+    screened effect that stops worse than its start keeps the screen's values."""
     steps = {k: e for k, e in {**base.errors, **c.fit.errors}.items() if e > 0}
-    tries = [c.fit.effects]
-    if c.effect == "dead_time_model":
-        spad = models[0].config.spad
-        tries = [
-            (*base.effects, (c.effect, v))
-            for model in DEAD_TIME_MODELS
-            if model != spad.dead_time_model
-            for v in (
-                {"model": model, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)},
-                {"model": model, "dead_time_s": spad.dead_time_s},
-            )
-        ]
+    start = {**c.fit.values}
+    if effects != c.fit.effects:  # another variant: from the screen's nuisances
+        start = {
+            key: v for key, v in start.items() if "." not in key or key.startswith(TRACE_SCALE)
+        }
+    f = fit(models, effects, start=start, progress=progress, steps=steps)
+    if effects == c.fit.effects and f.statistic > c.fit.statistic:
+        # the fit stopped worse than its start: keep the screen
+        f = dataclasses.replace(
+            c.fit,
+            errors={**c.fit.errors, **{key: f.errors[key] for key in f.errors}},
+            free=f.free,
+            covariance=f.covariance,
+        )
+    return f
+
+
+def pick_joint(
+    c: CandidateResult, models: Sequence[RunModel], base: Fit, fits: Sequence[Fit]
+) -> CandidateResult:
+    """The joint candidate from its refits (:func:`joint_variants` order): the least
+    statistic plus BIC penalty, the first of equals."""
+    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
     best: tuple[float, Fit, int] | None = None
-    for effects in tries:
-        k = _n_effect_params(effects[-1])
-        start = {**c.fit.values}
-        if effects != c.fit.effects:  # another variant: from the screen's nuisances
-            start = {
-                key: v for key, v in start.items() if "." not in key or key.startswith(TRACE_SCALE)
-            }
-        f = fit(models, effects, start=start, progress=progress, steps=steps)
-        if effects == c.fit.effects and f.statistic > c.fit.statistic:
-            # the fit stopped worse than its start: keep the screen
-            f = dataclasses.replace(
-                c.fit,
-                errors={**c.fit.errors, **{key: f.errors[key] for key in f.errors}},
-                free=f.free,
-                covariance=f.covariance,
-            )
+    for f in fits:
+        k = _n_effect_params(f.effects[-1])
         score = f.statistic + _ic_penalty(k, n_bins)
         if best is None or score < best[0]:
             best = (score, f, k)
@@ -1829,7 +1886,7 @@ def _calibrate(
     candidates: Sequence[str],
     progress: Callable[[int], Any] | None,
 ) -> CalibrationResult:
-    from spadscan.calibrate_fit import joint_candidate, map_fits, screen_candidate
+    from spadscan.calibrate_fit import joint_variant, map_fits, screen_candidate
 
     folds = holdout_sets(models, holdout) if holdout != "leave-one-run-out" else [[0]]
 
@@ -1858,8 +1915,19 @@ def _calibrate(
         if results and results[0].delta_ic > threshold:
             top = results[0].delta_ic
             todo = [c for c in results if c.delta_ic > min(threshold, top / 2)]
-            joint = map_fits(joint_candidate, [(c, current) for c in todo], models)
-            refitted = {c.effect: j for c, j in zip(todo, joint, strict=True)}
+            # each refit its own task (the dead-time swap's four variants too: one task of
+            # them took half the step's CPU, docs/calibration.md, Speed, s24)
+            tasks = [(c, current, e) for c in todo for e in joint_variants(c, models, current)]
+            fits = map_fits(joint_variant, tasks, models)
+            refitted = {
+                c.effect: pick_joint(
+                    c,
+                    models,
+                    current,
+                    [f for (t, _, _), f in zip(tasks, fits, strict=True) if t is c],
+                )
+                for c in todo
+            }
             results = [refitted.get(c.effect, c) for c in results]
             results.sort(key=lambda c: -c.delta_ic)
         if step == 0:

@@ -115,6 +115,9 @@ def _deviance_residuals(n: np.ndarray, mu: np.ndarray) -> np.ndarray:
 
 
 def _n_cells(model: RunModel) -> int:
+    """The length of :func:`residuals` of ``model`` (the same branches)."""
+    if getattr(model, "variance_of", None) is not None:
+        return int(model.run.histogram.shape[-1])
     white = getattr(model, "sst_whitener", None)
     if model.run.architecture == "sst" and white is not None:
         return int(white.shape[0])
@@ -125,16 +128,20 @@ def evaluate_point(
     models: Sequence[RunModel],
     effects: Sequence[tuple[str, Mapping[str, Any]]],
     values: Mapping[str, float],
+    runs: Sequence[int] | None = None,
 ) -> tuple[np.ndarray, list[float]]:
     r"""All runs' residuals (concatenated) and each run's statistic at ``values``; then one
     residual :math:`(\epsilon_g - 1)/\sigma_g` per trace scale in ``values`` (its
-    Gaussian prior, ``spadscan.calibrate.trace_priors``), in no run's statistic."""
+    Gaussian prior, ``spadscan.calibrate.trace_priors``), in no run's statistic.
+
+    ``runs``: only these runs (indices into ``models``, in order), then every prior
+    residual."""
     from spadscan.calibrate import split_values, trace_priors
 
     nuis, eff = split_values(values, effects)
     prior = [(float(values[k]) - 1.0) / sg for k, sg in trace_priors(models).items() if k in values]
     parts, per_run = [], []
-    for m in models:
+    for m in models if runs is None else [models[i] for i in runs]:
         try:
             r = residuals(m, m.expected(nuis, eff))
             if not np.all(np.isfinite(r)):
@@ -151,9 +158,11 @@ def evaluate_point(
 _WORKER_MODELS: list[Any] = []
 
 
-def _worker_eval(task: tuple[int, Any, dict[str, float]]) -> tuple[np.ndarray, list[float]]:
-    key, effects, values = task
-    return evaluate_point(_WORKER_MODELS[key], effects, values)
+def _worker_eval(
+    task: tuple[int, Any, dict[str, float], tuple[int, ...] | None],
+) -> tuple[np.ndarray, list[float]]:
+    key, effects, values, runs = task
+    return evaluate_point(_WORKER_MODELS[key], effects, values, runs)
 
 
 class Evaluator:
@@ -194,12 +203,21 @@ class Evaluator:
         self,
         effects: Sequence[tuple[str, Mapping[str, Any]]],
         points: Sequence[Mapping[str, float]],
+        runs: Sequence[Sequence[int] | None] | None = None,
     ) -> list[tuple[np.ndarray, list[float]]]:
-        """Residuals and per-run statistics at each point, in order."""
+        """Residuals and per-run statistics at each point, in order (``runs``: per point the
+        runs to evaluate, None for all; :func:`evaluate_point`)."""
+        sub = (
+            [None] * len(points)
+            if runs is None
+            else [None if r is None else tuple(r) for r in runs]
+        )
         if self._pool is None or len(points) < 2:
-            return [evaluate_point(self.models, effects, p) for p in points]
+            return [
+                evaluate_point(self.models, effects, p, r) for p, r in zip(points, sub, strict=True)
+            ]
         eff = tuple((n, dict(v)) for n, v in effects)
-        tasks = [(self._key, eff, dict(p)) for p in points]
+        tasks = [(self._key, eff, dict(p), r) for p, r in zip(points, sub, strict=True)]
         return list(self._pool.map(_worker_eval, tasks))
 
     def close(self) -> None:
@@ -263,6 +281,13 @@ def joint_candidate(models: Sequence[RunModel], c: Any, base: Fit) -> Any:
     from spadscan.calibrate import refit_joint
 
     return refit_joint(c, models, base)
+
+
+def joint_variant(models: Sequence[RunModel], c: Any, base: Fit, effects: Any) -> Any:
+    """:func:`spadscan.calibrate.refit_variant` with the models first (for :func:`map_fits`)."""
+    from spadscan.calibrate import refit_variant
+
+    return refit_variant(c, models, base, effects)
 
 
 @contextmanager
@@ -354,7 +379,7 @@ def least_squares_fit(
     """
     from scipy.optimize import least_squares
 
-    from spadscan.calibrate import Fit, split_values
+    from spadscan.calibrate import TRACE_SCALE, Fit, split_values
 
     ev = active_evaluator(models)
     keys = list(init)
@@ -405,14 +430,45 @@ def least_squares_fit(
             du = np.zeros_like(u)
             du[i] = h
             pts.append(point(u + du))
-        out = ev.many(effects, pts)
+        # a trace scale's column moves only its own runs' residuals (and its prior): the
+        # other runs are not evaluated, their rows of the column are exactly zero, as the
+        # difference of two evaluations at the same inputs was (docs/calibration.md, Speed)
+        sub = [cols_runs[k] for k in free] if cols_runs is not None else None
+        out = ev.many(effects, pts, sub)
         tick(len(pts))
         j = np.empty((r0.size, len(free)))
         for i, (res_i, h) in enumerate(zip(out, steps, strict=True)):
-            j[:, i] = (res_i[0] - r0) / h
+            full = res_i[0]
+            if sub is not None and sub[i] is not None:
+                n_sub = sum(cells[run][1] - cells[run][0] for run in sub[i])
+                if r0.size < n_run_cells or full.size != n_sub + r0.size - n_run_cells:
+                    raise RuntimeError("residual rows do not match calibrate_fit._n_cells")
+                full = r0.copy()
+                at = 0
+                for run in sub[i]:
+                    a, b = cells[run]
+                    full[a:b] = res_i[0][at : at + b - a]
+                    at += b - a
+                full[n_run_cells:] = res_i[0][at:]
+            j[:, i] = (full - r0) / h
         h_rel[0] = 0.003
         return j
 
+    # each run's rows of the residual vector, and the runs each free parameter moves: a
+    # trace scale only the runs of its trace (RunModel.trace_key), anything else all
+    cells: list[tuple[int, int]] = []
+    for m in models:
+        a = cells[-1][1] if cells else 0
+        cells.append((a, a + _n_cells(m)))
+    n_run_cells = cells[-1][1] if cells else 0
+    cols_runs: dict[str, tuple[int, ...] | None] | None = {
+        k: (
+            tuple(i for i, m in enumerate(models) if m.trace_key == k)
+            if k.startswith(TRACE_SCALE)
+            else None
+        )
+        for k in free
+    }
     with np.errstate(divide="ignore", invalid="ignore"):  # non-log entries: discarded
         u_lo = np.where(log, np.log(np.where(log, lo, 1.0) / x0) / s, (lo - x0) / s)
         u_hi = np.where(log, np.log(np.where(log, hi, 1.0) / x0) / s, (hi - x0) / s)
