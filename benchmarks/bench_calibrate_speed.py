@@ -14,7 +14,15 @@ parameters. ``--case``:
   multi_event_rate``: its pair factors and freeness recursion).
 
     python benchmarks/bench_calibrate_speed.py [--case multi_event] [--workers 2]
-        [--file F.h5] [--keep F.h5]
+        [--file F.h5] [--keep F.h5] [--stages]
+
+``--stages``: where the time goes, as a timeline. The stages of ``calibrate`` (baseline
+fit, goodness of fit, residual structure, detection limits, each candidate's screen and
+each joint refit, the held-out gain) are wrapped before the workers fork, so a worker
+records the fits it runs too; each record is the process, the stage, its wall interval
+and its CPU time (``time.process_time``). Printed: per stage and candidate the wall and
+CPU time and the model evaluations, and per process the busy share of the calibration's
+wall time (what the second worker waits for).
 """
 
 from __future__ import annotations
@@ -56,6 +64,95 @@ def _cpu() -> tuple[float, float]:
     return s.ru_utime + s.ru_stime, c.ru_utime + c.ru_stime
 
 
+_STAGES = (
+    "fit",
+    "gof",
+    "residual_structure",
+    "detection_limits",
+    "fit_candidate",
+    "refit_variant",
+    "refine_sst",
+    "held_out_gain",
+)
+
+
+def _record_stages(log: Path) -> None:
+    """Wrap the stages of ``calibrate`` (module ``spadscan.calibrate``) to append one JSON
+    line each to ``log``: pid, stage, effect, wall start and end, CPU, evaluations."""
+    import functools
+
+    from spadscan import calibrate as cal
+    from spadscan import calibrate_fit
+
+    depth = [0]
+    evaluations = [0]
+    original_point = calibrate_fit.evaluate_point
+
+    def counted(*a: object, **k: object) -> object:
+        evaluations[0] += 1
+        return original_point(*a, **k)  # type: ignore[arg-type]
+
+    calibrate_fit.evaluate_point = counted  # type: ignore[assignment]
+
+    def wrap(name: str) -> None:
+        original = getattr(cal, name)
+
+        @functools.wraps(original)
+        def timed(*a: object, **k: object) -> object:
+            depth[0] += 1
+            t0, c0, e0 = time.perf_counter(), time.process_time(), evaluations[0]
+            try:
+                return original(*a, **k)
+            finally:
+                depth[0] -= 1
+                effect = None
+                if name == "fit_candidate":
+                    effect = a[0]
+                elif name == "refit_variant":
+                    effs = a[3]
+                    e = effs[-1]  # type: ignore[index]
+                    effect = e[0] + (f"/{e[1]['model']}" if "model" in e[1] else "")
+                    effect += " (held)" if e[1].get("held") else ""
+                if depth[0] == 0 or name in ("fit_candidate", "refit_variant"):
+                    with log.open("a") as fh:
+                        fh.write(json.dumps({
+                            "pid": os.getpid(), "stage": name, "effect": effect,
+                            "t0": t0, "t1": time.perf_counter(),
+                            "cpu": time.process_time() - c0, "evals": evaluations[0] - e0,
+                        }) + "\n")  # fmt: skip
+
+        setattr(cal, name, timed)
+
+    for n in _STAGES:
+        wrap(n)
+
+
+def _stage_summary(log: Path, t_start: float, t_end: float) -> dict[str, object]:
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    parent = os.getpid()
+    stages = [
+        {
+            "stage": r["stage"] + ("" if r["effect"] is None else f" {r['effect']}"),
+            "process": "parent" if r["pid"] == parent else f"worker {r['pid']}",
+            "start_s": round(r["t0"] - t_start, 2),
+            "wall_s": round(r["t1"] - r["t0"], 2),
+            "cpu_s": round(r["cpu"], 2),
+            "evaluations": r["evals"],
+        }
+        for r in sorted(rows, key=lambda r: r["t0"])
+    ]
+    busy: dict[str, float] = {}
+    for r in rows:
+        if r["pid"] != parent:
+            key = f"worker {r['pid']}"
+            busy[key] = busy.get(key, 0.0) + r["t1"] - r["t0"]
+    span = t_end - t_start
+    return {
+        "stages": stages,
+        "worker_busy_share_of_whole_fits": {k: round(v / span, 3) for k, v in busy.items()},
+    }
+
+
 def main() -> int:
     from spadscan import calibrate as cal
     from spadscan import calibrate_fit
@@ -67,6 +164,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--file", default=None, help="use this file instead of synthesising one")
     ap.add_argument("--keep", default=None, help="write the synthesised file here")
+    ap.add_argument("--stages", action="store_true", help="print where the time goes")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         path = Path(args.file or args.keep or Path(d) / "ten.h5")
@@ -79,6 +177,9 @@ def main() -> int:
             if rc:
                 return rc
         measurement = read_measurement(path)
+        log = Path(d) / "stages.jsonl"
+        if args.stages:
+            _record_stages(log)
         load0 = os.getloadavg()
         t0 = time.perf_counter()
         c0 = _cpu()
@@ -111,6 +212,7 @@ def main() -> int:
             "ghost": None if ghost is None else {"params": ghost.params,
                                                  "errors": ghost.param_errors},
             "relative_gain": r.gain["relative_gain"],
+            **(_stage_summary(log, t0, t0 + wall) if args.stages else {}),
         }, indent=1, default=str))  # fmt: skip
     return 0
 

@@ -129,17 +129,19 @@ def evaluate_point(
     effects: Sequence[tuple[str, Mapping[str, Any]]],
     values: Mapping[str, float],
     runs: Sequence[int] | None = None,
+    with_prior: bool = True,
 ) -> tuple[np.ndarray, list[float]]:
     r"""All runs' residuals (concatenated) and each run's statistic at ``values``; then one
     residual :math:`(\epsilon_g - 1)/\sigma_g` per trace scale in ``values`` (its
     Gaussian prior, ``spadscan.calibrate.trace_priors``), in no run's statistic.
 
     ``runs``: only these runs (indices into ``models``, in order), then every prior
-    residual."""
+    residual (none with ``with_prior=False``)."""
     from spadscan.calibrate import split_values, trace_priors
 
     nuis, eff = split_values(values, effects)
     prior = [(float(values[k]) - 1.0) / sg for k, sg in trace_priors(models).items() if k in values]
+    prior = prior if with_prior else []
     parts, per_run = [], []
     for m in models if runs is None else [models[i] for i in runs]:
         try:
@@ -159,10 +161,10 @@ _WORKER_MODELS: list[Any] = []
 
 
 def _worker_eval(
-    task: tuple[int, Any, dict[str, float], tuple[int, ...] | None],
+    task: tuple[int, Any, dict[str, float], tuple[int, ...] | None, bool],
 ) -> tuple[np.ndarray, list[float]]:
-    key, effects, values, runs = task
-    return evaluate_point(_WORKER_MODELS[key], effects, values, runs)
+    key, effects, values, runs, with_prior = task
+    return evaluate_point(_WORKER_MODELS[key], effects, values, runs, with_prior)
 
 
 class Evaluator:
@@ -206,19 +208,50 @@ class Evaluator:
         runs: Sequence[Sequence[int] | None] | None = None,
     ) -> list[tuple[np.ndarray, list[float]]]:
         """Residuals and per-run statistics at each point, in order (``runs``: per point the
-        runs to evaluate, None for all; :func:`evaluate_point`)."""
+        runs to evaluate, None for all; :func:`evaluate_point`).
+
+        With workers, fewer points than workers (a trust-region step's one point) are each
+        split into one task per worker over consecutive runs, joined in run order: the
+        same numbers, every run's residuals computed alone. In this process only without
+        workers: with them this process's runs are never evaluated by a fit, so the fits
+        that :func:`map_fits` runs in threads never touch them at once.
+        """
         sub = (
             [None] * len(points)
             if runs is None
             else [None if r is None else tuple(r) for r in runs]
         )
-        if self._pool is None or len(points) < 2:
+        if self._pool is None or not points:
             return [
                 evaluate_point(self.models, effects, p, r) for p, r in zip(points, sub, strict=True)
             ]
         eff = tuple((n, dict(v)) for n, v in effects)
-        tasks = [(self._key, eff, dict(p), r) for p, r in zip(points, sub, strict=True)]
-        return list(self._pool.map(_worker_eval, tasks))
+        tasks: list[tuple[int, Any, dict[str, float], tuple[int, ...] | None, bool]] = []
+        pieces: list[int] = []  # tasks per point
+        n_split = self.workers if len(points) < self.workers else 1
+        for p, r in zip(points, sub, strict=True):
+            every = list(range(len(self.models))) if r is None else list(r)
+            chunks = [
+                c for c in np.array_split(np.asarray(every, dtype=np.int64), n_split) if c.size
+            ]
+            if len(chunks) < 2:
+                tasks.append((self._key, eff, dict(p), r, True))
+                pieces.append(1)
+                continue
+            for i, c in enumerate(chunks):
+                last = i == len(chunks) - 1  # the priors' residuals once, at the end
+                tasks.append((self._key, eff, dict(p), tuple(int(x) for x in c), last))
+            pieces.append(len(chunks))
+        done = list(self._pool.map(_worker_eval, tasks))
+        out, at = [], 0
+        for n in pieces:
+            part = done[at : at + n]
+            at += n
+            if n == 1:
+                out.append(part[0])
+            else:
+                out.append((np.concatenate([x[0] for x in part]), [v for x in part for v in x[1]]))
+        return out
 
     def close(self) -> None:
         """End the worker processes."""
@@ -244,27 +277,27 @@ def active_evaluator(models: Sequence[RunModel]) -> Evaluator:
     return Evaluator(models, 1)
 
 
-def _worker_call(task: tuple[int, Callable[..., Any], tuple[Any, ...]]) -> Any:
-    key, func, items = task
-    _IN_WORKER[0] = True
-    return func(_WORKER_MODELS[key], *items)
-
-
 def map_fits(
     func: Callable[..., Any], items: Sequence[tuple[Any, ...]], models: Sequence[RunModel]
 ) -> list[Any]:
-    """``[func(models, *it) for it in items]``, the items spread over the workers.
+    """``[func(models, *it) for it in items]``, the fits run together over the workers.
 
-    Independent fits (the candidates of one selection step, their joint refits) run
-    whole in the worker processes, each serial inside; every one is a pure function of
-    its arguments, so the list is the same as in one process. ``func`` must be a
-    module-level function (it is pickled by name).
+    Independent fits (the candidates of one selection step, their joint refits) run at
+    once, one thread of this process each, and every model evaluation of every fit is a
+    task of the worker processes (:meth:`Evaluator.many`): the workers take the tasks of
+    all fits in turn, so neither waits while the other finishes a long fit (the
+    dead-time swap's refit of a wrong model took half a step's CPU), and the last fit's
+    Jacobian columns are shared. The threads only steer (the trust region's small
+    linear algebra); every fit is a pure function of its arguments, so the list is the
+    same as in one process.
     """
     ev = active_evaluator(models)
     if ev._pool is None or len(items) < 2:
         return [func(models, *it) for it in items]
-    tasks = [(ev._key, func, tuple(it)) for it in items]
-    return list(ev._pool.map(_worker_call, tasks))
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=len(items)) as threads:
+        return list(threads.map(lambda it: func(models, *it), items))
 
 
 def screen_candidate(
@@ -319,6 +352,7 @@ def _worker_start(parent_pid: int) -> None:
     from spadscan.workers import worker_init
 
     worker_init(parent_pid)
+    _IN_WORKER[0] = True
     threadpool_limits(limits=1, user_api="blas")
 
 
