@@ -18,11 +18,11 @@ parameters. ``--case``:
 
 ``--stages``: where the time goes, as a timeline. The stages of ``calibrate`` (baseline
 fit, goodness of fit, residual structure, detection limits, each candidate's screen and
-each joint refit, the held-out gain) are wrapped before the workers fork, so a worker
-records the fits it runs too; each record is the process, the stage, its wall interval
-and its CPU time (``time.process_time``). Printed: per stage and candidate the wall and
-CPU time and the model evaluations, and per process the busy share of the calibration's
-wall time (what the second worker waits for).
+each joint refit, the held-out gain) are wrapped; each record is the stage, its wall
+interval, the CPU time of the thread that ran it (``time.thread_time``) and the model
+points it evaluated. With ``--workers 1`` that CPU is the stage's whole cost; with
+workers the evaluations run in the worker processes (the fits of a step in threads of
+this process, ``calibrate_fit.map_fits``), so the thread's CPU is the steering only.
 """
 
 from __future__ import annotations
@@ -80,31 +80,33 @@ def _record_stages(log: Path) -> None:
     """Wrap the stages of ``calibrate`` (module ``spadscan.calibrate``) to append one JSON
     line each to ``log``: pid, stage, effect, wall start and end, CPU, evaluations."""
     import functools
+    import threading
 
     from spadscan import calibrate as cal
     from spadscan import calibrate_fit
 
-    depth = [0]
-    evaluations = [0]
-    original_point = calibrate_fit.evaluate_point
+    local = threading.local()  # the fits of one step run in threads (calibrate_fit.map_fits)
+    lock = threading.Lock()
+    original_many = calibrate_fit.Evaluator.many
 
-    def counted(*a: object, **k: object) -> object:
-        evaluations[0] += 1
-        return original_point(*a, **k)  # type: ignore[arg-type]
+    def counted(self: object, effects: object, points: list[object], *a: object) -> object:
+        local.evaluations = getattr(local, "evaluations", 0) + len(points)
+        return original_many(self, effects, points, *a)  # type: ignore[arg-type]
 
-    calibrate_fit.evaluate_point = counted  # type: ignore[assignment]
+    calibrate_fit.Evaluator.many = counted  # type: ignore[assignment,method-assign]
 
     def wrap(name: str) -> None:
         original = getattr(cal, name)
 
         @functools.wraps(original)
         def timed(*a: object, **k: object) -> object:
-            depth[0] += 1
-            t0, c0, e0 = time.perf_counter(), time.process_time(), evaluations[0]
+            local.depth = getattr(local, "depth", 0) + 1
+            e0 = getattr(local, "evaluations", 0)
+            t0, c0 = time.perf_counter(), time.thread_time()
             try:
                 return original(*a, **k)
             finally:
-                depth[0] -= 1
+                local.depth -= 1
                 effect = None
                 if name == "fit_candidate":
                     effect = a[0]
@@ -113,12 +115,13 @@ def _record_stages(log: Path) -> None:
                     e = effs[-1]  # type: ignore[index]
                     effect = e[0] + (f"/{e[1]['model']}" if "model" in e[1] else "")
                     effect += " (held)" if e[1].get("held") else ""
-                if depth[0] == 0 or name in ("fit_candidate", "refit_variant"):
-                    with log.open("a") as fh:
+                if local.depth == 0 or name in ("fit_candidate", "refit_variant"):
+                    with lock, log.open("a") as fh:
                         fh.write(json.dumps({
                             "pid": os.getpid(), "stage": name, "effect": effect,
                             "t0": t0, "t1": time.perf_counter(),
-                            "cpu": time.process_time() - c0, "evals": evaluations[0] - e0,
+                            "cpu": time.thread_time() - c0,
+                            "evals": getattr(local, "evaluations", 0) - e0,
                         }) + "\n")  # fmt: skip
 
         setattr(cal, name, timed)
@@ -127,29 +130,19 @@ def _record_stages(log: Path) -> None:
         wrap(n)
 
 
-def _stage_summary(log: Path, t_start: float, t_end: float) -> dict[str, object]:
+def _stage_summary(log: Path, t_start: float) -> dict[str, object]:
     rows = [json.loads(line) for line in log.read_text().splitlines()]
-    parent = os.getpid()
-    stages = [
-        {
-            "stage": r["stage"] + ("" if r["effect"] is None else f" {r['effect']}"),
-            "process": "parent" if r["pid"] == parent else f"worker {r['pid']}",
-            "start_s": round(r["t0"] - t_start, 2),
-            "wall_s": round(r["t1"] - r["t0"], 2),
-            "cpu_s": round(r["cpu"], 2),
-            "evaluations": r["evals"],
-        }
-        for r in sorted(rows, key=lambda r: r["t0"])
-    ]
-    busy: dict[str, float] = {}
-    for r in rows:
-        if r["pid"] != parent:
-            key = f"worker {r['pid']}"
-            busy[key] = busy.get(key, 0.0) + r["t1"] - r["t0"]
-    span = t_end - t_start
     return {
-        "stages": stages,
-        "worker_busy_share_of_whole_fits": {k: round(v / span, 3) for k, v in busy.items()},
+        "stages": [
+            {
+                "stage": r["stage"] + ("" if r["effect"] is None else f" {r['effect']}"),
+                "start_s": round(r["t0"] - t_start, 2),
+                "wall_s": round(r["t1"] - r["t0"], 2),
+                "thread_cpu_s": round(r["cpu"], 2),
+                "evaluations": r["evals"],
+            }
+            for r in sorted(rows, key=lambda r: r["t0"])
+        ]
     }
 
 
@@ -212,7 +205,7 @@ def main() -> int:
             "ghost": None if ghost is None else {"params": ghost.params,
                                                  "errors": ghost.param_errors},
             "relative_gain": r.gain["relative_gain"],
-            **(_stage_summary(log, t0, t0 + wall) if args.stages else {}),
+            **(_stage_summary(log, t0) if args.stages else {}),
         }, indent=1, default=str))  # fmt: skip
     return 0
 

@@ -1524,8 +1524,47 @@ def holdout_sets(models: Sequence[RunModel], spec: str) -> list[list[int]]:
 
 
 def _per_run_stats(models: Sequence[RunModel], f: Fit, values: Mapping[str, float]) -> np.ndarray:
-    nuis, eff = _split({**f.values, **values}, f.effects)
-    return np.array(_run_statistics(models, nuis, eff))
+    return _per_run_stats_many(models, f, [values])[0]
+
+
+def _per_run_stats_many(
+    models: Sequence[RunModel], f: Fit, changes: Sequence[Mapping[str, float]]
+) -> list[np.ndarray]:
+    """Each run's statistic at ``f.values`` updated by each of ``changes``.
+
+    A run's statistic depends on the nuisances, the effects and its own trace scale only,
+    so a run is evaluated once per distinct value of those (the other trace scales of a
+    point do not enter), and the evaluations are spread over the workers
+    (``calibrate_fit.Evaluator.run_statistics``): the same numbers as each run evaluated
+    at each point.
+    """
+    from spadscan.calibrate_fit import active_evaluator
+
+    points = [{**f.values, **c} for c in changes]
+    keys = sorted(f.values)
+    first: dict[tuple[int, tuple[float, ...]], int] = {}  # (run, what it reads) -> point
+    where: list[list[tuple[int, tuple[float, ...]]]] = []
+    for p_i, vals in enumerate(points):
+        row = []
+        for r, m in enumerate(models):
+            read = tuple(
+                float(vals[k]) for k in keys if not k.startswith(TRACE_SCALE) or k == m.trace_key
+            )
+            first.setdefault((r, read), p_i)
+            row.append((r, read))
+        where.append(row)
+    todo: dict[int, list[int]] = {}
+    for (r, _), p_i in first.items():
+        todo.setdefault(p_i, []).append(r)
+    order = sorted(todo)
+    got = active_evaluator(models).run_statistics(
+        f.effects, [points[p_i] for p_i in order], [todo[p_i] for p_i in order]
+    )
+    value: dict[tuple[int, tuple[float, ...]], float] = {}
+    for p_i, stats_ in zip(order, got, strict=True):
+        for r, v in zip(todo[p_i], stats_, strict=True):
+            value[(r, where[p_i][r][1])] = v
+    return [np.array([value[w] for w in row]) for row in where]
 
 
 def loo_values(
@@ -1557,28 +1596,28 @@ def loo_values(
     keys = [k for k, a in zip(keys, at_limit, strict=True) if not a]
     k_n = len(keys)
     h = np.array([0.2 * f.errors[k] for k in keys])
-    d0 = _per_run_stats(models, f, {})
-    plus, minus = [], []
+    changes: list[dict[str, float]] = [{}]
     for i, k in enumerate(keys):
-        plus.append(_per_run_stats(models, f, {k: f.values[k] + h[i]}))
-        minus.append(_per_run_stats(models, f, {k: f.values[k] - h[i]}))
-        if progress is not None:
+        changes += [{k: f.values[k] + h[i]}, {k: f.values[k] - h[i]}]
+    pairs = [(i, j) for i in range(k_n) for j in range(i + 1, k_n)]
+    for i, j in pairs:
+        changes.append({keys[i]: f.values[keys[i]] + h[i], keys[j]: f.values[keys[j]] + h[j]})
+    got = _per_run_stats_many(models, f, changes)
+    if progress is not None:
+        for _ in range(k_n + len(pairs)):
             progress()
+    d0 = got[0]
+    plus = [got[1 + 2 * i] for i in range(k_n)]
+    minus = [got[2 + 2 * i] for i in range(k_n)]
     r_n = len(models)
     grad = np.zeros((r_n, k_n))
     hess = np.zeros((r_n, k_n, k_n))
     for i in range(k_n):
         grad[:, i] = (plus[i] - minus[i]) / (2 * h[i])
         hess[:, i, i] = (plus[i] - 2 * d0 + minus[i]) / h[i] ** 2
-    for i in range(k_n):
-        for j in range(i + 1, k_n):
-            both = _per_run_stats(
-                models, f, {keys[i]: f.values[keys[i]] + h[i], keys[j]: f.values[keys[j]] + h[j]}
-            )
-            hij = (both - plus[i] - plus[j] + d0) / (h[i] * h[j])
-            hess[:, i, j] = hess[:, j, i] = hij
-            if progress is not None:
-                progress()
+    for (i, j), both in zip(pairs, got[1 + 2 * k_n :], strict=True):
+        hij = (both - plus[i] - plus[j] + d0) / (h[i] * h[j])
+        hess[:, i, j] = hess[:, j, i] = hij
     out = []
     g_all, h_all = grad.sum(0), hess.sum(0)
     priors = trace_priors(models)

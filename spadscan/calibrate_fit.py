@@ -167,6 +167,23 @@ def _worker_eval(
     return evaluate_point(_WORKER_MODELS[key], effects, values, runs, with_prior)
 
 
+def _run_stats(
+    models: Sequence[RunModel],
+    effects: Sequence[tuple[str, Mapping[str, Any]]],
+    values: Mapping[str, float],
+    runs: Sequence[int],
+) -> list[float]:
+    from spadscan.calibrate import _run_statistics, split_values
+
+    nuis, eff = split_values(values, effects)
+    return _run_statistics([models[i] for i in runs], nuis, eff)
+
+
+def _worker_stats(task: tuple[int, Any, dict[str, float], tuple[int, ...]]) -> list[float]:
+    key, effects, values, runs = task
+    return _run_stats(_WORKER_MODELS[key], effects, values, runs)
+
+
 class Evaluator:
     """Evaluates parameter points of one set of runs, in ``workers`` forked processes.
 
@@ -252,6 +269,22 @@ class Evaluator:
             else:
                 out.append((np.concatenate([x[0] for x in part]), [v for x in part for v in x[1]]))
         return out
+
+    def run_statistics(
+        self,
+        effects: Sequence[tuple[str, Mapping[str, Any]]],
+        points: Sequence[Mapping[str, float]],
+        runs: Sequence[Sequence[int]],
+    ) -> list[list[float]]:
+        """Per point, the statistic of each run in ``runs`` (``spadscan.calibrate.
+        _run_statistics``: inf where the simulator refuses the values), one task per point."""
+        if self._pool is None or len(points) < 2:
+            return [
+                _run_stats(self.models, effects, p, r) for p, r in zip(points, runs, strict=True)
+            ]
+        eff = tuple((n, dict(v)) for n, v in effects)
+        tasks = [(self._key, eff, dict(p), tuple(r)) for p, r in zip(points, runs, strict=True)]
+        return list(self._pool.map(_worker_stats, tasks))
 
     def close(self) -> None:
         """End the worker processes."""
