@@ -26,10 +26,13 @@ of the Gauss-Newton matrix,
 the Cramér-Rao bound, what Hesse estimates with ``errordef = 1``).
 
 The :math:`k` columns of each Jacobian are independent model evaluations: with
-``workers > 1`` they run in forked processes (:class:`Evaluator`), and so do whole
-independent fits (the candidates of a selection step: :func:`map_fits`); each is a
-pure function of its parameter values, so the numbers are the same for any number
-of workers (tested).
+``workers > 1`` they run in forked processes (:class:`Evaluator`), a column of a
+trace scale only for that trace's runs (the others' rows are exactly zero), and a
+step's single point split over the processes by runs. Independent fits (the
+candidates of a selection step and their joint refits, :func:`map_fits`) run at once
+in threads of this process, all their evaluations the same processes' tasks. Each
+evaluation is a pure function of its parameter values, so the numbers are the same
+for any number of workers (tested).
 """
 
 from __future__ import annotations
@@ -55,6 +58,10 @@ __all__ = [
     "residuals",
     "scan_starts",
 ]
+
+FTOL = 1e-6
+"""The trust region's ``ftol``: a fit stops when a step lowers the statistic by less than
+this share of it (with scipy's other conditions, ``xtol = 1e-5``, ``gtol = 1e-8``)."""
 
 _BAD = 1e6
 """Residual given to every cell of a run the simulator refuses (outside the model's domain)."""
@@ -550,7 +557,7 @@ def least_squares_fit(
                 bounds=(u_lo, u_hi),
                 method="trf",
                 x_scale=1.0,
-                ftol=1e-6,
+                ftol=FTOL,
                 xtol=1e-5,
                 gtol=1e-8,
                 max_nfev=60,

@@ -230,6 +230,50 @@ def test_the_fit_is_the_same_with_two_worker_processes(files) -> None:
     assert forked.statistic == serial.statistic
 
 
+def test_the_evaluation_shortcuts_give_the_numbers_of_full_evaluations(files) -> None:
+    """The three shortcuts of calibrate's speed (docs/calibration.md, Speed, s24), each
+    against the evaluation it replaces, to the last bit: a solution's histogram from the
+    cache against one computed afresh (also under a phase skew, which reuses the solution
+    with other TDC values); a trace scale's Jacobian column, which evaluates only that
+    trace's runs, on the premise that every other run's residuals are unchanged; the
+    leave-one-out's per-run statistics, each run evaluated once per distinct value of what
+    it reads, against every run evaluated at every point."""
+    from spadscan.calibrate_fit import _n_cells, evaluate_point
+
+    models = cal.build_models(read_measurement(files["ghost"]), seed=1)
+    m = models[0]
+    nuis = {"s_sig": 1.1, "s_bg": 0.9, "t_off": 20e-12}
+    skew = ("tdc_phase_skew", {f"offset_{p}_s": 3e-12 * (p % 3 - 1) for p in range(15)})
+    for effects in ([], [("ghost", dict(GHOST))], [skew]):
+        first = m.expected(nuis, effects)
+        again = m.expected(nuis, effects)  # the cached histogram
+        m.cache.clear()
+        assert np.array_equal(first, again) and np.array_equal(first, m.expected(nuis, effects))
+    assert not np.array_equal(m.expected(nuis, [skew]), m.expected(nuis))
+
+    priors = cal.trace_priors(models)
+    assert len(priors) >= 2
+    values = {**nuis, **dict.fromkeys(priors, 1.0)}
+    base, _ = evaluate_point(models, [], values)
+    sizes = np.cumsum([0, *(_n_cells(m) for m in models)])
+    for key in priors:
+        moved, _ = evaluate_point(models, [], {**values, key: 1.02})
+        for i, m in enumerate(models):
+            rows = slice(sizes[i], sizes[i + 1])
+            same = np.array_equal(moved[rows], base[rows])
+            assert same == (m.trace_key != key), (key, m.trace_key)
+
+    f = cal.Fit((), dict(values), dict(values), {}, 0.0, {}, 0, True, 0)
+    k0, k1 = list(priors)[:2]
+    changes = [{}, {"s_bg": 0.95}, {k0: 1.03}, {k0: 1.03, k1: 0.97}, {"t_off": 0.0, k1: 0.97}]
+    naive = [
+        np.array(cal._run_statistics(models, *cal.split_values({**values, **c}, [])))
+        for c in changes
+    ]
+    fast = cal._per_run_stats_many(models, f, changes)
+    assert all(np.array_equal(a, b) for a, b in zip(naive, fast, strict=True))
+
+
 def test_least_squares_minimum_and_errors_agree_with_migrad_and_hesse(files) -> None:
     """The Gauss-Newton fit against iminuit's Migrad + Hesse on the same deviance, plus
     the trace scales' Gaussian priors written out here: same minimum (to the fits'
