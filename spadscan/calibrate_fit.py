@@ -507,19 +507,20 @@ def least_squares_fit(
         # a trace scale's column moves only its own runs' residuals (and its prior): the
         # other runs are not evaluated, their rows of the column are exactly zero, as the
         # difference of two evaluations at the same inputs was (docs/calibration.md, Speed)
-        sub = [cols_runs[k] for k in free] if cols_runs is not None else None
+        sub = [cols_runs[k] for k in free]
         out = ev.many(effects, pts, sub)
         tick(len(pts))
         j = np.empty((r0.size, len(free)))
         for i, (res_i, h) in enumerate(zip(out, steps, strict=True)):
             full = res_i[0]
-            if sub is not None and sub[i] is not None:
-                n_sub = sum(cells[run][1] - cells[run][0] for run in sub[i])
+            runs = sub[i]
+            if runs is not None:
+                n_sub = sum(cells[run][1] - cells[run][0] for run in runs)
                 if r0.size < n_run_cells or full.size != n_sub + r0.size - n_run_cells:
                     raise RuntimeError("residual rows do not match calibrate_fit._n_cells")
                 full = r0.copy()
                 at = 0
-                for run in sub[i]:
+                for run in runs:
                     a, b = cells[run]
                     full[a:b] = res_i[0][at : at + b - a]
                     at += b - a
@@ -535,7 +536,7 @@ def least_squares_fit(
         a = cells[-1][1] if cells else 0
         cells.append((a, a + _n_cells(m)))
     n_run_cells = cells[-1][1] if cells else 0
-    cols_runs: dict[str, tuple[int, ...] | None] | None = {
+    cols_runs: dict[str, tuple[int, ...] | None] = {
         k: (
             tuple(i for i, m in enumerate(models) if m.trace_key == k)
             if k.startswith(TRACE_SCALE)
