@@ -870,7 +870,7 @@ def split_values(
     return _split(values, effects)
 
 
-def _run_statistics(
+def run_statistics(
     models: Sequence[RunModel],
     nuis: Mapping[str, float],
     eff: Sequence[tuple[str, Mapping[str, Any]]],

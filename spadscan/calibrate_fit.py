@@ -180,10 +180,10 @@ def _run_stats(
     values: Mapping[str, float],
     runs: Sequence[int],
 ) -> list[float]:
-    from spadscan.calibrate import _run_statistics, split_values
+    from spadscan.calibrate import run_statistics, split_values
 
     nuis, eff = split_values(values, effects)
-    return _run_statistics([models[i] for i in runs], nuis, eff)
+    return run_statistics([models[i] for i in runs], nuis, eff)
 
 
 def _worker_stats(task: tuple[int, Any, dict[str, float], tuple[int, ...]]) -> list[float]:
@@ -284,7 +284,7 @@ class Evaluator:
         runs: Sequence[Sequence[int]],
     ) -> list[list[float]]:
         """Per point, the statistic of each run in ``runs`` (``spadscan.calibrate.
-        _run_statistics``: inf where the simulator refuses the values), one task per point."""
+        run_statistics``: inf where the simulator refuses the values), one task per point."""
         if self._pool is None or len(points) < 2:
             return [
                 _run_stats(self.models, effects, p, r) for p, r in zip(points, runs, strict=True)

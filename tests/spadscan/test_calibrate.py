@@ -267,7 +267,7 @@ def test_the_evaluation_shortcuts_give_the_numbers_of_full_evaluations(files) ->
     k0, k1 = list(priors)[:2]
     changes = [{}, {"s_bg": 0.95}, {k0: 1.03}, {k0: 1.03, k1: 0.97}, {"t_off": 0.0, k1: 0.97}]
     naive = [
-        np.array(cal._run_statistics(models, *cal.split_values({**values, **c}, [])))
+        np.array(cal.run_statistics(models, *cal.split_values({**values, **c}, [])))
         for c in changes
     ]
     fast = cal._per_run_stats_many(models, f, changes)
