@@ -349,13 +349,6 @@ def screen_candidate(
     return fit_candidate(name, models, base, structure)
 
 
-def joint_candidate(models: Sequence[RunModel], c: Any, base: Fit) -> Any:
-    """:func:`spadscan.calibrate.refit_joint` with the models first (for :func:`map_fits`)."""
-    from spadscan.calibrate import refit_joint
-
-    return refit_joint(c, models, base)
-
-
 def joint_variant(models: Sequence[RunModel], c: Any, base: Fit, effects: Any) -> Any:
     """:func:`spadscan.calibrate.refit_variant` with the models first (for :func:`map_fits`)."""
     from spadscan.calibrate import refit_variant
