@@ -41,9 +41,11 @@ taken as independent (exact without crosstalk; see ``expected.macro_pixel``).
   the chain step: the OR's blocking and the dead time's shares averaged over the
   step with the densities' slopes (``_or_quadrature``, ``dead_span_moments``).
   Crosstalk edges within the OR width or dead time of their source add
-  nothing, but leave their target dead (``_multi_event_edges``, first order; the
-  SPADs' correlations through crosstalk are left out: totals 0.2-0.4 % low with
-  Table II crosstalk at 10 and 100 klux, docs/expected.md).
+  nothing, but leave their target dead (``_multi_event_edges``, first order in the
+  pairs, the targets' deadness with two cascade generations,
+  ``MULTI_EVENT_CROSSTALK_GENERATIONS``); the SPADs' correlations through crosstalk
+  in the OR's blocking and the converter's pair factors are left out (Table II
+  crosstalk alone, 100 klux: totals -0.06 +- 0.03 %, docs/expected.md).
 - ``coincidence``: the comparator rises on an edge of SPAD :math:`i` when
   exactly :math:`k-1` other SPADs have a window open (Poisson-binomial: exact
   for independent SPADs with dead time >= the window); with one conversion
@@ -302,6 +304,21 @@ def _edges_before_mid(
     return _kernels.window_sums(np.ascontiguousarray(edge), width_s / sol.dt_s)
 
 
+MULTI_EVENT_CROSSTALK_GENERATIONS = 2
+"""Crosstalk cascade generations in the SPAD carriers of the ``multi_event`` model
+(``MacroPixelSolution.with_crosstalk_generations``). The SPAD edges the OR sees are the
+SPADs' edges less those fired by a neighbour's edge; with one generation the
+targets' deadness lacked the crosstalk of crosstalk avalanches (and of the passive
+model's hidden re-triggers) while the pairs took their sources from the solution with
+crosstalk, so the OR's edges came out low: with Table II crosstalk, passive, 5
+photons, an OR width of 0.1 ps and no converter dead time, -0.39 % at 10 klux and
+-0.21 % at 100 klux against the Monte-Carlo's (errors 0.04 and 0.02 %, 200 x 3000
+cycles, 32 generations); two generations -0.02 % and +0.02 %. A third changes the
+totals by +0.02 % (10 klux) and +0.006 % (100 klux), below those errors, for one
+more chain solution of the macro-pixel and its neighbours (+1.3 ms of ~6.6 ms a
+histogram; ``benchmarks/multi_event_closure.py --variants``, ``--generations``)."""
+
+
 def _multi_event_edges(sol: MacroPixelSolution, p: MultiEventParams) -> np.ndarray:
     r"""(n, n_steps) SPAD edges the multi-event OR sees.
 
@@ -385,6 +402,7 @@ def expected_multi_event(
     """Expected multi-event counts per cycle, (n_bins,) [-] (module notes)."""
     p = p if isinstance(p, MultiEventParams) else MultiEventParams.from_tdc(p)
     _check_origin(sol, grid)
+    sol = sol.with_crosstalk_generations(MULTI_EVENT_CROSSTALK_GENERATIONS)
     # the factors hold at lags whose windows fit in the SPADs' dead time t_d
     # (each SPAD's edges >= t_d apart); beyond it the kernel falls back to first order
     t_d = sol.spad.dead_time_s if sol.spad is not None else 0.0
