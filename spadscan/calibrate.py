@@ -603,16 +603,15 @@ class RunModel:
             sk,
             tuple((n, tuple(sorted((k, repr(x)) for k, x in v.items()))) for n, v in effects),
             grid,
-            self.n_cycles,
             self.run.architecture,
         )
         hist = self.cache.get("hist")
         if sk in self.cache and hist is not None and hk in hist:
-            mu_n, var_n = hist[hk]
+            mu, var = hist[hk]
             self.cache["last_sol"] = (self.cache[sk], tdc)
-            if var_n is not None:
-                self.cache["sst_var"] = var_n
-            return mu_n.copy()
+            if var is not None:
+                self.cache["sst_var"] = self.n_cycles * np.maximum(var, 1e-12)
+            return self.n_cycles * mu
         if sk not in self.cache:
             if len(self.cache) > 48:
                 keep = {k: self.cache[k] for k in ("flux",) if k in self.cache}
@@ -630,18 +629,18 @@ class RunModel:
             )
         sol = self.cache[sk]
         self.cache["last_sol"] = (sol, tdc)
-        mu = EXPECTED_ARCHITECTURES[self.run.architecture](sol, tdc, grid)
-        var_n = None
+        mu = np.asarray(
+            EXPECTED_ARCHITECTURES[self.run.architecture](sol, tdc, grid), dtype=np.float64
+        )
+        var = None
         if self.run.architecture == "sst":
             var = sst_moments(sol, tdc, grid)[1]
-            var_n = self.n_cycles * np.maximum(var, 1e-12)
-            self.cache["sst_var"] = var_n
-        mu_n = self.n_cycles * np.asarray(mu, dtype=np.float64)
+            self.cache["sst_var"] = self.n_cycles * np.maximum(var, 1e-12)
         hist = self.cache.setdefault("hist", {})
         if len(hist) > 256:  # a long phase-skew fit: many TDC values on one solution
             hist.clear()
-        hist[hk] = (mu_n.copy(), var_n)
-        return mu_n
+        hist[hk] = (mu, var)  # per cycle: the run's cycles multiply it as they are read
+        return self.n_cycles * mu
 
 
 def _rows_read_by(f: Any, macro: int) -> Any:
