@@ -594,6 +594,24 @@ class RunModel:
                 sol_key.append((name, tuple(sorted((k, repr(x)) for k, x in values.items()))))
         grid = _grid(self)
         sk = ("sol", tuple(sol_key))
+        # the histogram of a solution at these TDC values (the phase skew moves bins only):
+        # one solution's histogram is asked for many times over (every Jacobian column of a
+        # trace scale re-reads the other runs at the same point, the leave-one-out's
+        # cross terms), and for ``multi_event`` it costs ~3 x the solution
+        # (docs/calibration.md, Speed, s24)
+        hk = (
+            sk,
+            tuple((n, tuple(sorted((k, repr(x)) for k, x in v.items()))) for n, v in effects),
+            grid,
+            self.run.architecture,
+        )
+        hist = self.cache.get("hist")
+        if sk in self.cache and hist is not None and hk in hist:
+            mu, var = hist[hk]
+            self.cache["last_sol"] = (self.cache[sk], tdc)
+            if var is not None:
+                self.cache["sst_var"] = self.n_cycles * np.maximum(var, 1e-12)
+            return self.n_cycles * mu
         if sk not in self.cache:
             if len(self.cache) > 48:
                 keep = {k: self.cache[k] for k in ("flux",) if k in self.cache}
@@ -611,11 +629,18 @@ class RunModel:
             )
         sol = self.cache[sk]
         self.cache["last_sol"] = (sol, tdc)
-        mu = EXPECTED_ARCHITECTURES[self.run.architecture](sol, tdc, grid)
+        mu = np.asarray(
+            EXPECTED_ARCHITECTURES[self.run.architecture](sol, tdc, grid), dtype=np.float64
+        )
+        var = None
         if self.run.architecture == "sst":
             var = sst_moments(sol, tdc, grid)[1]
             self.cache["sst_var"] = self.n_cycles * np.maximum(var, 1e-12)
-        return self.n_cycles * np.asarray(mu, dtype=np.float64)
+        hist = self.cache.setdefault("hist", {})
+        if len(hist) > 256:  # a long phase-skew fit: many TDC values on one solution
+            hist.clear()
+        hist[hk] = (mu, var)  # per cycle: the run's cycles multiply it as they are read
+        return self.n_cycles * mu
 
 
 def _rows_read_by(f: Any, macro: int) -> Any:
@@ -844,7 +869,7 @@ def split_values(
     return _split(values, effects)
 
 
-def _run_statistics(
+def run_statistics(
     models: Sequence[RunModel],
     nuis: Mapping[str, float],
     eff: Sequence[tuple[str, Mapping[str, Any]]],
@@ -1312,39 +1337,70 @@ def refit_joint(
     and free) is refitted, and the best delta IC kept: the screen's choice of the model
     was made at the baseline's nuisances, which the wrong model's misfit has pulled
     (a paralyzable file at 100 klux screened best as non-paralyzable with the trace
-    scales free; the joint fits tell them apart by 160).
+    scales free; the joint fits tell them apart by 160). The same as
+    :func:`pick_joint` of :func:`refit_variant` over :func:`joint_variants`, which
+    :func:`calibrate` spreads over its workers one variant at a time.
     """
-    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
+    fits = [refit_variant(c, models, base, e, progress) for e in joint_variants(c, models, base)]
+    return pick_joint(c, models, base, fits)
+
+
+def joint_variants(
+    c: CandidateResult, models: Sequence[RunModel], base: Fit
+) -> list[tuple[tuple[str, dict[str, Any]], ...]]:
+    """The effects of each joint refit of ``c`` (:func:`refit_joint`): the screened
+    effect; for ``dead_time_model`` each other model, held and free."""
+    if c.effect != "dead_time_model":
+        return [c.fit.effects]
+    spad = models[0].config.spad
+    return [
+        (*base.effects, (c.effect, v))
+        for model in DEAD_TIME_MODELS
+        if model != spad.dead_time_model
+        for v in (
+            {"model": model, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)},
+            {"model": model, "dead_time_s": spad.dead_time_s},
+        )
+    ]
+
+
+def refit_variant(
+    c: CandidateResult,
+    models: Sequence[RunModel],
+    base: Fit,
+    effects: tuple[tuple[str, dict[str, Any]], ...],
+    progress: Callable[[], Any] | None = None,
+) -> Fit:
+    """One joint refit of :func:`refit_joint`: ``effects`` with the nuisances free, from
+    the screen's values (another variant: from the screen's nuisances); a refit of the
+    screened effect that stops worse than its start keeps the screen's values."""
     steps = {k: e for k, e in {**base.errors, **c.fit.errors}.items() if e > 0}
-    tries = [c.fit.effects]
-    if c.effect == "dead_time_model":
-        spad = models[0].config.spad
-        tries = [
-            (*base.effects, (c.effect, v))
-            for model in DEAD_TIME_MODELS
-            if model != spad.dead_time_model
-            for v in (
-                {"model": model, "dead_time_s": spad.dead_time_s, "held": ("dead_time_s",)},
-                {"model": model, "dead_time_s": spad.dead_time_s},
-            )
-        ]
+    start = {**c.fit.values}
+    if effects != c.fit.effects:  # another variant: from the screen's nuisances
+        start = {
+            key: v for key, v in start.items() if "." not in key or key.startswith(TRACE_SCALE)
+        }
+    f = fit(models, effects, start=start, progress=progress, steps=steps)
+    if effects == c.fit.effects and f.statistic > c.fit.statistic:
+        # the fit stopped worse than its start: keep the screen
+        f = dataclasses.replace(
+            c.fit,
+            errors={**c.fit.errors, **{key: f.errors[key] for key in f.errors}},
+            free=f.free,
+            covariance=f.covariance,
+        )
+    return f
+
+
+def pick_joint(
+    c: CandidateResult, models: Sequence[RunModel], base: Fit, fits: Sequence[Fit]
+) -> CandidateResult:
+    """The joint candidate from its refits (:func:`joint_variants` order): the least
+    statistic plus BIC penalty, the first of equals."""
+    n_bins = sum(int(m.run.histogram.shape[-1]) for m in models)
     best: tuple[float, Fit, int] | None = None
-    for effects in tries:
-        k = _n_effect_params(effects[-1])
-        start = {**c.fit.values}
-        if effects != c.fit.effects:  # another variant: from the screen's nuisances
-            start = {
-                key: v for key, v in start.items() if "." not in key or key.startswith(TRACE_SCALE)
-            }
-        f = fit(models, effects, start=start, progress=progress, steps=steps)
-        if effects == c.fit.effects and f.statistic > c.fit.statistic:
-            # the fit stopped worse than its start: keep the screen
-            f = dataclasses.replace(
-                c.fit,
-                errors={**c.fit.errors, **{key: f.errors[key] for key in f.errors}},
-                free=f.free,
-                covariance=f.covariance,
-            )
+    for f in fits:
+        k = _n_effect_params(f.effects[-1])
         score = f.statistic + _ic_penalty(k, n_bins)
         if best is None or score < best[0]:
             best = (score, f, k)
@@ -1467,8 +1523,47 @@ def holdout_sets(models: Sequence[RunModel], spec: str) -> list[list[int]]:
 
 
 def _per_run_stats(models: Sequence[RunModel], f: Fit, values: Mapping[str, float]) -> np.ndarray:
-    nuis, eff = _split({**f.values, **values}, f.effects)
-    return np.array(_run_statistics(models, nuis, eff))
+    return _per_run_stats_many(models, f, [values])[0]
+
+
+def _per_run_stats_many(
+    models: Sequence[RunModel], f: Fit, changes: Sequence[Mapping[str, float]]
+) -> list[np.ndarray]:
+    """Each run's statistic at ``f.values`` updated by each of ``changes``.
+
+    A run's statistic depends on the nuisances, the effects and its own trace scale only,
+    so a run is evaluated once per distinct value of those (the other trace scales of a
+    point do not enter), and the evaluations are spread over the workers
+    (``calibrate_fit.Evaluator.run_statistics``): the same numbers as each run evaluated
+    at each point.
+    """
+    from spadscan.calibrate_fit import active_evaluator
+
+    points = [{**f.values, **c} for c in changes]
+    keys = sorted(f.values)
+    first: dict[tuple[int, tuple[float, ...]], int] = {}  # (run, what it reads) -> point
+    where: list[list[tuple[int, tuple[float, ...]]]] = []
+    for p_i, vals in enumerate(points):
+        row = []
+        for r, m in enumerate(models):
+            read = tuple(
+                float(vals[k]) for k in keys if not k.startswith(TRACE_SCALE) or k == m.trace_key
+            )
+            first.setdefault((r, read), p_i)
+            row.append((r, read))
+        where.append(row)
+    todo: dict[int, list[int]] = {}
+    for (r, _), p_i in first.items():
+        todo.setdefault(p_i, []).append(r)
+    order = sorted(todo)
+    got = active_evaluator(models).run_statistics(
+        f.effects, [points[p_i] for p_i in order], [todo[p_i] for p_i in order]
+    )
+    value: dict[tuple[int, tuple[float, ...]], float] = {}
+    for p_i, stats_ in zip(order, got, strict=True):
+        for r, v in zip(todo[p_i], stats_, strict=True):
+            value[(r, where[p_i][r][1])] = v
+    return [np.array([value[w] for w in row]) for row in where]
 
 
 def loo_values(
@@ -1500,28 +1595,28 @@ def loo_values(
     keys = [k for k, a in zip(keys, at_limit, strict=True) if not a]
     k_n = len(keys)
     h = np.array([0.2 * f.errors[k] for k in keys])
-    d0 = _per_run_stats(models, f, {})
-    plus, minus = [], []
+    changes: list[dict[str, float]] = [{}]
     for i, k in enumerate(keys):
-        plus.append(_per_run_stats(models, f, {k: f.values[k] + h[i]}))
-        minus.append(_per_run_stats(models, f, {k: f.values[k] - h[i]}))
-        if progress is not None:
+        changes += [{k: f.values[k] + h[i]}, {k: f.values[k] - h[i]}]
+    pairs = [(i, j) for i in range(k_n) for j in range(i + 1, k_n)]
+    for i, j in pairs:
+        changes.append({keys[i]: f.values[keys[i]] + h[i], keys[j]: f.values[keys[j]] + h[j]})
+    got = _per_run_stats_many(models, f, changes)
+    if progress is not None:
+        for _ in range(k_n + len(pairs)):
             progress()
+    d0 = got[0]
+    plus = [got[1 + 2 * i] for i in range(k_n)]
+    minus = [got[2 + 2 * i] for i in range(k_n)]
     r_n = len(models)
     grad = np.zeros((r_n, k_n))
     hess = np.zeros((r_n, k_n, k_n))
     for i in range(k_n):
         grad[:, i] = (plus[i] - minus[i]) / (2 * h[i])
         hess[:, i, i] = (plus[i] - 2 * d0 + minus[i]) / h[i] ** 2
-    for i in range(k_n):
-        for j in range(i + 1, k_n):
-            both = _per_run_stats(
-                models, f, {keys[i]: f.values[keys[i]] + h[i], keys[j]: f.values[keys[j]] + h[j]}
-            )
-            hij = (both - plus[i] - plus[j] + d0) / (h[i] * h[j])
-            hess[:, i, j] = hess[:, j, i] = hij
-            if progress is not None:
-                progress()
+    for (i, j), both in zip(pairs, got[1 + 2 * k_n :], strict=True):
+        hij = (both - plus[i] - plus[j] + d0) / (h[i] * h[j])
+        hess[:, i, j] = hess[:, j, i] = hij
     out = []
     g_all, h_all = grad.sum(0), hess.sum(0)
     priors = trace_priors(models)
@@ -1829,7 +1924,7 @@ def _calibrate(
     candidates: Sequence[str],
     progress: Callable[[int], Any] | None,
 ) -> CalibrationResult:
-    from spadscan.calibrate_fit import joint_candidate, map_fits, screen_candidate
+    from spadscan.calibrate_fit import joint_variant, map_fits, screen_candidate
 
     folds = holdout_sets(models, holdout) if holdout != "leave-one-run-out" else [[0]]
 
@@ -1858,8 +1953,19 @@ def _calibrate(
         if results and results[0].delta_ic > threshold:
             top = results[0].delta_ic
             todo = [c for c in results if c.delta_ic > min(threshold, top / 2)]
-            joint = map_fits(joint_candidate, [(c, current) for c in todo], models)
-            refitted = {c.effect: j for c, j in zip(todo, joint, strict=True)}
+            # each refit its own task (the dead-time swap's four variants too: one task of
+            # them took half the step's CPU, docs/calibration.md, Speed, s24)
+            tasks = [(c, current, e) for c in todo for e in joint_variants(c, models, current)]
+            fits = map_fits(joint_variant, tasks, models)
+            refitted = {
+                c.effect: pick_joint(
+                    c,
+                    models,
+                    current,
+                    [f for (t, _, _), f in zip(tasks, fits, strict=True) if t is c],
+                )
+                for c in todo
+            }
             results = [refitted.get(c.effect, c) for c in results]
             results.sort(key=lambda c: -c.delta_ic)
         if step == 0:

@@ -26,10 +26,13 @@ of the Gauss-Newton matrix,
 the Cramér-Rao bound, what Hesse estimates with ``errordef = 1``).
 
 The :math:`k` columns of each Jacobian are independent model evaluations: with
-``workers > 1`` they run in forked processes (:class:`Evaluator`), and so do whole
-independent fits (the candidates of a selection step: :func:`map_fits`); each is a
-pure function of its parameter values, so the numbers are the same for any number
-of workers (tested).
+``workers > 1`` they run in forked processes (:class:`Evaluator`), a column of a
+trace scale only for that trace's runs (the others' rows are exactly zero), and a
+step's single point split over the processes by runs. Independent fits (the
+candidates of a selection step and their joint refits, :func:`map_fits`) run at once
+in threads of this process, all their evaluations the same processes' tasks. Each
+evaluation is a pure function of its parameter values, so the numbers are the same
+for any number of workers (tested).
 """
 
 from __future__ import annotations
@@ -55,6 +58,10 @@ __all__ = [
     "residuals",
     "scan_starts",
 ]
+
+FTOL = 1e-6
+"""The trust region's ``ftol``: a fit stops when a step lowers the statistic by less than
+this share of it (with scipy's other conditions, ``xtol = 1e-5``, ``gtol = 1e-8``)."""
 
 _BAD = 1e6
 """Residual given to every cell of a run the simulator refuses (outside the model's domain)."""
@@ -115,6 +122,9 @@ def _deviance_residuals(n: np.ndarray, mu: np.ndarray) -> np.ndarray:
 
 
 def _n_cells(model: RunModel) -> int:
+    """The length of :func:`residuals` of ``model`` (the same branches)."""
+    if getattr(model, "variance_of", None) is not None:
+        return int(model.run.histogram.shape[-1])
     white = getattr(model, "sst_whitener", None)
     if model.run.architecture == "sst" and white is not None:
         return int(white.shape[0])
@@ -125,16 +135,22 @@ def evaluate_point(
     models: Sequence[RunModel],
     effects: Sequence[tuple[str, Mapping[str, Any]]],
     values: Mapping[str, float],
+    runs: Sequence[int] | None = None,
+    with_prior: bool = True,
 ) -> tuple[np.ndarray, list[float]]:
     r"""All runs' residuals (concatenated) and each run's statistic at ``values``; then one
     residual :math:`(\epsilon_g - 1)/\sigma_g` per trace scale in ``values`` (its
-    Gaussian prior, ``spadscan.calibrate.trace_priors``), in no run's statistic."""
+    Gaussian prior, ``spadscan.calibrate.trace_priors``), in no run's statistic.
+
+    ``runs``: only these runs (indices into ``models``, in order), then every prior
+    residual (none with ``with_prior=False``)."""
     from spadscan.calibrate import split_values, trace_priors
 
     nuis, eff = split_values(values, effects)
     prior = [(float(values[k]) - 1.0) / sg for k, sg in trace_priors(models).items() if k in values]
+    prior = prior if with_prior else []
     parts, per_run = [], []
-    for m in models:
+    for m in models if runs is None else [models[i] for i in runs]:
         try:
             r = residuals(m, m.expected(nuis, eff))
             if not np.all(np.isfinite(r)):
@@ -151,9 +167,28 @@ def evaluate_point(
 _WORKER_MODELS: list[Any] = []
 
 
-def _worker_eval(task: tuple[int, Any, dict[str, float]]) -> tuple[np.ndarray, list[float]]:
-    key, effects, values = task
-    return evaluate_point(_WORKER_MODELS[key], effects, values)
+def _worker_eval(
+    task: tuple[int, Any, dict[str, float], tuple[int, ...] | None, bool],
+) -> tuple[np.ndarray, list[float]]:
+    key, effects, values, runs, with_prior = task
+    return evaluate_point(_WORKER_MODELS[key], effects, values, runs, with_prior)
+
+
+def _run_stats(
+    models: Sequence[RunModel],
+    effects: Sequence[tuple[str, Mapping[str, Any]]],
+    values: Mapping[str, float],
+    runs: Sequence[int],
+) -> list[float]:
+    from spadscan.calibrate import run_statistics, split_values
+
+    nuis, eff = split_values(values, effects)
+    return run_statistics([models[i] for i in runs], nuis, eff)
+
+
+def _worker_stats(task: tuple[int, Any, dict[str, float], tuple[int, ...]]) -> list[float]:
+    key, effects, values, runs = task
+    return _run_stats(_WORKER_MODELS[key], effects, values, runs)
 
 
 class Evaluator:
@@ -194,13 +229,69 @@ class Evaluator:
         self,
         effects: Sequence[tuple[str, Mapping[str, Any]]],
         points: Sequence[Mapping[str, float]],
+        runs: Sequence[Sequence[int] | None] | None = None,
     ) -> list[tuple[np.ndarray, list[float]]]:
-        """Residuals and per-run statistics at each point, in order."""
-        if self._pool is None or len(points) < 2:
-            return [evaluate_point(self.models, effects, p) for p in points]
+        """Residuals and per-run statistics at each point, in order (``runs``: per point the
+        runs to evaluate, None for all; :func:`evaluate_point`).
+
+        With workers, fewer points than workers (a trust-region step's one point) are each
+        split into one task per worker over consecutive runs, joined in run order: the
+        same numbers, every run's residuals computed alone. In this process only without
+        workers: with them this process's runs are never evaluated by a fit, so the fits
+        that :func:`map_fits` runs in threads never touch them at once.
+        """
+        sub = (
+            [None] * len(points)
+            if runs is None
+            else [None if r is None else tuple(r) for r in runs]
+        )
+        if self._pool is None or not points:
+            return [
+                evaluate_point(self.models, effects, p, r) for p, r in zip(points, sub, strict=True)
+            ]
         eff = tuple((n, dict(v)) for n, v in effects)
-        tasks = [(self._key, eff, dict(p)) for p in points]
-        return list(self._pool.map(_worker_eval, tasks))
+        tasks: list[tuple[int, Any, dict[str, float], tuple[int, ...] | None, bool]] = []
+        pieces: list[int] = []  # tasks per point
+        n_split = self.workers if len(points) < self.workers else 1
+        for p, r in zip(points, sub, strict=True):
+            every = list(range(len(self.models))) if r is None else list(r)
+            chunks = [
+                c for c in np.array_split(np.asarray(every, dtype=np.int64), n_split) if c.size
+            ]
+            if len(chunks) < 2:
+                tasks.append((self._key, eff, dict(p), r, True))
+                pieces.append(1)
+                continue
+            for i, c in enumerate(chunks):
+                last = i == len(chunks) - 1  # the priors' residuals once, at the end
+                tasks.append((self._key, eff, dict(p), tuple(int(x) for x in c), last))
+            pieces.append(len(chunks))
+        done = list(self._pool.map(_worker_eval, tasks))
+        out, at = [], 0
+        for n in pieces:
+            part = done[at : at + n]
+            at += n
+            if n == 1:
+                out.append(part[0])
+            else:
+                out.append((np.concatenate([x[0] for x in part]), [v for x in part for v in x[1]]))
+        return out
+
+    def run_statistics(
+        self,
+        effects: Sequence[tuple[str, Mapping[str, Any]]],
+        points: Sequence[Mapping[str, float]],
+        runs: Sequence[Sequence[int]],
+    ) -> list[list[float]]:
+        """Per point, the statistic of each run in ``runs`` (``spadscan.calibrate.
+        run_statistics``: inf where the simulator refuses the values), one task per point."""
+        if self._pool is None or len(points) < 2:
+            return [
+                _run_stats(self.models, effects, p, r) for p, r in zip(points, runs, strict=True)
+            ]
+        eff = tuple((n, dict(v)) for n, v in effects)
+        tasks = [(self._key, eff, dict(p), tuple(r)) for p, r in zip(points, runs, strict=True)]
+        return list(self._pool.map(_worker_stats, tasks))
 
     def close(self) -> None:
         """End the worker processes."""
@@ -226,27 +317,27 @@ def active_evaluator(models: Sequence[RunModel]) -> Evaluator:
     return Evaluator(models, 1)
 
 
-def _worker_call(task: tuple[int, Callable[..., Any], tuple[Any, ...]]) -> Any:
-    key, func, items = task
-    _IN_WORKER[0] = True
-    return func(_WORKER_MODELS[key], *items)
-
-
 def map_fits(
     func: Callable[..., Any], items: Sequence[tuple[Any, ...]], models: Sequence[RunModel]
 ) -> list[Any]:
-    """``[func(models, *it) for it in items]``, the items spread over the workers.
+    """``[func(models, *it) for it in items]``, the fits run together over the workers.
 
-    Independent fits (the candidates of one selection step, their joint refits) run
-    whole in the worker processes, each serial inside; every one is a pure function of
-    its arguments, so the list is the same as in one process. ``func`` must be a
-    module-level function (it is pickled by name).
+    Independent fits (the candidates of one selection step, their joint refits) run at
+    once, one thread of this process each, and every model evaluation of every fit is a
+    task of the worker processes (:meth:`Evaluator.many`): the workers take the tasks of
+    all fits in turn, so neither waits while the other finishes a long fit (the
+    dead-time swap's refit of a wrong model took half a step's CPU), and the last fit's
+    Jacobian columns are shared. The threads only steer (the trust region's small
+    linear algebra); every fit is a pure function of its arguments, so the list is the
+    same as in one process.
     """
     ev = active_evaluator(models)
     if ev._pool is None or len(items) < 2:
         return [func(models, *it) for it in items]
-    tasks = [(ev._key, func, tuple(it)) for it in items]
-    return list(ev._pool.map(_worker_call, tasks))
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=len(items)) as threads:
+        return list(threads.map(lambda it: func(models, *it), items))
 
 
 def screen_candidate(
@@ -258,11 +349,11 @@ def screen_candidate(
     return fit_candidate(name, models, base, structure)
 
 
-def joint_candidate(models: Sequence[RunModel], c: Any, base: Fit) -> Any:
-    """:func:`spadscan.calibrate.refit_joint` with the models first (for :func:`map_fits`)."""
-    from spadscan.calibrate import refit_joint
+def joint_variant(models: Sequence[RunModel], c: Any, base: Fit, effects: Any) -> Any:
+    """:func:`spadscan.calibrate.refit_variant` with the models first (for :func:`map_fits`)."""
+    from spadscan.calibrate import refit_variant
 
-    return refit_joint(c, models, base)
+    return refit_variant(c, models, base, effects)
 
 
 @contextmanager
@@ -294,6 +385,7 @@ def _worker_start(parent_pid: int) -> None:
     from spadscan.workers import worker_init
 
     worker_init(parent_pid)
+    _IN_WORKER[0] = True
     threadpool_limits(limits=1, user_api="blas")
 
 
@@ -354,7 +446,7 @@ def least_squares_fit(
     """
     from scipy.optimize import least_squares
 
-    from spadscan.calibrate import Fit, split_values
+    from spadscan.calibrate import TRACE_SCALE, Fit, split_values
 
     ev = active_evaluator(models)
     keys = list(init)
@@ -405,14 +497,46 @@ def least_squares_fit(
             du = np.zeros_like(u)
             du[i] = h
             pts.append(point(u + du))
-        out = ev.many(effects, pts)
+        # a trace scale's column moves only its own runs' residuals (and its prior): the
+        # other runs are not evaluated, their rows of the column are exactly zero, as the
+        # difference of two evaluations at the same inputs was (docs/calibration.md, Speed)
+        sub = [cols_runs[k] for k in free]
+        out = ev.many(effects, pts, sub)
         tick(len(pts))
         j = np.empty((r0.size, len(free)))
         for i, (res_i, h) in enumerate(zip(out, steps, strict=True)):
-            j[:, i] = (res_i[0] - r0) / h
+            full = res_i[0]
+            runs = sub[i]
+            if runs is not None:
+                n_sub = sum(cells[run][1] - cells[run][0] for run in runs)
+                if r0.size < n_run_cells or full.size != n_sub + r0.size - n_run_cells:
+                    raise RuntimeError("residual rows do not match calibrate_fit._n_cells")
+                full = r0.copy()
+                at = 0
+                for run in runs:
+                    a, b = cells[run]
+                    full[a:b] = res_i[0][at : at + b - a]
+                    at += b - a
+                full[n_run_cells:] = res_i[0][at:]
+            j[:, i] = (full - r0) / h
         h_rel[0] = 0.003
         return j
 
+    # each run's rows of the residual vector, and the runs each free parameter moves: a
+    # trace scale only the runs of its trace (RunModel.trace_key), anything else all
+    cells: list[tuple[int, int]] = []
+    for m in models:
+        a = cells[-1][1] if cells else 0
+        cells.append((a, a + _n_cells(m)))
+    n_run_cells = cells[-1][1] if cells else 0
+    cols_runs: dict[str, tuple[int, ...] | None] = {
+        k: (
+            tuple(i for i, m in enumerate(models) if m.trace_key == k)
+            if k.startswith(TRACE_SCALE)
+            else None
+        )
+        for k in free
+    }
     with np.errstate(divide="ignore", invalid="ignore"):  # non-log entries: discarded
         u_lo = np.where(log, np.log(np.where(log, lo, 1.0) / x0) / s, (lo - x0) / s)
         u_hi = np.where(log, np.log(np.where(log, hi, 1.0) / x0) / s, (hi - x0) / s)
@@ -427,7 +551,7 @@ def least_squares_fit(
                 bounds=(u_lo, u_hi),
                 method="trf",
                 x_scale=1.0,
-                ftol=1e-6,
+                ftol=FTOL,
                 xtol=1e-5,
                 gtol=1e-8,
                 max_nfev=60,
