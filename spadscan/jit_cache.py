@@ -72,7 +72,9 @@ SCAN_KERNELS = (
             "or_rising_edges",
             "peak_rows",
             # the SST level count with no skew (tdc._kernels.sst_level_hist, a Python
-            # dispatch: the skewed count and the saturation sweep compile when used)
+            # dispatch: the skewed count compiles when used; the saturation sweep is
+            # compiled by the TDC helper but not listed, as a config that cannot
+            # saturate never compiles it)
             "_runs_uniform",
             "_runs_exact",
             "_level_rows_unsaturated",
@@ -255,6 +257,11 @@ def _compile_tdc(
     data["spad"] = rng.integers(0, layout.n_spad, data.shape[0])
     data["t_s"] = rng.random(data.shape[0]) * period_s
     data["t_s"][0] = 0.0  # on a sample tie: the SST's exact count (_runs_exact) compiles too
+    # every SPAD high at once in cycle 0: where a macro-pixel has more SPADs than the SST's
+    # top level, its saturation sweep (_level_rows_swept) compiles too; the default frame
+    # needs it since its far street got brighter (s24)
+    data["spad"][1 : 1 + layout.n_spad] = np.arange(layout.n_spad)
+    data["t_s"][1 : 1 + layout.n_spad] = 0.5 * period_s
     data["cause"] = rng.integers(0, 5, data.shape[0])
     data["pulse_width_s"] = params.spad.dead_time_s
     data = data[np.lexsort((data["t_s"], data["cycle"]))]

@@ -799,7 +799,7 @@ def sst_level_hist(
     ``counts`` (n_macro, n_bins) in place (and it is returned).
 
     The sweep is compiled and run only for the macro-pixels that need it
-    (:func:`_level_rows`): the default scan has none (issue 15).
+    (:func:`_level_rows`): 37 passes of macro-pixels in the default frame (issue 15).
     """
     k0, k1 = sst_sample_runs(ts, dur, period, offsets, plen, n_bins, _py=_py)
     return _level_rows(
