@@ -82,11 +82,14 @@ SCAN_KERNELS = (
     ),
 )
 # (tdc._kernels.pairwise_sum has an explicit signature: it compiles, or loads, on import)
+# CPU-s to compile each module's kernels for one cold column in one process, numba's own
+# implementations they call included (`bench_command.py --compile-profile`, s24 final,
+# load 1.1: detector 8.0 + its _sfc64 0.3, raycast 7.7, tdc 7.0, optics 1.2), rounded up
 _COMPILE_S = {
-    "raycast._kernels": 10.0,
-    "optics.photon_flux": 5.0,  # _rows without numba's mergesort (issue 15, second pass)
-    "detector._kernels": 15.0,
-    "tdc._kernels": 20.0,
+    "raycast._kernels": 8.0,
+    "optics.photon_flux": 1.5,
+    "detector._kernels": 8.5,
+    "tdc._kernels": 7.0,
 }
 
 
@@ -125,7 +128,7 @@ def compile_estimate_s(cold: Iterable[str]) -> float:
     The sum of the measured figures of their modules (``_COMPILE_S``; 5 s for another).
 
     >>> compile_estimate_s(["tdc._kernels.group_edges", "tdc._kernels.peak_rows"])
-    20.0
+    7.0
     """
     modules = {c.rpartition(".")[0] for c in cold}
     return sum(_COMPILE_S.get(m, 5.0) for m in modules)
