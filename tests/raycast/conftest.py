@@ -1,5 +1,6 @@
 """Fixtures for the raycast tests: the lab instrument with and without galvos, the
-automotive preset's config and instrument (one thread), and the camera equation per SPAD."""
+automotive preset's config and instrument (one thread), the camera equation per SPAD, and
+the Lambertian wall it holds for."""
 
 from __future__ import annotations
 
@@ -84,3 +85,23 @@ def _camera_equation(
 def camera_equation() -> Callable[..., tuple[np.ndarray, float]]:
     """``camera_equation(config, instrument, rho, levels=None)``: see :func:`_camera_equation`."""
     return _camera_equation
+
+
+def _beam_wall(instrument, rho: float, **scene_kw):
+    """A Lambertian wall of reflectivity ``rho``, 40 m wide, 12 m along the beam and facing
+    it: it fills the column's field (the scene of the camera-equation tests)."""
+    from raycast.brdf import lambertian
+    from raycast.scene import Scene
+    from raycast.targets import plane_target
+
+    beam = instrument.beam
+    wall = plane_target(
+        12.0, lambertian(rho), origin=beam.origin, direction=beam.direction, size_m=40.0
+    )
+    return Scene((wall,), **scene_kw)
+
+
+@pytest.fixture(scope="session")
+def beam_wall() -> Callable[..., object]:
+    """``beam_wall(instrument, rho, **scene_kw)``: see :func:`_beam_wall`."""
+    return _beam_wall

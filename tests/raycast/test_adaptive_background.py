@@ -36,18 +36,16 @@ from spadscan.build import instrument_from_config
 RHO = 0.4
 
 
-def test_uniform_wall_gives_every_spad_its_camera_equation(automotive, camera_equation) -> None:
+def test_uniform_wall_gives_every_spad_its_camera_equation(
+    automotive, camera_equation, beam_wall
+) -> None:
     """A Lambertian wall filling the column's field: each SPAD's coupling equals the
     camera equation (cos^4 falloff across the 120 rows: 3.3 %) within the
     quadrature's bound (the integrand's change across one cell, ~2e-4), where the
     ratio estimator's geometry is off by ~1.2 % rms; the scan's path
     (``trace_position``, with the column's own rays as probes) gives the same."""
     config, instrument = automotive
-    beam = instrument.beam
-    scene = Scene(
-        (plane_target(12.0, lambertian(RHO), origin=beam.origin, direction=beam.direction,
-                      size_m=40.0),), threads=1,
-    )  # fmt: skip
+    scene = beam_wall(instrument, RHO, threads=1)
     expected, bound = camera_equation(config, instrument, RHO)
     assert expected.max() / expected.min() > 1.03  # the falloff the test resolves
     got = adaptive_background(scene, instrument)

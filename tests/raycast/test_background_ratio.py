@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from raycast import _kernels
-from raycast.brdf import lambertian
 from raycast.estimator import (
     _APPROACH_M,
     _PupilSampling,
@@ -23,8 +22,6 @@ from raycast.estimator import (
     background_ratio,
     trace_position,
 )
-from raycast.scene import Scene
-from raycast.targets import plane_target
 
 RHO = 0.4
 
@@ -64,16 +61,14 @@ def test_geometry_equals_plain_landing_per_spad(automotive) -> None:
     assert abs(geometry.sum() - plain.sum()) < 4.0 * total_se
 
 
-def test_ratio_is_exact_on_one_surface_and_keeps_the_total(automotive) -> None:
+def test_ratio_is_exact_on_one_surface_and_keeps_the_total(automotive, beam_wall) -> None:
     """A Lambertian wall filling the column's field: each SPAD's ratio estimate is
     G_i rho / pi from a few rays (the plain estimator's per-SPAD spread is ~47 %),
     no SPAD is left without background, and the array total equals the plain one
     within the plain estimate's standard error (binomial landing, as in
     test_estimator.test_background_coupling_matches_etendue)."""
     _config, instrument = automotive
-    beam = instrument.beam
-    scene = Scene((plane_target(12.0, lambertian(RHO), origin=beam.origin,
-                                direction=beam.direction, size_m=40.0),))  # fmt: skip
+    scene = beam_wall(instrument, RHO)
     kw = {"rays": 2500, "rng": np.random.default_rng(8), "forward_rays": 0}
     ratio = trace_position(scene, instrument, background="ratio", **kw)
     kw["rng"] = np.random.default_rng(8)

@@ -24,22 +24,19 @@ from raycast.brdf import lambertian
 from raycast.coverage import CoverageStats, coverage_background, scene_faces
 from raycast.estimator import _PupilSampling, background_quadrature, full_background, trace_position
 from raycast.scene import Scene, SceneObject
-from raycast.targets import plane_target
 
 RHO_A, RHO_B = 0.6, 0.1
 DISTANCE_M = 10.0
 
 
-def test_uniform_wall_gives_every_spad_its_camera_equation(automotive, camera_equation) -> None:
+def test_uniform_wall_gives_every_spad_its_camera_equation(
+    automotive, camera_equation, beam_wall
+) -> None:
     """One Lambertian wall over the field: every SPAD sees one factor, so its coupling
     is its etendue share times rho / pi, the camera equation within the geometry
     quadrature's bound (~1e-3; cos^4 falls 3.3 % over the rows, which it resolves)."""
     config, instrument = automotive
-    beam = instrument.beam
-    scene = Scene(
-        (plane_target(12.0, lambertian(RHO_A), origin=beam.origin, direction=beam.direction,
-                      size_m=40.0),), threads=1,
-    )  # fmt: skip
+    scene = beam_wall(instrument, RHO_A, threads=1)
     expected, bound = camera_equation(config, instrument, RHO_A, levels=2)
     assert expected.max() / expected.min() > 1.03
     stats = CoverageStats()
